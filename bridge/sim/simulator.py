@@ -1,0 +1,424 @@
+"""One episode of the bridge task: release, place, hold; regions, distance, features (task.md §2–§6)."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from typing import Sequence
+
+import numpy as np
+
+from bridge.sim import lattice as L
+from bridge.sim.physics import (
+    BACKENDS,
+    SolverTroubleError,
+    StabilityResult,
+    Structure,
+    TROUBLE,
+    solve_highs,
+    solve_stability,
+)
+
+log = logging.getLogger(__name__)
+
+FEATURE_NAMES = ("action", "closer", "success", "failure", "sides", "opposing")
+NUM_FEATURES = len(FEATURE_NAMES)
+NUM_DIRECTIONS = 6
+DISTANCE_TOLERANCE = 1e-5
+GAP_POSITIONS = ("right", "random")
+
+# Body ids in the occupancy grid: the two supports, then block k is body k + 2.
+EMPTY, LEFT_SUPPORT, RIGHT_SUPPORT, FIRST_BLOCK = -1, 0, 1, 2
+
+# Failure reasons, for statistics ("99 % of failures are unstable releases").
+UNSTABLE_RELEASE, BOXED_IN, BLOCK_CAP = "unstable release", "boxed in", "block cap"
+
+
+@dataclasses.dataclass(frozen=True)
+class StepResult:
+    """What one action did.
+
+    Attributes:
+        features: ``φ = (action, closer, success, failure, sides, opposing)`` of the transition.
+        success: the supports are connected by a structure that stands without robots.
+        failure: the action ended the episode without success.
+        done: ``success or failure``.
+        centre: world ``(x, y)`` of the placed hexagon, ``None`` if none was placed.
+        reason: why the episode failed (``"unstable release"``, ``"boxed in"``, ``"block cap"``) or ``None``.
+    """
+
+    features: np.ndarray
+    success: bool
+    failure: bool
+    done: bool
+    centre: tuple[float, float] | None
+    reason: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class _OuterSide:
+    """An outer side of the reference hexagon, precomputed once."""
+
+    cell: tuple[int, int, int]
+    twin_cell: tuple[int, int, int]
+    orientation: int
+    points: np.ndarray  # the two contact points (inner 80 % of the face), relative to the hexagon's offset
+    normal: np.ndarray  # unit normal of the face it would rest on, pointing into the hexagon
+    tangent: np.ndarray
+
+
+def _outer_sides() -> tuple[_OuterSide, ...]:
+    sides = []
+    for x, y, t, s in L.HEXAGON_OUTER_SIDES:
+        tx, ty, tt, _ = L.twin(x, y, t, s)
+        a, b = (np.array(v) for v in L.side_vertices(x, y, t, s))
+        o = L.orientation(t, s)
+        points = np.stack([a + 0.1 * (b - a), b + 0.1 * (a - b)])
+        normal = L.unit_vector(L.OUTWARD_NORMAL_DEG[o] + 180.0)
+        sides.append(_OuterSide((x, y, t), (tx, ty, tt), o, points, normal, (b - a) / np.linalg.norm(b - a)))
+    return tuple(sides)
+
+
+_OUTER_SIDES = _outer_sides()
+
+
+class BridgeSim:
+    """One episode of two robots building a bridge of hexagons across a gap.
+
+    Robots alternate, robot 0 first. Each action releases the acting robot's block, places a new hexagon
+    against the last placed one in direction ``d`` (centre at √3, angle 30° + 60°·d) and holds it.
+
+    Args:
+        gap: horizontal distance between the supports' top faces, in edges (1..grid_size−2).
+        grid_size: the lattice is ``grid_size × grid_size`` cells of each orientation.
+        friction: friction coefficient μ of every block placed (≥ 0).
+        max_blocks: the action that would place the ``max_blocks``-th hexagon fails (so at most
+            ``max_blocks − 1`` hexagons and ``max_blocks`` actions).
+        gap_position: ``"right"`` (the report's layout: right support in the last column) or ``"random"``
+            (right support anywhere it fits; needs ``rng``).
+        rng: random generator, used only for ``gap_position="random"``.
+        backend: stability solver path, ``"clarabel"`` (fast) or ``"cvxpy"`` (reference).
+        solver: the cvxpy solver when ``backend="cvxpy"`` (e.g. ``"CLARABEL"``, ``"HIGHS"``).
+        cache: a :class:`StabilityCache` shared by many episodes, or ``None`` to solve every check.
+
+    Raises:
+        ValueError: for any argument outside its allowed values.
+    """
+
+    def __init__(
+        self,
+        gap: int,
+        grid_size: int = 15,
+        friction: float = 0.7,
+        max_blocks: int = 15,
+        gap_position: str = "right",
+        rng: np.random.Generator | None = None,
+        backend: str = "clarabel",
+        solver: str = "CLARABEL",
+        cache: "StabilityCache | None" = None,
+    ):
+        if not isinstance(grid_size, (int, np.integer)) or grid_size < 3:
+            raise ValueError(f"grid_size must be an integer ≥ 3 (a hexagon needs 3 rows), got {grid_size!r}")
+        if not isinstance(gap, (int, np.integer)) or not 1 <= gap <= grid_size - 2:
+            raise ValueError(
+                f"gap must be an integer in 1..{grid_size - 2} for grid_size={grid_size} "
+                f"(both supports must fit in the grid), got {gap!r}"
+            )
+        if not math.isfinite(friction) or friction < 0:
+            raise ValueError(f"friction must be a finite number ≥ 0, got {friction!r}")
+        if not isinstance(max_blocks, (int, np.integer)) or max_blocks < 2:
+            raise ValueError(f"max_blocks must be an integer ≥ 2, got {max_blocks!r}")
+        if gap_position not in GAP_POSITIONS:
+            raise ValueError(f"gap_position must be one of {', '.join(GAP_POSITIONS)}; got {gap_position!r}")
+        if gap_position == "random" and rng is None:
+            raise ValueError("gap_position='random' needs a numpy Generator as rng")
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown stability backend {backend!r}; allowed: {', '.join(BACKENDS)}")
+        self.gap, self.grid_size, self.friction, self.max_blocks = int(gap), int(grid_size), float(friction), int(max_blocks)
+        self.backend, self.solver, self.cache = backend, solver, cache
+        n = self.grid_size
+        # The right support is ▼(p, 0); the left support is ▼(i, 0) for i = 0 .. p − 1 − gap.
+        self.right_support_x = n - 1 if gap_position == "right" else int(rng.integers(self.gap + 1, n))
+        self.left_support_cells = [(i, 0, L.DOWN) for i in range(self.right_support_x - self.gap)]
+        self.right_support_cells = [(self.right_support_x, 0, L.DOWN)]
+
+        self._owner = np.full((n + 1, n + 1, 2), EMPTY, dtype=np.int16)
+        for x, y, t in self.left_support_cells:
+            self._owner[x, y, t] = LEFT_SUPPORT
+        for x, y, t in self.right_support_cells:
+            self._owner[x, y, t] = RIGHT_SUPPORT
+        self._body_region = [0, 1]
+        self._region_vertices = [
+            _unique_vertices(self.left_support_cells),
+            _unique_vertices(self.right_support_cells),
+        ]
+        self.offsets: list[tuple[int, int]] = []  # lattice offset of each hexagon, in placement order
+        self._centres = np.zeros((self.max_blocks, 2))
+        cap = 12 * self.max_blocks  # six faces, two points each
+        self._c_owner = np.zeros(cap, dtype=np.int64)
+        self._c_support = np.zeros(cap, dtype=np.int64)
+        self._c_points = np.zeros((cap, 2))
+        self._c_normals = np.zeros((cap, 2))
+        self._c_tangents = np.zeros((cap, 2))
+        self._c_orientation = np.zeros(cap, dtype=np.int64)
+        self._num_points = 0
+        # A virtual "last block" under the right support, so that direction 1 places the first block.
+        dx, dy = L.DIRECTION_OFFSETS[L.FIRST_DIRECTION]
+        self._last_offset = (self.right_support_x - 1 - dx, -dy)
+        self.holding: list[int | None] = [None, None]
+        self.num_actions = 0
+        self.min_dist = float(self.gap)
+        self.done = self.success = self.failure = False
+        self.failure_reason: str | None = None
+        self.history: list[StepResult] = []
+        self.holding_history: list[tuple[int | None, int | None]] = []  # holding after each action
+        self.stats = {"solves": 0, "solve_seconds": 0.0, "trouble": 0}
+        self._mask = self._compute_mask()
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def num_blocks(self) -> int:
+        """Hexagons placed so far."""
+        return len(self.offsets)
+
+    @property
+    def robot_to_act(self) -> int:
+        """The robot whose move the next action is (they alternate, robot 0 first)."""
+        return self.num_actions % 2
+
+    @property
+    def connected(self) -> bool:
+        """True once the two regions touch (a vertex touch counts)."""
+        return self.min_dist < DISTANCE_TOLERANCE
+
+    def centres(self) -> np.ndarray:
+        """World centres of the hexagons in placement order, shape ``(B, 2)``."""
+        return self._centres[: self.num_blocks].copy()
+
+    def regions(self) -> list[int]:
+        """Region of each hexagon (0: joined to the left support, 1: to the right)."""
+        return self._body_region[FIRST_BLOCK:]
+
+    def body_at(self, x: int, y: int, t: int) -> int:
+        """Body id occupying cell ``(x, y, t)``: -1 empty, 0/1 a support, ``k + 2`` hexagon ``k``."""
+        return int(self._owner[x, y, t])
+
+    def valid_directions(self) -> np.ndarray:
+        """Six bools: direction ``d`` places a hexagon inside the grid, overlapping nothing."""
+        return self._mask.copy()
+
+    def structure(self) -> Structure:
+        """The current structure, as the stability problem sees it."""
+        k, b = self._num_points, self.num_blocks
+        return Structure(
+            masses=np.full(b, L.HEXAGON_MASS),
+            centroids=self._centres[:b].copy(),
+            owner=self._c_owner[:k].copy(),
+            support=self._c_support[:k].copy(),
+            points=self._c_points[:k].copy(),
+            normals=self._c_normals[:k].copy(),
+            tangents=self._c_tangents[:k].copy(),
+            friction=np.full(k, self.friction),
+        )
+
+    def check_stability(self, holding: Sequence[int | None] | None = None) -> StabilityResult:
+        """Solve the stability problem for any holding configuration (default: the current one).
+
+        Solver trouble is counted in ``stats["trouble"]``, logged, and decided again by HiGHS.
+
+        Raises:
+            SolverTroubleError: if HiGHS cannot decide either.
+        """
+        holding = tuple(self.holding if holding is None else holding)
+        key = None
+        if self.cache is not None:
+            key = (self.right_support_x, self.gap, self.friction, self.backend, self.solver, tuple(self.offsets), holding)
+            cached = self.cache.get(key)
+            if cached is not None:
+                return cached
+        start = time.perf_counter()
+        structure = self.structure()
+        result = solve_stability(structure, holding, backend=self.backend, solver=self.solver)
+        if result.verdict == TROUBLE:
+            self.stats["trouble"] += 1
+            log.warning(
+                "stability solver trouble (%s, status %s) on %d blocks, holding %s; asking HiGHS",
+                result.solver, result.solver_status, structure.num_blocks, holding,
+            )
+            result = solve_highs(structure, holding)
+            if result.verdict == TROUBLE:
+                raise SolverTroubleError(
+                    f"no solver could decide stability of blocks {self.offsets} held by {holding}: "
+                    f"{result.solver_status}"
+                )
+        self.stats["solves"] += 1
+        self.stats["solve_seconds"] += time.perf_counter() - start
+        if key is not None:
+            self.cache.put(key, result)
+        return result
+
+    # ------------------------------------------------------------------ dynamics
+    def step(self, d: int) -> StepResult:
+        """The acting robot releases its block, places a hexagon in direction ``d`` and holds it.
+
+        Raises:
+            ValueError: if the episode has ended, ``d`` is not in 0..5, or ``d`` is masked.
+        """
+        if self.done:
+            raise ValueError("the episode has ended (success or failure); start a new BridgeSim")
+        if not isinstance(d, (int, np.integer)) or not 0 <= d < NUM_DIRECTIONS:
+            raise ValueError(f"direction must be an integer in 0..5, got {d!r}")
+        if not self._mask[d]:
+            valid = [int(i) for i in np.flatnonzero(self._mask)]
+            raise ValueError(f"direction {d} ({L.DIRECTION_NAMES[d]}) is masked; valid directions: {valid}")
+        robot = self.robot_to_act
+        self.num_actions += 1
+        if self.num_blocks + 1 >= self.max_blocks:
+            return self._fail(BLOCK_CAP)
+        # 1. Release: the other robot still holds its block.
+        released, self.holding[robot] = self.holding[robot], None
+        if released is not None and not self.check_stability().stable:
+            return self._fail(UNSTABLE_RELEASE)
+        # 2. Place and hold (a block pinned at its centroid is in equilibrium if step 1 was).
+        features = self._place(d)
+        self.holding[robot] = self.num_blocks - 1
+        # 3. Connected: does it stand with no robot at all?
+        if self.connected and self.check_stability((None, None)).stable:
+            features[2] = 1.0
+            return self._end(features, success=True)
+        self._mask = self._compute_mask()
+        if not self._mask.any():
+            features[3] = 1.0
+            return self._end(features, success=False, reason=BOXED_IN)
+        return self._record(StepResult(features, False, False, False, tuple(self._centres[self.num_blocks - 1])))
+
+    def _place(self, d: int) -> np.ndarray:
+        """Add the hexagon, its contacts, region and distance; return the transition's features."""
+        dx, dy = L.DIRECTION_OFFSETS[d]
+        a, b = self._last_offset[0] + dx, self._last_offset[1] + dy
+        block = self.num_blocks
+        body = FIRST_BLOCK + block
+        shift = np.array(L.lattice_point(a, b))
+        touched, faces_per_orientation = set(), np.zeros(6, dtype=np.int64)
+        for side in _OUTER_SIDES:
+            tx, ty, tt = side.twin_cell[0] + a, side.twin_cell[1] + b, side.twin_cell[2]
+            if not (0 <= tx <= self.grid_size and 0 <= ty <= self.grid_size):
+                continue
+            other = int(self._owner[tx, ty, tt])
+            if other == EMPTY:
+                continue
+            touched.add(other)
+            faces_per_orientation[side.orientation] += 1
+            k = self._num_points
+            self._c_owner[k : k + 2] = block
+            self._c_support[k : k + 2] = other - FIRST_BLOCK if other >= FIRST_BLOCK else -1
+            self._c_points[k : k + 2] = side.points + shift
+            self._c_normals[k : k + 2] = side.normal
+            self._c_tangents[k : k + 2] = side.tangent
+            self._c_orientation[k : k + 2] = side.orientation
+            self._num_points += 2
+        for x, y, t in L.hexagon_cells(a, b):
+            self._owner[x, y, t] = body
+        self.offsets.append((a, b))
+        self._centres[block] = L.hexagon_centre(a, b)
+        self._last_offset = (a, b)
+
+        region = min(self._body_region[o] for o in touched)
+        self._body_region.append(region)
+        vertices = L.hexagon_vertices(a, b)
+        other_vertices = self._region_vertices[1 - region]
+        dist = float(np.sqrt(((vertices[:, None, :] - other_vertices[None, :, :]) ** 2).sum(-1).min()))
+        self._region_vertices[region] = np.concatenate([self._region_vertices[region], vertices])
+        if dist < self.min_dist - DISTANCE_TOLERANCE:
+            closer, self.min_dist = 1.0, dist
+        elif abs(dist - self.min_dist) <= DISTANCE_TOLERANCE:
+            closer = 0.0
+        else:
+            closer = -1.0
+
+        n = faces_per_orientation > 0
+        opposing = 1.0 - float(np.prod(n[:3] ^ n[3:]))
+        return np.array([1.0, closer, 0.0, 0.0, float(faces_per_orientation.sum()), opposing])
+
+    def _compute_mask(self) -> np.ndarray:
+        mask = np.zeros(NUM_DIRECTIONS, dtype=bool)
+        if self.done:
+            return mask
+        if self.num_blocks == 0:
+            mask[L.FIRST_DIRECTION] = True
+            return mask
+        n, (la, lb) = self.grid_size, self._last_offset
+        for d, (dx, dy) in enumerate(L.DIRECTION_OFFSETS):
+            a, b = la + dx, lb + dy
+            mask[d] = all(
+                0 <= x < n and 0 <= y < n and self._owner[x, y, t] == EMPTY for x, y, t in L.hexagon_cells(a, b)
+            )
+        return mask
+
+    def _fail(self, reason: str) -> StepResult:
+        return self._end(np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0]), success=False, reason=reason, placed=False)
+
+    def _end(self, features: np.ndarray, success: bool, reason: str | None = None, placed: bool = True) -> StepResult:
+        self.done, self.success, self.failure, self.failure_reason = True, success, not success, reason
+        self._mask = np.zeros(NUM_DIRECTIONS, dtype=bool)
+        centre = tuple(self._centres[self.num_blocks - 1]) if placed else None
+        return self._record(StepResult(features, success, not success, True, centre, reason))
+
+    def _record(self, result: StepResult) -> StepResult:
+        self.history.append(result)
+        self.holding_history.append(tuple(self.holding))
+        return result
+
+
+class StabilityCache:
+    """Verdicts of stability checks, keyed by everything the problem is built from.
+
+    The problem is a deterministic function of the supports, μ, the hexagons in placement order and who
+    holds what, so an identical configuration gets the identical result without a new solve. Learning
+    agents revisit the same early structures constantly, which makes this the largest single speed-up.
+    Bounded: when full, it is emptied (cheaper than LRU bookkeeping on this hot path).
+
+    Args:
+        max_entries: the most results kept.
+    """
+
+    def __init__(self, max_entries: int = 200_000):
+        if max_entries < 1:
+            raise ValueError(f"max_entries must be ≥ 1, got {max_entries}")
+        self.max_entries = max_entries
+        self._results: dict = {}
+        self.hits = self.misses = 0
+
+    def get(self, key) -> StabilityResult | None:
+        """The stored result for ``key``, or ``None``."""
+        result = self._results.get(key)
+        if result is None:
+            self.misses += 1
+        else:
+            self.hits += 1
+        return result
+
+    def put(self, key, result: StabilityResult) -> None:
+        """Store ``result`` under ``key``."""
+        if len(self._results) >= self.max_entries:
+            self._results.clear()
+        self._results[key] = result
+
+    def __len__(self) -> int:
+        return len(self._results)
+
+
+def _unique_vertices(cells: Sequence[tuple[int, int, int]]) -> np.ndarray:
+    """The distinct vertices of a set of triangles (a support's outer-face vertices)."""
+    points = {tuple(np.round(v, 12)) for cell in cells for v in L.triangle_vertices(*cell)}
+    return np.array(sorted(points))
+
+
+def play_random_episode(sim: BridgeSim, rng: np.random.Generator) -> list[StepResult]:
+    """Play ``sim`` to its end, choosing uniformly among the valid directions; return the steps."""
+    steps = []
+    while not sim.done:
+        steps.append(sim.step(int(rng.choice(np.flatnonzero(sim.valid_directions())))))
+    return steps
