@@ -280,37 +280,44 @@ def solve_cvxpy(
     import cvxpy as cp
 
     holding = _check_holding(structure, holding)
-    k = structure.num_points
+    k, nb = structure.num_points, structure.num_blocks
     n, f_plus, f_minus = (cp.Variable(k, nonneg=True, name=v) for v in ("n", "f_plus", "f_minus"))
-    # Per robot: X+, X-, Y+, Y-, M+, M-.
-    robot = [cp.Variable(6, nonneg=True, name=f"robot{r}") for r in range(2)]
-    constraints = [f_plus + f_minus <= cp.multiply(structure.friction, n)]
-    for r, h in enumerate(holding):
-        if h is None:
-            constraints.append(robot[r] == 0)
-        else:
-            constraints += [robot[r][:4] <= ROBOT_MAX_FORCE, robot[r][4:] <= ROBOT_MAX_TORQUE]
+    # Per robot r: X+, X-, Y+, Y-, M+, M- (columns), robots as rows.
+    robot = cp.Variable((2, 6), nonneg=True, name="robot")
+    held = np.array([h is not None for h in holding])
+    constraints = [f_plus + f_minus <= cp.multiply(structure.friction, n)]  # friction cones
+    if held.any():
+        constraints += [robot[held, :4] <= ROBOT_MAX_FORCE, robot[held, 4:] <= ROBOT_MAX_TORQUE]
+    if (~held).any():
+        constraints.append(robot[~held, :] == 0)  # a robot that holds nothing exerts nothing
 
+    # Force on the owner of each point: F = n ν + (f+ − f−) τ; its moment about the origin p × F.
     friction = f_plus - f_minus
     fx = cp.multiply(structure.normals[:, 0], n) + cp.multiply(structure.tangents[:, 0], friction)
     fy = cp.multiply(structure.normals[:, 1], n) + cp.multiply(structure.tangents[:, 1], friction)
-    px, py = structure.points[:, 0], structure.points[:, 1]
-    moment = cp.multiply(px, fy) - cp.multiply(py, fx)
-    for b in range(structure.num_blocks):
-        own = (structure.owner == b).astype(float)  # C(b): b's own contact points
-        rests = (structure.support == b).astype(float)  # C'(b): later blocks rest on b
-        sign = own - rests
-        total_x, total_y, total_m = sign @ fx, sign @ fy, sign @ moment
-        cx, cy = structure.centroids[b]
-        for r, h in enumerate(holding):
-            if h == b:
-                x, y, m = robot[r][0] - robot[r][1], robot[r][2] - robot[r][3], robot[r][4] - robot[r][5]
-                total_x, total_y = total_x + x, total_y + y
-                total_m = total_m + cx * y - cy * x + m
-        mass = structure.masses[b]
-        constraints += [total_x == 0, total_y == mass, total_m == mass * cx]
+    moment = cp.multiply(structure.points[:, 0], fy) - cp.multiply(structure.points[:, 1], fx)
+    # sign[b, j] = +1 if point j is b's own (C(b)), −1 if a later block rests on b there (C′(b)).
+    sign = np.zeros((nb, k))
+    sign[structure.owner, np.arange(k)] = 1.0
+    rests = structure.support >= 0
+    sign[structure.support[rests], np.flatnonzero(rests)] = -1.0
+    # hold[b, r] = 1 if robot r holds block b; it pins b at its centroid c_b.
+    hold = np.zeros((nb, 2))
+    pin = np.zeros((2, 2))
+    for r, h in enumerate(holding):
+        if h is not None:
+            hold[h, r] = 1.0
+            pin[r] = structure.centroids[h]
+    x, y, m = robot[:, 0] - robot[:, 1], robot[:, 2] - robot[:, 3], robot[:, 4] - robot[:, 5]
+    robot_moment = cp.multiply(pin[:, 0], y) - cp.multiply(pin[:, 1], x) + m
+    mass, cx = structure.masses, structure.centroids[:, 0]
+    constraints += [
+        sign @ fx + hold @ x == 0,
+        sign @ fy + hold @ y == mass,
+        sign @ moment + hold @ robot_moment == mass * cx,
+    ]
 
-    objective = cp.sum(n) + cp.sum(f_plus) + cp.sum(f_minus) + sum(cp.sum(v) for v in robot)
+    objective = cp.sum(n) + cp.sum(f_plus) + cp.sum(f_minus) + cp.sum(robot)
     problem = cp.Problem(cp.Minimize(objective), constraints)
     name = f"cvxpy:{solver}"
     try:
@@ -321,12 +328,13 @@ def solve_cvxpy(
     if status == cp.INFEASIBLE:
         return StabilityResult(UNSTABLE, status, None, solver=name)
     if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-        values = np.concatenate([n.value, f_plus.value, f_minus.value, robot[0].value, robot[1].value])
-        accepted = status == cp.OPTIMAL or all(
-            c.violation().max(initial=0.0) <= FEASIBILITY_TOLERANCE for c in constraints
-        ) and values.min(initial=0.0) >= -FEASIBILITY_TOLERANCE
+        values = np.concatenate([n.value, f_plus.value, f_minus.value, robot.value.ravel()])
+        accepted = status == cp.OPTIMAL or (
+            all(np.max(c.violation(), initial=0.0) <= FEASIBILITY_TOLERANCE for c in constraints)
+            and values.min(initial=0.0) >= -FEASIBILITY_TOLERANCE
+        )
         if accepted:
-            forces = np.stack([robot[r].value for r in range(2)])
+            forces = robot.value
             robot_forces = np.stack(
                 [forces[:, 0] - forces[:, 1], forces[:, 2] - forces[:, 3], forces[:, 4] - forces[:, 5]], axis=1
             )

@@ -287,6 +287,7 @@ class BridgeSim:
         # 3. Connected: does it stand with no robot at all?
         if self.connected and self.check_stability((None, None)).stable:
             features[2] = 1.0
+            self.holding = [None, None]  # it stands on its own: both robots let go
             return self._end(features, success=True)
         self._mask = self._compute_mask()
         if not self._mask.any():
