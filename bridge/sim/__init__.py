@@ -19,6 +19,7 @@ from bridge.sim.simulator import (
     FEATURE_NAMES,
     NUM_DIRECTIONS,
     NUM_FEATURES,
+    THETA_STAR,
     BridgeSim,
     StabilityCache,
     StepResult,
@@ -26,7 +27,7 @@ from bridge.sim.simulator import (
 )
 
 __all__ = [
-    "BridgeSim", "StabilityCache", "StepResult", "play_random_episode", "FEATURE_NAMES", "NUM_FEATURES", "NUM_DIRECTIONS",
+    "BridgeSim", "StabilityCache", "StepResult", "play_random_episode", "FEATURE_NAMES", "NUM_FEATURES", "THETA_STAR", "NUM_DIRECTIONS",
     "Structure", "StabilityResult", "SolverTroubleError", "solve_stability", "solve_clarabel", "solve_cvxpy",
     "solve_highs", "STABLE", "UNSTABLE", "TROUBLE",
 ]

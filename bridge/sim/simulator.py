@@ -25,6 +25,8 @@ log = logging.getLogger(__name__)
 
 FEATURE_NAMES = ("action", "closer", "success", "failure", "sides", "opposing")
 NUM_FEATURES = len(FEATURE_NAMES)
+# Vallat et al.'s handcrafted reward r = θ*·φ (task.md §6): the synthetic teacher's truth, Table 1.
+THETA_STAR = (-0.2, 0.4, 5.0, -2.0, 0.05, 0.0)
 NUM_DIRECTIONS = 6
 DISTANCE_TOLERANCE = 1e-5
 GAP_POSITIONS = ("right", "random")
@@ -151,8 +153,8 @@ class BridgeSim:
             self._owner[x, y, t] = RIGHT_SUPPORT
         self._body_region = [0, 1]
         self._region_vertices = [
-            _unique_vertices(self.left_support_cells),
-            _unique_vertices(self.right_support_cells),
+            _support_vertices(0, self.right_support_x - self.gap),
+            _support_vertices(self.right_support_x, self.right_support_x + 1),
         ]
         self.offsets: list[tuple[int, int]] = []  # lattice offset of each hexagon, in placement order
         self._centres = np.zeros((self.max_blocks, 2))
@@ -411,10 +413,14 @@ class StabilityCache:
         return len(self._results)
 
 
-def _unique_vertices(cells: Sequence[tuple[int, int, int]]) -> np.ndarray:
-    """The distinct vertices of a set of triangles (a support's outer-face vertices)."""
-    points = {tuple(np.round(v, 12)) for cell in cells for v in L.triangle_vertices(*cell)}
-    return np.array(sorted(points))
+def _support_vertices(first: int, end: int) -> np.ndarray:
+    """The distinct vertices of the support row ▼(i, 0), ``first <= i < end``.
+
+    Top corners ``P(i, 0)`` for ``first <= i <= end``, bottom corners ``P(i + 1, −1)``.
+    """
+    top = np.stack([np.arange(first, end + 1, dtype=float), np.zeros(end + 1 - first)], axis=1)
+    bottom = np.stack([np.arange(first, end, dtype=float) + 0.5, np.full(end - first, -L.SQRT3 / 2)], axis=1)
+    return np.concatenate([top, bottom])
 
 
 def play_random_episode(sim: BridgeSim, rng: np.random.Generator) -> list[StepResult]:

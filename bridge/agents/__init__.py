@@ -1,0 +1,1 @@
+"""The learner: discrete SAC on torchrl's ``DiscreteSACLoss`` (networks, agent, training loop, evaluation)."""

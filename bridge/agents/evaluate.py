@@ -1,0 +1,119 @@
+"""Evaluation as in the report's Table 2: success rate and return under θ* per gap.
+
+Runs plain :class:`~bridge.sim.BridgeSim` episodes, all gaps at once, one batched forward pass of the policy
+per step; no environment wrapper is needed to look at a policy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from bridge.sim import THETA_STAR, BridgeSim, StabilityCache
+from bridge.sim.observation import observation_planes
+
+_THETA_STAR = np.array(THETA_STAR)
+
+# (observation (B, C, H, W) float32, action_mask (B, 6) bool) -> logits (B, 6)
+LogitsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+@dataclasses.dataclass
+class GapEvaluation:
+    """Results on one gap.
+
+    Attributes:
+        gap: the gap. episodes: how many were played.
+        success_rate: fraction of successful episodes.
+        mean_return: mean undiscounted return under θ* (Table 2's "average return").
+        mean_discounted_return: mean return under θ* discounted by γ.
+        mean_actions: mean episode length.
+        example: one finished episode (the first), for pictures.
+    """
+
+    gap: int
+    episodes: int
+    success_rate: float
+    mean_return: float
+    mean_discounted_return: float
+    mean_actions: float
+    example: BridgeSim | None = None
+
+
+def policy_logits(actor) -> LogitsFn:
+    """The logits function of a :func:`bridge.agents.sac.make_actor` actor."""
+    net = actor.module[0].module if hasattr(actor, "module") else actor
+
+    def logits(observation: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return net(observation, mask)[0]
+
+    return logits
+
+
+@torch.no_grad()
+def evaluate(
+    logits_fn: LogitsFn,
+    gaps: Sequence[int] = (1, 2, 3, 4, 5, 6, 7),
+    episodes_per_gap: int = 100,
+    greedy: bool = True,
+    seed: int = 0,
+    gamma: float = 0.9,
+    sim_kwargs: dict | None = None,
+    cache: StabilityCache | None = None,
+) -> dict[int, GapEvaluation]:
+    """Play ``episodes_per_gap`` episodes on every gap with the policy.
+
+    Args:
+        logits_fn: the policy's logits given observations and masks.
+        gaps: gaps to evaluate. episodes_per_gap: episodes on each.
+        greedy: take the most probable valid direction (the report's evaluation) or sample.
+        seed: seed of the sampling (and of random gap positions).
+        gamma: discount of the discounted return.
+        sim_kwargs: other ``BridgeSim`` arguments (friction, grid_size, ...).
+        cache: stability cache to share.
+
+    Returns:
+        One :class:`GapEvaluation` per gap.
+    """
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator().manual_seed(seed)
+    cache = cache if cache is not None else StabilityCache()
+    sims = [
+        BridgeSim(gap=g, rng=rng, cache=cache, **(sim_kwargs or {})) for g in gaps for _ in range(episodes_per_gap)
+    ]
+    returns = np.zeros(len(sims))
+    discounted = np.zeros(len(sims))
+    t = 0
+    while True:
+        active = [i for i, sim in enumerate(sims) if not sim.done]
+        if not active:
+            break
+        obs = torch.from_numpy(np.stack([observation_planes(sims[i]) for i in active]))
+        mask = torch.from_numpy(np.stack([sims[i].valid_directions() for i in active]))
+        logits = logits_fn(obs, mask).masked_fill(~mask, -torch.inf)
+        if greedy:
+            actions = logits.argmax(-1)
+        else:
+            actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)
+        for i, d in zip(active, actions.tolist()):
+            r = float(_THETA_STAR @ sims[i].step(int(d)).features)
+            returns[i] += r
+            discounted[i] += gamma**t * r
+        t += 1
+    results = {}
+    for k, g in enumerate(gaps):
+        block = slice(k * episodes_per_gap, (k + 1) * episodes_per_gap)
+        group = sims[block]
+        results[g] = GapEvaluation(
+            gap=g,
+            episodes=episodes_per_gap,
+            success_rate=float(np.mean([s.success for s in group])),
+            mean_return=float(returns[block].mean()),
+            mean_discounted_return=float(discounted[block].mean()),
+            mean_actions=float(np.mean([s.num_actions for s in group])),
+            example=group[0],
+        )
+    return results

@@ -1,0 +1,214 @@
+"""Forward RL: collect with the sampled policy, update SAC, evaluate greedily, checkpoint, resume."""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import logging
+import time
+from pathlib import Path
+from typing import Callable, Protocol, Sequence
+
+import torch
+from torchrl.collectors import Collector
+
+from bridge.agents.evaluate import GapEvaluation, evaluate, policy_logits
+from bridge.agents.sac import SACAgent
+
+log = logging.getLogger(__name__)
+
+SUCCESS, FAILURE = 2, 3  # feature indices
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """The schedule of one forward-RL run.
+
+    Attributes:
+        total_frames: environment transitions to collect (the budget).
+        frames_per_batch: transitions per collector batch (a multiple of the number of environments).
+        eval_every: evaluate greedily every this many transitions (0: only at the end).
+        eval_episodes: episodes per gap in each evaluation (the report: 100, greedy).
+        checkpoint_every: write a checkpoint every this many transitions.
+        stop_at_success: stop once the greedy success of every gap reaches this (``None``: never).
+        success_window: episodes in the moving average of the training success per gap.
+    """
+
+    total_frames: int = 200_000
+    frames_per_batch: int = 64
+    eval_every: int = 10_000
+    eval_episodes: int = 100
+    checkpoint_every: int = 20_000
+    stop_at_success: float | None = 0.95
+    success_window: int = 100
+
+
+class Tracker(Protocol):
+    """Where a run's figures go (MLflow in ``launch/train.py``, nothing in tests)."""
+
+    def log_metrics(self, metrics: dict[str, float], step: int) -> None: ...
+
+
+class NullTracker:
+    """A tracker that keeps nothing."""
+
+    def log_metrics(self, metrics: dict[str, float], step: int) -> None:
+        pass
+
+
+@dataclasses.dataclass
+class Progress:
+    """Where a run stands; saved in every checkpoint so that a resumed run continues the counts."""
+
+    frames: int = 0
+    episodes: int = 0
+    seconds: float = 0.0
+    last_eval: int = 0
+    last_checkpoint: int = 0
+    solved: bool = False
+    greedy_success: dict = dataclasses.field(default_factory=dict)
+
+
+class ForwardTrainer:
+    """Trains an :class:`SACAgent` on a batched :class:`~bridge.envs.BridgeEnv`.
+
+    Args:
+        agent: the learner. make_env: builds the (batched) training environment given a seed.
+        cfg: the schedule. gaps: evaluated gaps. sim_kwargs: task settings for evaluation.
+        tracker: metrics sink. checkpoint_path: where checkpoints go (``None``: none).
+        seed: base seed of environments and evaluation.
+        on_evaluation: called with each evaluation (pictures, progress bars).
+    """
+
+    def __init__(
+        self,
+        agent: SACAgent,
+        make_env: Callable[[int], object],
+        cfg: TrainConfig,
+        gaps: Sequence[int],
+        sim_kwargs: dict,
+        tracker: Tracker | None = None,
+        checkpoint_path: Path | None = None,
+        seed: int = 0,
+        on_evaluation: Callable[[dict[int, GapEvaluation], Progress], None] | None = None,
+    ):
+        self.agent, self.make_env, self.cfg = agent, make_env, cfg
+        self.gaps, self.sim_kwargs, self.seed = tuple(gaps), dict(sim_kwargs), seed
+        self.tracker = tracker or NullTracker()
+        self.checkpoint_path = checkpoint_path
+        self.on_evaluation = on_evaluation
+        self.progress = Progress()
+        self.recent = {g: collections.deque(maxlen=cfg.success_window) for g in self.gaps}
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, progress_bar=None) -> Progress:
+        """Collect, update and evaluate until the budget is spent or every gap is solved."""
+        cfg, p = self.cfg, self.progress
+        env = self.make_env(self.seed + p.frames)  # a resumed run gets fresh, differently seeded episodes
+        collector = Collector(
+            env, self.agent.actor, frames_per_batch=cfg.frames_per_batch,
+            total_frames=max(cfg.total_frames - p.frames, cfg.frames_per_batch),
+        )
+        pending_updates, start = 0.0, time.perf_counter() - p.seconds
+        try:
+            for data in collector:
+                data = data.reshape(-1)
+                self.agent.store(data)
+                metrics = self._episode_metrics(data)
+                p.frames += data.numel()
+                if self.agent.ready():
+                    pending_updates += self.agent.cfg.updates_per_step * data.numel()
+                    losses = [self.agent.update() for _ in range(int(pending_updates))]
+                    pending_updates -= int(pending_updates)
+                    if losses:
+                        metrics.update({f"train/{k}": sum(x[k] for x in losses) / len(losses) for k in losses[0]})
+                p.seconds = time.perf_counter() - start
+                metrics.update({"train/frames_per_second": p.frames / p.seconds, "train/updates": self.agent.num_updates})
+                self.tracker.log_metrics(metrics, step=p.frames)
+                if progress_bar is not None:
+                    progress_bar.update(data.numel())
+                if cfg.eval_every and p.frames - p.last_eval >= cfg.eval_every:
+                    self.evaluate_now()
+                if self.checkpoint_path and p.frames - p.last_checkpoint >= cfg.checkpoint_every:
+                    self.save_checkpoint()
+                if p.solved or p.frames >= cfg.total_frames:
+                    break
+        finally:
+            collector.shutdown()
+        if p.last_eval != p.frames:
+            self.evaluate_now()
+        if self.checkpoint_path:
+            self.save_checkpoint()
+        return p
+
+    def _episode_metrics(self, data) -> dict[str, float]:
+        """Training success per gap (moving average over finished episodes) from one batch."""
+        done = data.get(("next", "done")).reshape(-1)
+        if not done.any():
+            return {}
+        gaps = data.get("gap")[done].tolist()
+        success = data.get(("next", "features"))[done, SUCCESS].tolist()
+        for g, s in zip(gaps, success):
+            if g in self.recent:
+                self.recent[g].append(s)
+        self.progress.episodes += len(gaps)
+        metrics = {f"train/success_gap{g}": sum(q) / len(q) for g, q in self.recent.items() if q}
+        metrics["train/episodes"] = self.progress.episodes
+        return metrics
+
+    def evaluate_now(self) -> dict[int, GapEvaluation]:
+        """Greedy evaluation on every gap; logs it and decides whether the task is solved."""
+        p = self.progress
+        results = evaluate(
+            policy_logits(self.agent.actor), self.gaps, self.cfg.eval_episodes, greedy=True,
+            seed=self.seed, gamma=self.agent.cfg.gamma, sim_kwargs=self.sim_kwargs,
+        )
+        p.last_eval = p.frames
+        p.greedy_success = {g: r.success_rate for g, r in results.items()}
+        metrics = {f"eval/success_gap{g}": r.success_rate for g, r in results.items()}
+        metrics.update({f"eval/return_gap{g}": r.mean_return for g, r in results.items()})
+        metrics["eval/success_mean"] = sum(p.greedy_success.values()) / len(results)
+        metrics["eval/return_mean"] = sum(r.mean_return for r in results.values()) / len(results)
+        self.tracker.log_metrics(metrics, step=p.frames)
+        threshold = self.cfg.stop_at_success
+        p.solved = threshold is not None and min(p.greedy_success.values()) >= threshold
+        if self.on_evaluation:
+            self.on_evaluation(results, p)
+        return results
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self) -> None:
+        """Agent, optimisers, progress and replay buffer, written so that a kill never leaves half a file."""
+        path = self.checkpoint_path
+        path.mkdir(parents=True, exist_ok=True)
+        self.agent.save_buffer(path / "buffer.tmp")
+        state = {"agent": self.agent.state_dict(), "progress": dataclasses.asdict(self.progress),
+                 "recent": {g: list(q) for g, q in self.recent.items()}, "torch_rng": torch.get_rng_state()}
+        torch.save(state, path / "checkpoint.tmp")
+        _replace(path / "buffer.tmp", path / "buffer")
+        (path / "checkpoint.tmp").replace(path / "checkpoint.pt")
+        self.progress.last_checkpoint = self.progress.frames
+        log.info("checkpoint at %d transitions in %s", self.progress.frames, path)
+
+    def load_checkpoint(self) -> bool:
+        """Restore the last checkpoint if there is one; True if it did."""
+        if not self.checkpoint_path or not (self.checkpoint_path / "checkpoint.pt").exists():
+            return False
+        state = torch.load(self.checkpoint_path / "checkpoint.pt", weights_only=False)
+        self.agent.load_state_dict(state["agent"])
+        self.agent.load_buffer(self.checkpoint_path / "buffer")
+        self.progress = Progress(**state["progress"])
+        for g, values in state["recent"].items():
+            if g in self.recent:
+                self.recent[g].extend(values)
+        torch.set_rng_state(state["torch_rng"])
+        return True
+
+
+def _replace(src: Path, dst: Path) -> None:
+    """Move folder ``src`` onto ``dst`` (removing an old ``dst`` first)."""
+    import shutil
+
+    if dst.exists():
+        shutil.rmtree(dst)
+    src.replace(dst)
