@@ -221,9 +221,21 @@ class SACAgent:
         self.num_updates = state["num_updates"]
 
     def save_buffer(self, path: Path) -> None:
-        """Write the replay buffer to the folder ``path``."""
-        self.buffer.dumps(str(path))
+        """Write the stored transitions (not the whole preallocated capacity) to the folder ``path``.
+
+        ``TensorDictReplayBuffer.dumps`` writes the full capacity, gigabytes for a few transitions.
+        """
+        n = len(self.buffer)
+        path.mkdir(parents=True, exist_ok=True)
+        if n:
+            self.buffer.storage._storage[:n].memmap(str(path / "transitions"))
+        torch.save({"count": n, "cursor": self.buffer._writer._cursor}, path / "cursor.pt")
 
     def load_buffer(self, path: Path) -> None:
-        """Read a replay buffer written by :meth:`save_buffer`."""
-        self.buffer.loads(str(path))
+        """Refill the (empty) replay buffer from :meth:`save_buffer`'s folder."""
+        from tensordict import TensorDict
+
+        meta = torch.load(path / "cursor.pt")
+        if meta["count"]:
+            self.buffer.extend(TensorDict.load_memmap(str(path / "transitions")).clone())
+        self.buffer._writer._cursor = meta["cursor"]

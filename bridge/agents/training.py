@@ -48,11 +48,16 @@ class Tracker(Protocol):
 
     def log_metrics(self, metrics: dict[str, float], step: int) -> None: ...
 
+    def flush(self) -> None: ...
+
 
 class NullTracker:
     """A tracker that keeps nothing."""
 
     def log_metrics(self, metrics: dict[str, float], step: int) -> None:
+        pass
+
+    def flush(self) -> None:
         pass
 
 
@@ -106,7 +111,7 @@ class ForwardTrainer:
         cfg, p = self.cfg, self.progress
         env = self.make_env(self.seed + p.frames)  # a resumed run gets fresh, differently seeded episodes
         collector = Collector(
-            env, self.agent.actor, frames_per_batch=cfg.frames_per_batch,
+            env, self.agent.actor, frames_per_batch=cfg.frames_per_batch, auto_register_policy_transforms=False,
             total_frames=max(cfg.total_frames - p.frames, cfg.frames_per_batch),
         )
         pending_updates, start = 0.0, time.perf_counter() - p.seconds
@@ -181,6 +186,7 @@ class ForwardTrainer:
         """Agent, optimisers, progress and replay buffer, written so that a kill never leaves half a file."""
         path = self.checkpoint_path
         path.mkdir(parents=True, exist_ok=True)
+        self.tracker.flush()  # what MLflow shows never runs behind the checkpoint a resumed run starts from
         self.agent.save_buffer(path / "buffer.tmp")
         state = {"agent": self.agent.state_dict(), "progress": dataclasses.asdict(self.progress),
                  "recent": {g: list(q) for g, q in self.recent.items()}, "torch_rng": torch.get_rng_state()}

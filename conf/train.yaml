@@ -1,0 +1,37 @@
+# Forward RL on a fixed reward: python launch/train.py [agent=paper] [seed=1] [reward=modular] ...
+defaults:
+  - sim: default
+  - agent: fast          # fast (default, measured) | paper (the report's annex A.2)
+  - _self_
+
+seed: 0
+gaps: [1, 2, 3, 4, 5, 6, 7]  # each episode draws its gap uniformly from these
+envs: 16                 # sub-environments stepped together
+reward: linear           # linear (θ*, the report's Table 1) | modular (Vallat's variant)
+threads: 2               # torch threads
+
+train:
+  total_frames: 300000   # environment transitions (both robots' actions)
+  frames_per_batch: 64
+  eval_every: 10000      # greedy evaluation on every gap
+  eval_episodes: 100     # per gap (the report's Table 2: 100, greedy)
+  checkpoint_every: 20000
+  stop_at_success: 0.95  # stop once every gap's greedy success reaches this; null: use the whole budget
+  success_window: 100    # episodes in the training-success moving average
+
+mlflow:
+  experiment: bridge-forward-rl
+  tracking_uri: null     # null: $MLFLOW_TRACKING_URI, else sqlite:///outputs/mlflow.db
+
+name: forward-${agent.name}-${reward}-seed${seed}
+resume: null             # a run folder to continue; by default rerunning the same command continues its folder
+progress: true           # progress bar
+
+hydra:
+  run:
+    dir: outputs/train/${name}
+  sweep:
+    dir: outputs/train-sweeps/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${name}
+  job:
+    chdir: false

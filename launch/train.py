@@ -1,0 +1,147 @@
+"""Forward RL: discrete SAC on a fixed reward (θ* by default), tracked in MLflow, resumable.
+
+    python launch/train.py                         # the default agent on θ*, seed 0
+    python launch/train.py agent=paper seed=1      # the report's network (slow on a CPU)
+    python launch/train.py -m seed=0,1,2           # a sweep over seeds
+
+Rerunning the same command continues the run in ``outputs/train/<name>`` from its last checkpoint.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from bridge.agents.evaluate import GapEvaluation
+from bridge.agents.networks import NetworkSpec
+from bridge.agents.sac import SACAgent, SACConfig
+from bridge.agents.training import ForwardTrainer, Progress, TrainConfig
+from bridge.envs import BridgeEnv, make_reward
+from bridge.sim.observation import NUM_PLANES
+from bridge.tracking import MlflowRun, default_tracking_uri, flatten_config
+
+log = logging.getLogger("train")
+
+
+def sim_settings(cfg: DictConfig) -> dict:
+    """The task settings shared by training environments and evaluation episodes."""
+    return {k: cfg.sim[k] for k in ("grid_size", "friction", "max_blocks", "gap_position")}
+
+
+def make_env_factory(cfg: DictConfig):
+    """A function seed → batched training environment with the configured reward."""
+    reward = make_reward(cfg.reward)
+
+    def make_env(seed: int) -> BridgeEnv:
+        return BridgeEnv(batch_size=(cfg.envs,), gaps=tuple(cfg.gaps), reward=reward, seed=seed, **sim_settings(cfg))
+
+    return make_env
+
+
+def make_agent(cfg: DictConfig) -> SACAgent:
+    """The SAC agent of the chosen preset."""
+    network = NetworkSpec(**cfg.agent.network)
+    return SACAgent(NUM_PLANES, cfg.sim.grid_size + 1, network, SACConfig(**cfg.agent.sac))
+
+
+def make_tracker(cfg: DictConfig, run_dir: Path) -> MlflowRun:
+    """The job's MLflow run (continued if ``run_dir`` already has one)."""
+    choices = {f"choice.{k}": v for k, v in HydraConfig.get().runtime.choices.items() if not k.startswith("hydra")}
+    uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path("outputs").resolve())
+    tags = {**choices, "seed": cfg.seed, "reward": cfg.reward, "entry_point": "train"}
+    return MlflowRun(cfg.mlflow.experiment, run_dir, uri, run_name=cfg.name, tags=tags)
+
+
+def log_pictures(results: dict[int, GapEvaluation], tracker: MlflowRun, folder: Path) -> None:
+    """A PNG and a GIF of one greedy construction per gap, as artifacts."""
+    from bridge.sim.render import render_episode, render_structure
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for gap, result in results.items():
+        if result.example is not None:
+            render_structure(result.example, folder / f"greedy_gap{gap}.png", title=f"greedy, gap {gap}")
+            render_episode(result.example, folder / f"greedy_gap{gap}.gif")
+    tracker.log_artifact(folder, "constructions")
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+def main(cfg: DictConfig) -> None:
+    """Train, evaluate as in Table 2, and log everything to MLflow."""
+    run_dir = Path(cfg.resume or HydraConfig.get().runtime.output_dir).resolve()
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    train_cfg = TrainConfig(**cfg.train)
+    agent = make_agent(cfg)
+    tracker = make_tracker(cfg, run_dir)
+    tracker.log_params(flatten_config(OmegaConf.to_container(cfg, resolve=True)))
+    trainer = ForwardTrainer(
+        agent, make_env_factory(cfg), train_cfg, gaps=cfg.gaps, sim_kwargs=sim_settings(cfg), tracker=tracker,
+        checkpoint_path=run_dir / "checkpoint", seed=cfg.seed,
+    )
+    if trainer.load_checkpoint():
+        log.info("resuming %s at %d transitions", run_dir, trainer.progress.frames)
+    if trainer.progress.solved or trainer.progress.frames >= train_cfg.total_frames:
+        why = "every gap reached train.stop_at_success" if trainer.progress.solved else "its budget is spent"
+        print(f"{run_dir} is complete ({trainer.progress.frames} transitions, {why}); nothing to do.")
+        tracker.finish()
+        return
+    final: dict[int, GapEvaluation] = {}
+    bar = _progress_bar(cfg, trainer.progress, train_cfg.total_frames)
+
+    def on_evaluation(results: dict[int, GapEvaluation], progress: Progress) -> None:
+        final.clear()
+        final.update(results)
+        if bar is not None:
+            bar.set_postfix_str("greedy " + " ".join(f"{g}:{r.success_rate:.2f}" for g, r in results.items()))
+        else:
+            log.info("frames %d greedy %s", progress.frames, progress.greedy_success)
+
+    trainer.on_evaluation = on_evaluation
+    status = "FAILED"
+    try:
+        progress = trainer.run(progress_bar=bar)
+        status = "FINISHED"
+    except KeyboardInterrupt:
+        trainer.save_checkpoint()
+        status = "KILLED"
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        tracker.flush()
+        if status != "FINISHED":
+            tracker.finish(status)
+    summary = {f"final/success_gap{g}": r.success_rate for g, r in final.items()}
+    summary.update({f"final/return_gap{g}": r.mean_return for g, r in final.items()})
+    summary["final/success_mean"] = sum(r.success_rate for r in final.values()) / len(final)
+    summary["final/return_mean"] = sum(r.mean_return for r in final.values()) / len(final)
+    summary.update({"final/frames": progress.frames, "final/updates": agent.num_updates,
+                    "final/episodes": progress.episodes, "final/seconds": progress.seconds})
+    tracker.log_metrics(summary, step=progress.frames)
+    log_pictures(final, tracker, run_dir / "constructions")
+    tracker.log_artifact(run_dir / "checkpoint" / "checkpoint.pt", "checkpoint")
+    if (run_dir / ".hydra").exists():
+        tracker.log_artifact(run_dir / ".hydra", "config")
+    tracker.finish()
+    print(
+        f"\n{cfg.name}: {progress.frames} transitions, {agent.num_updates} updates, {progress.seconds / 60:.1f} min; "
+        f"greedy success per gap {' '.join(f'{g}:{r.success_rate:.2f}' for g, r in final.items())}; "
+        f"mean return under θ* {summary['final/return_mean']:.2f}\nMLflow: {tracker.url_hint}"
+    )
+
+
+def _progress_bar(cfg: DictConfig, progress: Progress, total: int):
+    if not cfg.progress:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=progress.frames, unit="frame", dynamic_ncols=True, desc=cfg.name)
+
+
+if __name__ == "__main__":
+    main()

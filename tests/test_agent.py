@@ -1,0 +1,149 @@
+"""Discrete SAC: networks, masks, the lower bound, checkpoints, and that learning improves the policy."""
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from bridge.agents.evaluate import evaluate, policy_logits
+from bridge.agents.networks import NetworkSpec, PolicyNet, QNet
+from bridge.agents.sac import SACAgent, SACConfig
+from bridge.agents.training import ForwardTrainer, TrainConfig
+from bridge.envs import BridgeEnv
+from bridge.envs.bridge_env import MaskedRandomPolicy
+
+TINY = NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=32, batch_norm=False)
+
+
+def tiny_agent(**sac):
+    cfg = dict(batch_size=32, warmup=32, buffer_capacity=5000, lr=1e-3, tau=0.01)
+    cfg.update(sac)
+    return SACAgent(15, 16, TINY, SACConfig(**cfg))
+
+
+def random_transitions(n_steps=20, envs=4, seed=0):
+    env = BridgeEnv(batch_size=(envs,), seed=seed)
+    return env.rollout(n_steps, MaskedRandomPolicy(seed), break_when_any_done=False).reshape(-1)
+
+
+def test_paper_network_shrinks_the_planes_to_six_by_six_and_outputs_six_values():
+    spec = NetworkSpec()  # the report's Table 5
+    policy, q = PolicyNet(15, 16, spec), QNet(15, 16, spec)
+    obs = torch.randn(3, 15, 16, 16)
+    mask = torch.ones(3, 6, dtype=torch.bool)
+    assert policy.encoder(obs).shape == (3, 64 * 6 * 6)
+    assert policy(obs, mask)[0].shape == (3, 6) and q(obs).shape == (3, 6)
+    assert sum(isinstance(m, torch.nn.Conv2d) for m in policy.encoder) == 5
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in policy.encoder) == 5
+
+
+def test_too_many_convolutions_are_refused_with_the_allowed_range():
+    with pytest.raises(ValueError, match=r"conv_layers=8 shrinks 16×16 planes to nothing; allowed: 0\.\.7"):
+        PolicyNet(15, 16, NetworkSpec(conv_layers=8))
+
+
+def test_dueling_q_is_value_plus_centred_advantage():
+    q = QNet(15, 16, TINY)
+    obs = torch.randn(5, 15, 16, 16)
+    raw = q.head(q.encoder(obs))
+    expected = raw[:, :1] + raw[:, 1:] - raw[:, 1:].mean(-1, keepdim=True)
+    torch.testing.assert_close(q(obs), expected)
+
+
+@pytest.mark.parametrize("greedy", [True, False])
+def test_actor_never_picks_a_masked_direction(greedy):
+    agent = tiny_agent()
+    gen = torch.Generator().manual_seed(0)
+    mask = torch.rand(500, 6, generator=gen) < 0.4
+    mask[torch.arange(500), torch.randint(0, 6, (500,), generator=gen)] = True
+    td = TensorDict({"observation": torch.randn(500, 15, 16, 16), "action_mask": mask}, batch_size=[500])
+    mode = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
+    with set_exploration_type(mode), torch.no_grad():
+        actions = agent.actor(td)["action"]
+    assert mask[torch.arange(500), actions].all()
+
+
+@pytest.mark.parametrize("batch_norm", [False, True])
+def test_first_updates_are_finite_with_masked_actions(batch_norm):
+    spec = NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=16, batch_norm=batch_norm)
+    agent = SACAgent(15, 16, spec, SACConfig(batch_size=32, warmup=32, buffer_capacity=1000))
+    agent.store(random_transitions())
+    before = [p.clone() for p in agent.loss.actor_network_params.flatten_keys().values()]
+    for _ in range(3):
+        losses = agent.update()
+        assert all(np.isfinite(v) for v in losses.values()), losses
+    after = list(agent.loss.actor_network_params.flatten_keys().values())
+    assert any(not torch.equal(a, b) for a, b in zip(before, after))
+
+
+def test_lower_bound_clamps_the_critic_target():
+    data = random_transitions()
+    data.set(("next", "reward"), torch.full_like(data.get(("next", "reward")), -50.0))
+    bounded, free = tiny_agent(target_lower_bound=-2.0), tiny_agent(target_lower_bound=None)
+    free.loss.load_state_dict(bounded.loss.state_dict())
+    with torch.no_grad():
+        assert bounded.loss._compute_target(data).min() >= -2.0
+        assert free.loss._compute_target(data).min() < -40.0
+
+
+def test_soft_target_update_moves_targets_towards_the_critics():
+    agent = tiny_agent(tau=0.5)
+    agent.store(random_transitions())
+    target = [p.clone() for p in agent.loss.target_qvalue_network_params.flatten_keys().values()]
+    agent.update()
+    moved = list(agent.loss.target_qvalue_network_params.flatten_keys().values())
+    assert any(not torch.equal(a, b) for a, b in zip(target, moved))
+
+
+def test_replay_buffer_stores_observations_compactly_and_returns_them_exactly():
+    agent = tiny_agent(batch_size=16)
+    data = random_transitions()
+    agent.store(data)
+    assert agent.buffer.storage._storage.get("observation").dtype == torch.int8
+    sample = agent.buffer.sample()
+    from bridge.agents.sac import expand
+
+    obs = expand(sample)["observation"]
+    originals = {tuple(o.flatten().tolist()) for o in data["observation"][:, ::5, 0, 0]}
+    assert obs.dtype == torch.float32
+    assert all(tuple(o.flatten().tolist()) in originals for o in obs[:, ::5, 0, 0])
+
+
+def test_checkpoint_round_trip_continues_the_counts(tmp_path):
+    def trainer(agent):
+        return ForwardTrainer(
+            agent, lambda s: BridgeEnv(batch_size=(4,), gaps=(1,), seed=s),
+            TrainConfig(total_frames=128, frames_per_batch=32, eval_every=0, eval_episodes=1, checkpoint_every=64),
+            gaps=(1,), sim_kwargs={}, checkpoint_path=tmp_path, seed=0,
+        )
+
+    first = trainer(tiny_agent())
+    first.run()
+    assert (tmp_path / "checkpoint.pt").exists()
+    second = trainer(tiny_agent())
+    assert second.load_checkpoint()
+    assert second.progress.frames == first.progress.frames == 128
+    assert second.agent.num_updates == first.agent.num_updates > 0
+    assert len(second.agent.buffer) == len(first.agent.buffer)
+    for a, b in zip(first.agent.loss.state_dict().values(), second.agent.loss.state_dict().values()):
+        torch.testing.assert_close(a, b)
+
+
+def test_training_on_gap_one_beats_random_play():
+    torch.manual_seed(0)
+    agent = SACAgent(15, 16, NetworkSpec(conv_layers=2, channels=16, fc_layers=2, fc_width=64, batch_norm=False),
+                     SACConfig(batch_size=64, warmup=256, buffer_capacity=20000, lr=1e-3, tau=0.01, updates_per_step=0.5))
+    logits = policy_logits(agent.actor)
+    before = evaluate(logits, gaps=(1,), episodes_per_gap=200, greedy=False, seed=1)[1].success_rate
+    trainer = ForwardTrainer(
+        agent, lambda s: BridgeEnv(batch_size=(8,), gaps=(1,), seed=s),
+        TrainConfig(total_frames=2500, frames_per_batch=32, eval_every=0, eval_episodes=1, stop_at_success=None),
+        gaps=(1,), sim_kwargs={}, seed=0,
+    )
+    trainer.run()
+    greedy = evaluate(logits, gaps=(1,), episodes_per_gap=1, greedy=True)[1].success_rate
+    sampled = evaluate(logits, gaps=(1,), episodes_per_gap=200, greedy=False, seed=1)[1].success_rate
+    assert before < 0.35  # an untrained policy is about as good as random play (0.24)
+    assert greedy == 1.0
+    assert sampled > before + 0.3

@@ -1,0 +1,104 @@
+"""launch/train.py end to end: a subprocess with tiny overrides, MLflow contents, and resume after a kill."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "envs=4", "gaps=[1,2]", "train.frames_per_batch=32", "train.eval_episodes=2", "progress=false",
+    "agent.network.conv_layers=1", "agent.network.channels=8", "agent.network.fc_layers=1",
+    "agent.sac.warmup=64", "agent.sac.batch_size=32", "agent.sac.buffer_capacity=5000",
+]
+
+
+@pytest.fixture(scope="module")
+def mlflow_env(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("mlflow")
+    env = dict(os.environ, MLFLOW_TRACKING_URI=f"sqlite:///{folder / 'mlflow.db'}",
+               MLFLOW_DISABLE_TELEMETRY="true", MLFLOW_LOGGING_LEVEL="WARNING", PYTHONUNBUFFERED="1")
+    return env
+
+
+def train_command(run_dir, *overrides):
+    return [sys.executable, str(ROOT / "launch" / "train.py"), *TINY, f"hydra.run.dir={run_dir}", *overrides]
+
+
+def runs_of(env, experiment="bridge-forward-rl"):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=env["MLFLOW_TRACKING_URI"])
+    exp = client.get_experiment_by_name(experiment)
+    return client, client.search_runs([exp.experiment_id])
+
+
+def test_train_logs_metrics_params_tags_and_artifacts(tmp_path, mlflow_env):
+    run_dir = tmp_path / "run"
+    out = subprocess.run(
+        train_command(run_dir, "train.total_frames=256", "train.eval_every=128", "name=logged", "seed=3"),
+        env=mlflow_env, capture_output=True, text=True, timeout=600, cwd=ROOT,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "greedy success per gap" in out.stdout
+    client, runs = runs_of(mlflow_env)
+    run = next(r for r in runs if r.info.run_name == "logged")
+    assert run.info.status == "FINISHED"
+    assert run.data.params["agent.sac.gamma"] == "0.9" and run.data.params["envs"] == "4"
+    assert run.data.tags["choice.agent"] == "fast" and run.data.tags["seed"] == "3"
+    metrics = run.data.metrics
+    for key in ("eval/success_gap1", "eval/success_gap2", "final/success_mean", "final/return_mean",
+                "train/frames_per_second", "train/loss_qvalue", "train/alpha", "train/entropy"):
+        assert key in metrics, key
+    assert metrics["final/frames"] == 256
+    assert len(client.get_metric_history(run.info.run_id, "eval/success_gap1")) == 2  # at 128 and 256
+    artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"constructions", "checkpoint", "config"} <= artifacts
+    pictures = {Path(a.path).name for a in client.list_artifacts(run.info.run_id, "constructions")}
+    assert {"greedy_gap1.png", "greedy_gap1.gif", "greedy_gap2.png"} <= pictures
+
+
+def test_a_killed_run_resumes_with_the_same_command_and_mlflow_run(tmp_path, mlflow_env):
+    run_dir = tmp_path / "run"
+    cmd = train_command(run_dir, "train.total_frames=1536", "train.eval_every=0", "train.checkpoint_every=128",
+                        "train.stop_at_success=null", "name=killed")
+    proc = subprocess.Popen(cmd, env=mlflow_env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    checkpoint = run_dir / "checkpoint" / "checkpoint.pt"
+    deadline = time.time() + 300
+    while not checkpoint.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert checkpoint.exists(), "no checkpoint was written"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+    import torch
+
+    saved = torch.load(checkpoint, weights_only=False)["progress"]["frames"]
+    assert 0 < saved < 1536
+    out = subprocess.run(cmd, env=mlflow_env, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"resuming {run_dir.resolve()} at {saved} transitions" in out.stdout + out.stderr
+    client, runs = runs_of(mlflow_env)
+    killed = [r for r in runs if r.info.run_name == "killed"]
+    assert len(killed) == 1  # the same MLflow run continued
+    run = killed[0]
+    assert run.info.status == "FINISHED" and run.data.metrics["final/frames"] == 1536
+    steps = [m.step for m in client.get_metric_history(run.info.run_id, "train/frames_per_second")]
+    assert max(steps) == 1536 and min(steps) <= saved
+
+
+def test_a_bad_override_names_the_key_or_the_allowed_values(tmp_path, mlflow_env):
+    bad_group = subprocess.run(train_command(tmp_path / "a", "agent=huge"), env=mlflow_env,
+                               capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert bad_group.returncode != 0
+    assert "agent/huge" in bad_group.stderr and "fast" in bad_group.stderr and "paper" in bad_group.stderr
+    bad_key = subprocess.run(train_command(tmp_path / "b", "train.total_framez=3"), env=mlflow_env,
+                             capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert bad_key.returncode != 0 and "total_framez" in bad_key.stderr
+    bad_reward = subprocess.run(train_command(tmp_path / "c", "reward=sparse"), env=mlflow_env,
+                                capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert bad_reward.returncode != 0 and "allowed: linear, modular" in bad_reward.stderr
