@@ -18,19 +18,12 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from bridge.agents.evaluate import GapEvaluation
-from bridge.agents.networks import NetworkSpec
-from bridge.agents.sac import SACAgent, SACConfig
 from bridge.agents.training import ForwardTrainer, Progress, TrainConfig
 from bridge.envs import BridgeEnv, make_reward
-from bridge.sim.observation import NUM_PLANES
-from bridge.tracking import MlflowRun, default_tracking_uri, flatten_config
+from bridge.experiment import log_pictures, make_agent, make_tracker, sim_settings
+from bridge.tracking import flatten_config
 
 log = logging.getLogger("train")
-
-
-def sim_settings(cfg: DictConfig) -> dict:
-    """The task settings shared by training environments and evaluation episodes."""
-    return {k: cfg.sim[k] for k in ("grid_size", "friction", "max_blocks", "gap_position")}
 
 
 def make_env_factory(cfg: DictConfig):
@@ -43,32 +36,6 @@ def make_env_factory(cfg: DictConfig):
     return make_env
 
 
-def make_agent(cfg: DictConfig) -> SACAgent:
-    """The SAC agent of the chosen preset."""
-    network = NetworkSpec(**cfg.agent.network)
-    return SACAgent(NUM_PLANES, cfg.sim.grid_size + 1, network, SACConfig(**cfg.agent.sac))
-
-
-def make_tracker(cfg: DictConfig, run_dir: Path) -> MlflowRun:
-    """The job's MLflow run (continued if ``run_dir`` already has one)."""
-    choices = {f"choice.{k}": v for k, v in HydraConfig.get().runtime.choices.items() if not k.startswith("hydra")}
-    uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path("outputs").resolve())
-    tags = {**choices, "seed": cfg.seed, "reward": cfg.reward, "entry_point": "train"}
-    return MlflowRun(cfg.mlflow.experiment, run_dir, uri, run_name=cfg.name, tags=tags)
-
-
-def log_pictures(results: dict[int, GapEvaluation], tracker: MlflowRun, folder: Path) -> None:
-    """A PNG and a GIF of one greedy construction per gap, as artifacts."""
-    from bridge.sim.render import render_episode, render_structure
-
-    folder.mkdir(parents=True, exist_ok=True)
-    for gap, result in results.items():
-        if result.example is not None:
-            render_structure(result.example, folder / f"greedy_gap{gap}.png", title=f"greedy, gap {gap}")
-            render_episode(result.example, folder / f"greedy_gap{gap}.gif")
-    tracker.log_artifact(folder, "constructions")
-
-
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
 def main(cfg: DictConfig) -> None:
     """Train, evaluate as in Table 2, and log everything to MLflow."""
@@ -77,7 +44,7 @@ def main(cfg: DictConfig) -> None:
     torch.manual_seed(cfg.seed)
     train_cfg = TrainConfig(**cfg.train)
     agent = make_agent(cfg)
-    tracker = make_tracker(cfg, run_dir)
+    tracker = make_tracker(cfg, run_dir, entry_point="train")
     tracker.log_params(flatten_config(OmegaConf.to_container(cfg, resolve=True)))
     trainer = ForwardTrainer(
         agent, make_env_factory(cfg), train_cfg, gaps=cfg.gaps, sim_kwargs=sim_settings(cfg), tracker=tracker,

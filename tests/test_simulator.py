@@ -171,3 +171,15 @@ def test_random_play_almost_never_succeeds_on_wide_gaps(gap):
     rate, mean_actions, _ = random_play_statistics(gap, 1000, seed=gap)
     assert rate < 0.01
     assert 5.0 <= mean_actions <= 5.8
+
+
+def test_replay_rebuilds_an_episode_from_its_gap_and_directions():
+    from bridge.sim import replay
+
+    rng = np.random.default_rng(5)
+    sim = BridgeSim(gap=4)
+    play_random_episode(sim, rng)
+    again = replay(4, sim.directions)
+    assert again.offsets == sim.offsets and again.success == sim.success and again.failure_reason == sim.failure_reason
+    for a, b in zip(again.history, sim.history):
+        np.testing.assert_array_equal(a.features, b.features)

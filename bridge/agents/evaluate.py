@@ -54,6 +54,43 @@ def policy_logits(actor) -> LogitsFn:
 
 
 @torch.no_grad()
+def play_episodes(
+    logits_fn: LogitsFn,
+    gaps: Sequence[int],
+    greedy: bool,
+    seed: int = 0,
+    sim_kwargs: dict | None = None,
+    cache: StabilityCache | None = None,
+) -> list[BridgeSim]:
+    """Play one episode per entry of ``gaps`` with the policy, all at once; return the finished simulators.
+
+    Args:
+        logits_fn: the policy's logits given observations and masks.
+        gaps: the gap of each episode.
+        greedy: take the most probable valid direction (the report's evaluation) or sample.
+        seed: seed of the sampling (and of random gap positions).
+        sim_kwargs: other ``BridgeSim`` arguments (friction, grid_size, ...).
+        cache: stability cache to share.
+    """
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator().manual_seed(seed)
+    cache = cache if cache is not None else StabilityCache()
+    sims = [BridgeSim(gap=int(g), rng=rng, cache=cache, **(sim_kwargs or {})) for g in gaps]
+    while True:
+        active = [i for i, sim in enumerate(sims) if not sim.done]
+        if not active:
+            return sims
+        obs = torch.from_numpy(np.stack([observation_planes(sims[i]) for i in active]))
+        mask = torch.from_numpy(np.stack([sims[i].valid_directions() for i in active]))
+        logits = logits_fn(obs, mask).masked_fill(~mask, -torch.inf)
+        if greedy:
+            actions = logits.argmax(-1)
+        else:
+            actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)
+        for i, d in zip(active, actions.tolist()):
+            sims[i].step(int(d))
+
+
 def evaluate(
     logits_fn: LogitsFn,
     gaps: Sequence[int] = (1, 2, 3, 4, 5, 6, 7),
@@ -64,55 +101,23 @@ def evaluate(
     sim_kwargs: dict | None = None,
     cache: StabilityCache | None = None,
 ) -> dict[int, GapEvaluation]:
-    """Play ``episodes_per_gap`` episodes on every gap with the policy.
-
-    Args:
-        logits_fn: the policy's logits given observations and masks.
-        gaps: gaps to evaluate. episodes_per_gap: episodes on each.
-        greedy: take the most probable valid direction (the report's evaluation) or sample.
-        seed: seed of the sampling (and of random gap positions).
-        gamma: discount of the discounted return.
-        sim_kwargs: other ``BridgeSim`` arguments (friction, grid_size, ...).
-        cache: stability cache to share.
+    """Play ``episodes_per_gap`` episodes on every gap with the policy (arguments as :func:`play_episodes`).
 
     Returns:
-        One :class:`GapEvaluation` per gap.
+        One :class:`GapEvaluation` per gap, returns under θ* (undiscounted, and discounted by ``gamma``).
     """
-    rng = np.random.default_rng(seed)
-    generator = torch.Generator().manual_seed(seed)
-    cache = cache if cache is not None else StabilityCache()
-    sims = [
-        BridgeSim(gap=g, rng=rng, cache=cache, **(sim_kwargs or {})) for g in gaps for _ in range(episodes_per_gap)
-    ]
-    returns = np.zeros(len(sims))
-    discounted = np.zeros(len(sims))
-    t = 0
-    while True:
-        active = [i for i, sim in enumerate(sims) if not sim.done]
-        if not active:
-            break
-        obs = torch.from_numpy(np.stack([observation_planes(sims[i]) for i in active]))
-        mask = torch.from_numpy(np.stack([sims[i].valid_directions() for i in active]))
-        logits = logits_fn(obs, mask).masked_fill(~mask, -torch.inf)
-        if greedy:
-            actions = logits.argmax(-1)
-        else:
-            actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)
-        for i, d in zip(active, actions.tolist()):
-            r = float(_THETA_STAR @ sims[i].step(int(d)).features)
-            returns[i] += r
-            discounted[i] += gamma**t * r
-        t += 1
+    all_gaps = [g for g in gaps for _ in range(episodes_per_gap)]
+    sims = play_episodes(logits_fn, all_gaps, greedy, seed, sim_kwargs, cache)
     results = {}
     for k, g in enumerate(gaps):
-        block = slice(k * episodes_per_gap, (k + 1) * episodes_per_gap)
-        group = sims[block]
+        group = sims[k * episodes_per_gap : (k + 1) * episodes_per_gap]
+        rewards = [np.array([s.features for s in sim.history]) @ _THETA_STAR for sim in group]
         results[g] = GapEvaluation(
             gap=g,
             episodes=episodes_per_gap,
             success_rate=float(np.mean([s.success for s in group])),
-            mean_return=float(returns[block].mean()),
-            mean_discounted_return=float(discounted[block].mean()),
+            mean_return=float(np.mean([r.sum() for r in rewards])),
+            mean_discounted_return=float(np.mean([r @ gamma ** np.arange(len(r)) for r in rewards])),
             mean_actions=float(np.mean([s.num_actions for s in group])),
             example=group[0],
         )

@@ -220,6 +220,24 @@ class SACAgent:
             o.load_state_dict(state["optimizers"][k])
         self.num_updates = state["num_updates"]
 
+    @torch.no_grad()
+    def relabel(self, reward, chunk: int = 4096) -> None:
+        """Recompute every stored ``("next", "reward")`` with ``reward(features, next_observation)``.
+
+        This keeps the replay buffer across RLHF rounds: each transition is rewarded by the current reward
+        model, not the one of its collection time (rlhf.md §6).
+        """
+        n = len(self.buffer)
+        if n == 0:
+            return
+        storage = self.buffer.storage._storage
+        rewards = storage.get(("next", "reward"))
+        for start in range(0, n, chunk):
+            part = storage[start : min(start + chunk, n)]
+            observation = part.get(("next", "observation")).to(torch.float32) / 2  # see compact()
+            new = reward(part.get(("next", "features")), observation)
+            rewards[start : start + new.shape[0]] = new.reshape(rewards[start : start + new.shape[0]].shape)
+
     def save_buffer(self, path: Path) -> None:
         """Write the stored transitions (not the whole preallocated capacity) to the folder ``path``.
 

@@ -12,6 +12,7 @@ from typing import Callable, Protocol, Sequence
 import torch
 from torchrl.collectors import Collector
 
+from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
 from bridge.agents.evaluate import GapEvaluation, evaluate, policy_logits
 from bridge.agents.sac import SACAgent
 
@@ -26,6 +27,7 @@ class TrainConfig:
 
     Attributes:
         total_frames: environment transitions to collect (the budget).
+        total_episodes: also stop after this many finished episodes (``None``: no limit).
         frames_per_batch: transitions per collector batch (a multiple of the number of environments).
         eval_every: evaluate greedily every this many transitions (0: only at the end).
         eval_episodes: episodes per gap in each evaluation (the report: 100, greedy).
@@ -35,6 +37,7 @@ class TrainConfig:
     """
 
     total_frames: int = 200_000
+    total_episodes: int | None = None
     frames_per_batch: int = 64
     eval_every: int = 10_000
     eval_episodes: int = 100
@@ -106,7 +109,7 @@ class ForwardTrainer:
         self.recent = {g: collections.deque(maxlen=cfg.success_window) for g in self.gaps}
 
     # ------------------------------------------------------------------ the loop
-    def run(self, progress_bar=None) -> Progress:
+    def run(self, progress_bar=None, evaluate_at_end: bool = True) -> Progress:
         """Collect, update and evaluate until the budget is spent or every gap is solved."""
         cfg, p = self.cfg, self.progress
         env = self.make_env(self.seed + p.frames)  # a resumed run gets fresh, differently seeded episodes
@@ -136,11 +139,13 @@ class ForwardTrainer:
                     self.evaluate_now()
                 if self.checkpoint_path and p.frames - p.last_checkpoint >= cfg.checkpoint_every:
                     self.save_checkpoint()
-                if p.solved or p.frames >= cfg.total_frames:
+                if p.solved or p.frames >= cfg.total_frames or (
+                    cfg.total_episodes is not None and p.episodes >= cfg.total_episodes
+                ):
                     break
         finally:
             collector.shutdown()
-        if p.last_eval != p.frames:
+        if evaluate_at_end and p.last_eval != p.frames:
             self.evaluate_now()
         if self.checkpoint_path:
             self.save_checkpoint()
@@ -183,38 +188,23 @@ class ForwardTrainer:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self) -> None:
-        """Agent, optimisers, progress and replay buffer, written so that a kill never leaves half a file."""
-        path = self.checkpoint_path
-        path.mkdir(parents=True, exist_ok=True)
+        """Agent, optimisers, replay buffer and progress (see :mod:`bridge.agents.checkpoint`)."""
         self.tracker.flush()  # what MLflow shows never runs behind the checkpoint a resumed run starts from
-        self.agent.save_buffer(path / "buffer.tmp")
-        state = {"agent": self.agent.state_dict(), "progress": dataclasses.asdict(self.progress),
-                 "recent": {g: list(q) for g, q in self.recent.items()}, "torch_rng": torch.get_rng_state()}
-        torch.save(state, path / "checkpoint.tmp")
-        _replace(path / "buffer.tmp", path / "buffer")
-        (path / "checkpoint.tmp").replace(path / "checkpoint.pt")
         self.progress.last_checkpoint = self.progress.frames
-        log.info("checkpoint at %d transitions in %s", self.progress.frames, path)
+        save_checkpoint(self.checkpoint_path, self.agent, {
+            "progress": dataclasses.asdict(self.progress), "recent": {g: list(q) for g, q in self.recent.items()},
+            "torch_rng": torch.get_rng_state(),
+        })
+        log.info("checkpoint at %d transitions in %s", self.progress.frames, self.checkpoint_path)
 
     def load_checkpoint(self) -> bool:
         """Restore the last checkpoint if there is one; True if it did."""
-        if not self.checkpoint_path or not (self.checkpoint_path / "checkpoint.pt").exists():
+        state = load_checkpoint(self.checkpoint_path, self.agent) if self.checkpoint_path else None
+        if state is None:
             return False
-        state = torch.load(self.checkpoint_path / "checkpoint.pt", weights_only=False)
-        self.agent.load_state_dict(state["agent"])
-        self.agent.load_buffer(self.checkpoint_path / "buffer")
         self.progress = Progress(**state["progress"])
         for g, values in state["recent"].items():
             if g in self.recent:
                 self.recent[g].extend(values)
         torch.set_rng_state(state["torch_rng"])
         return True
-
-
-def _replace(src: Path, dst: Path) -> None:
-    """Move folder ``src`` onto ``dst`` (removing an old ``dst`` first)."""
-    import shutil
-
-    if dst.exists():
-        shutil.rmtree(dst)
-    src.replace(dst)

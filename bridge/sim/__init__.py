@@ -24,10 +24,11 @@ from bridge.sim.simulator import (
     StabilityCache,
     StepResult,
     play_random_episode,
+    replay,
 )
 
 __all__ = [
-    "BridgeSim", "StabilityCache", "StepResult", "play_random_episode", "FEATURE_NAMES", "NUM_FEATURES", "THETA_STAR", "NUM_DIRECTIONS",
+    "BridgeSim", "StabilityCache", "StepResult", "play_random_episode", "replay", "FEATURE_NAMES", "NUM_FEATURES", "THETA_STAR", "NUM_DIRECTIONS",
     "Structure", "StabilityResult", "SolverTroubleError", "solve_stability", "solve_clarabel", "solve_cvxpy",
     "solve_highs", "STABLE", "UNSTABLE", "TROUBLE",
 ]

@@ -58,6 +58,8 @@ def render_structure(
     forces: StabilityResult | None = None,
     title: str | None = None,
     show_numbers: bool = True,
+    show_outcome: bool = True,
+    show_gap: bool = True,
     dpi: int = DEFAULT_DPI,
 ) -> np.ndarray:
     """Draw the structure of an episode after some of its actions.
@@ -73,6 +75,9 @@ def render_structure(
             contact point for its total force ``n·normal + f·tangent`` on the block that owns the point.
         title: text put before the outcome in the banner.
         show_numbers: write each block's placement number (1..B) in its centre.
+        show_outcome: say success or failure (and its colour) in the last frame's banner; ``False`` keeps
+            the neutral banner, e.g. for a person labelling preferences who should judge the picture alone.
+        show_gap: write the gap's size under its dimension line.
         dpi: resolution; the image is ``round(6.4·dpi) × round(3.6·dpi)`` pixels.
 
     Returns:
@@ -92,13 +97,13 @@ def render_structure(
     ax.set_axis_off()
     unit = _points_per_unit(fig, view)  # font sizes follow the block size, so long bridges stay tidy
 
-    _draw_gap(ax, sim, unit)
+    _draw_gap(ax, sim, unit, show_gap)
     _draw_supports(ax, sim)
     _draw_blocks(ax, moment.offsets, max(1, len(sim.offsets)), unit, show_numbers)
     _draw_held(ax, moment, unit)
     if forces is not None:
         _draw_forces(ax, sim, moment, forces, unit)
-    _draw_banner(fig, sim, moment, title)
+    _draw_banner(fig, sim, moment, title, show_outcome)
 
     canvas.draw()
     image = np.asarray(canvas.buffer_rgba())[..., :3].copy()
@@ -108,7 +113,14 @@ def render_structure(
 
 
 def render_episode(
-    sim: BridgeSim, path: str | Path, *, fps: float = 1.5, hold_last: float = 3.0, dpi: int = 100
+    sim: BridgeSim,
+    path: str | Path,
+    *,
+    fps: float = 1.5,
+    hold_last: float = 3.0,
+    dpi: int = 100,
+    show_outcome: bool = True,
+    show_gap: bool = True,
 ) -> Path:
     """Write an animated GIF of an episode: the empty supports, then one frame per action.
 
@@ -118,6 +130,7 @@ def render_episode(
         fps: frames per second of the action frames.
         hold_last: seconds the last frame stays before the animation loops.
         dpi: resolution of each frame (see :func:`render_structure`).
+        show_outcome, show_gap: as in :func:`render_structure`.
 
     Returns:
         ``path`` as a :class:`~pathlib.Path`.
@@ -128,7 +141,8 @@ def render_episode(
     if fps <= 0 or hold_last <= 0:
         raise ValueError(f"fps and hold_last must be > 0, got fps={fps!r}, hold_last={hold_last!r}")
     path = Path(path)
-    images = [render_structure(sim, upto=k, dpi=dpi) for k in range(len(sim.history) + 1)]
+    images = [render_structure(sim, upto=k, dpi=dpi, show_outcome=show_outcome, show_gap=show_gap)
+              for k in range(len(sim.history) + 1)]
     # One palette drawn from all frames keeps colours from flickering between frames.
     palette = Image.fromarray(np.concatenate(images)).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
     frames = [Image.fromarray(im).quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
@@ -188,7 +202,7 @@ def _draw_supports(ax, sim: BridgeSim) -> None:
         ax.plot([min(xs), max(xs) + 1], [0, 0], color=SUPPORT_EDGE, linewidth=3.5, solid_capstyle="butt", zorder=3)
 
 
-def _draw_gap(ax, sim: BridgeSim, unit: float) -> None:
+def _draw_gap(ax, sim: BridgeSim, unit: float, show_gap: bool) -> None:
     x1 = sim.right_support_x
     x0 = x1 - sim.gap
     depth = L.SQRT3 / 2
@@ -199,6 +213,8 @@ def _draw_gap(ax, sim: BridgeSim, unit: float) -> None:
     ax.annotate("", xy=(x1, y), xytext=(x0, y), zorder=4,
                 arrowprops=dict(arrowstyle="<|-|>,head_length=0.5,head_width=0.25", color=GAP_INK, lw=2.5,
                                 shrinkA=0, shrinkB=0))
+    if not show_gap:
+        return
     ax.text((x0 + x1) / 2, y - 0.1, f"gap {sim.gap}", ha="center", va="top", color=GAP_INK,
             fontsize=min(15.0, 0.5 * unit), fontweight="bold", zorder=4)
 
@@ -264,10 +280,12 @@ def _corner_note(ax, text: str, colour: str, unit: float) -> None:
             fontsize=min(13.0, 0.4 * unit), fontweight="bold", zorder=9)
 
 
-def _draw_banner(fig: Figure, sim: BridgeSim, moment: _Moment, title: str | None) -> None:
+def _draw_banner(fig: Figure, sim: BridgeSim, moment: _Moment, title: str | None, show_outcome: bool) -> None:
     blocks = len(moment.offsets)
     counts = f"{moment.actions} action{'s' * (moment.actions != 1)}, {blocks} block{'s' * (blocks != 1)}"
-    if moment.final and sim.success:
+    if moment.final and not show_outcome:
+        kind, text = "building", f"end · {counts}"
+    elif moment.final and sim.success:
         kind, text = "success", f"SUCCESS · {counts}"
     elif moment.final and sim.failure:
         who = f" (R{(moment.actions - 1) % 2})" if sim.failure_reason == UNSTABLE_RELEASE else ""

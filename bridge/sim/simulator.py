@@ -174,6 +174,7 @@ class BridgeSim:
         self.min_dist = float(self.gap)
         self.done = self.success = self.failure = False
         self.failure_reason: str | None = None
+        self.directions: list[int] = []  # the action of every step, so that an episode can be replayed
         self.history: list[StepResult] = []
         self.holding_history: list[tuple[int | None, int | None]] = []  # holding after each action
         self.stats = {"solves": 0, "solve_seconds": 0.0, "trouble": 0}
@@ -277,6 +278,7 @@ class BridgeSim:
             raise ValueError(f"direction {d} ({L.DIRECTION_NAMES[d]}) is masked; valid directions: {valid}")
         robot = self.robot_to_act
         self.num_actions += 1
+        self.directions.append(int(d))
         if self.num_blocks + 1 >= self.max_blocks:
             return self._fail(BLOCK_CAP)
         # 1. Release: the other robot still holds its block.
@@ -421,6 +423,18 @@ def _support_vertices(first: int, end: int) -> np.ndarray:
     top = np.stack([np.arange(first, end + 1, dtype=float), np.zeros(end + 1 - first)], axis=1)
     bottom = np.stack([np.arange(first, end, dtype=float) + 0.5, np.full(end - first, -L.SQRT3 / 2)], axis=1)
     return np.concatenate([top, bottom])
+
+
+def replay(gap: int, directions: Sequence[int], **sim_kwargs) -> BridgeSim:
+    """Rebuild an episode from its gap and actions (the simulator is deterministic).
+
+    Raises:
+        ValueError: if a direction is masked or the episode ends before the last direction.
+    """
+    sim = BridgeSim(gap=gap, **sim_kwargs)
+    for d in directions:
+        sim.step(d)
+    return sim
 
 
 def play_random_episode(sim: BridgeSim, rng: np.random.Generator) -> list[StepResult]:

@@ -1,0 +1,1 @@
+"""Reinforcement learning from preferences: reward models, query strategies, feedback sources, the loop."""

@@ -1,0 +1,162 @@
+"""Feedback sources: who labels a pair (rlhf.md §4).
+
+Contract: ``label(round, pairs, rng) -> list[Comparison]``: the answers available now (a skipped or "not sure"
+pair gets none; a human source may return answers to earlier rounds' pairs too); ``acknowledge(comparisons)``
+once they are durably logged; ``pending()`` counts pairs still out. Adding a source = one class here + one
+YAML in ``conf/feedback/``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from bridge.rlhf.preferences import Comparison, now
+from bridge.sim import THETA_STAR
+from bridge.sim.episode import Episode
+
+log = logging.getLogger(__name__)
+
+
+class FeedbackSource:
+    """Base class of feedback sources."""
+
+    def label(self, round: int, pairs: Sequence[tuple[Episode, Episode]], rng: np.random.Generator
+              ) -> list[Comparison]:
+        raise NotImplementedError
+
+    def acknowledge(self, comparisons: Sequence[Comparison]) -> None:
+        """Called once ``comparisons`` are in the durable preference log."""
+
+    def pending(self) -> int:
+        """Pairs asked but not answered yet."""
+        return 0
+
+    def close(self) -> None:
+        """Release resources (servers, files)."""
+
+
+class SyntheticTeacher(FeedbackSource):
+    """Labels from the handcrafted θ*'s discounted return (the report's perfect teacher by default).
+
+    Args:
+        gamma: discount of the teacher's return (the report: 0.9, as the agent's).
+        beta: Boltzmann rationality; ``None``: perfectly rational (hard labels, 0.5 on ties).
+        myopic: weight ``myopic^(T−1−t)`` on step t (1: none; < 1 favours the last steps).
+        mistake: probability of flipping a strict preference.
+        skip_threshold: skip a pair when neither return exceeds this (``None``: never skip).
+        equal_threshold: returns closer than this are labelled 0.5.
+        theta: the teacher's reward (default θ*).
+    """
+
+    def __init__(self, gamma: float = 0.9, beta: float | None = None, myopic: float = 1.0, mistake: float = 0.0,
+                 skip_threshold: float | None = None, equal_threshold: float = 0.0,
+                 theta: Sequence[float] = THETA_STAR):
+        if not 0.0 <= mistake <= 1.0:
+            raise ValueError(f"feedback.mistake must be a probability in [0, 1], got {mistake}")
+        if beta is not None and beta <= 0:
+            raise ValueError(f"feedback.beta must be > 0 (or null for a perfectly rational teacher), got {beta}")
+        if not 0.0 < myopic <= 1.0:
+            raise ValueError(f"feedback.myopic must be in (0, 1], got {myopic}")
+        if equal_threshold < 0:
+            raise ValueError(f"feedback.equal_threshold must be ≥ 0, got {equal_threshold}")
+        self.gamma, self.beta, self.myopic, self.mistake = gamma, beta, myopic, mistake
+        self.skip_threshold, self.equal_threshold = skip_threshold, equal_threshold
+        self.theta = np.asarray(theta, dtype=float)
+
+    def value(self, episode: Episode) -> float:
+        """The teacher's return of ``episode``."""
+        rewards = episode.features @ self.theta
+        t = np.arange(len(rewards))
+        weights = self.gamma**t * self.myopic ** (len(rewards) - 1 - t)
+        return float(rewards @ weights)
+
+    def preference(self, first: Episode, second: Episode, rng: np.random.Generator) -> float | None:
+        """μ for one pair, or ``None`` to skip it."""
+        a, b = self.value(first), self.value(second)
+        if self.skip_threshold is not None and max(a, b) < self.skip_threshold:
+            return None
+        if abs(a - b) <= self.equal_threshold + 1e-9:
+            return 0.5
+        if self.beta is None:
+            label = 1.0 if a > b else 0.0
+        else:
+            label = float(rng.random() < 1.0 / (1.0 + np.exp(-self.beta * (a - b))))
+        if self.mistake and rng.random() < self.mistake:
+            label = 1.0 - label
+        return label
+
+    def label(self, round, pairs, rng):
+        out = []
+        for i, (first, second) in enumerate(pairs):
+            mu = self.preference(first, second, rng)
+            if mu is not None:
+                out.append(Comparison(round, i, first, second, mu, "synthetic", now()))
+        return out
+
+
+class HumanFeedback(FeedbackSource):
+    """A person answers through the web page; queries and answers go through a durable SQLite queue.
+
+    The loop never waits longer than needed: it queues the round's pairs, then waits only while more than
+    ``max_pending`` queries are unanswered (0: wait for every answer, like the original; large: never wait).
+    Answers that arrive later are used at the next reward update.
+
+    Args:
+        store_path: the queue (``<run dir>/feedback/queries.sqlite``).
+        max_pending: unanswered queries tolerated before the loop waits.
+        poll_seconds: how often to look for answers while waiting.
+        serve: start the web page in this process (prints its URL).
+        host, port, show_outcome, show_gap: the page's settings (a non-loopback host requires a token).
+    """
+
+    def __init__(self, store_path: Path, max_pending: int = 0, poll_seconds: float = 2.0, serve: bool = True,
+                 host: str = "127.0.0.1", port: int = 0, show_outcome: bool = False, show_gap: bool = True):
+        from bridge.feedback.store import QueryStore
+
+        if max_pending < 0:
+            raise ValueError(f"feedback.max_pending must be ≥ 0, got {max_pending}")
+        self.store = QueryStore(Path(store_path))
+        self.max_pending, self.poll_seconds = max_pending, poll_seconds
+        self._stop = None
+        self.url = None
+        if serve:
+            from bridge.feedback.app import serve_in_background
+
+            self.url, self._stop = serve_in_background(
+                self.store.path, host=host, port=port, show_outcome=show_outcome, show_gap=show_gap)
+            print(f"\nLabel the constructions at {self.url}\n", flush=True)
+        self._answered: dict[tuple[int, int], int] = {}
+
+    def label(self, round, pairs, rng):
+        if self.store.counts(round)["round_total"] == 0:  # a resumed round does not ask again
+            self.store.add(round, pairs)
+        waited = False
+        while self.store.counts()["pending"] > self.max_pending:
+            if not waited:
+                log.info("waiting for answers: %s", self.store.counts(round))
+                waited = True
+            time.sleep(self.poll_seconds)
+        answers, self._answered = [], {}
+        for q in self.store.unconsumed_answers():
+            self._answered[(q.round, q.id)] = q.id
+            if q.label is not None:  # "not sure" drops the pair
+                source = f"human:{q.labeller or 'anonymous'}"
+                answers.append(Comparison(q.round, q.id, q.first, q.second, q.label, source, q.answered_at))
+        return answers
+
+    def acknowledge(self, comparisons):
+        # Every answer read (dropped "not sure" ones included) is marked, now that the log holds it.
+        self.store.mark_consumed(self._answered.values())
+
+    def pending(self) -> int:
+        return self.store.counts()["pending"]
+
+    def close(self) -> None:
+        if self._stop is not None:
+            self._stop()
+        self.store.close()

@@ -1,0 +1,263 @@
+"""The RLHF loop as the report ran it, with the original's defects fixed (rlhf.md §1).
+
+Per round: generate episodes with the sampled policy → pair them (query strategy) → label them (feedback
+source) → fit the reward models on the last N comparisons → relabel the replay buffer → improve the policy
+with SAC on the current reward. After the last round: train on the final reward and evaluate greedily
+(Table 2). Every round is seeded from ``(seed, round)`` and checkpointed at its end, so a killed run resumes
+at the start of the round it was in and ends as an uninterrupted run would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
+from bridge.agents.evaluate import GapEvaluation, evaluate, play_episodes, policy_logits
+from bridge.agents.sac import SACAgent
+from bridge.agents.training import ForwardTrainer, NullTracker, TrainConfig, Tracker
+from bridge.rlhf.feedback import FeedbackSource, SyntheticTeacher
+from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
+from bridge.rlhf.queries import QueryStrategy
+from bridge.rlhf.reward_models import RewardEnsemble, cosine
+from bridge.sim import FEATURE_NAMES, THETA_STAR, BridgeSim, StabilityCache, play_random_episode
+from bridge.sim.episode import Episode
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class RLHFConfig:
+    """The loop's schedule (defaults: the report's annex A.2, Table 6).
+
+    Attributes:
+        policy_episodes: SAC episodes per round (the report: 1000).
+        reward_epochs: passes over the reward buffer per round (1000).
+        reward_batch_size: pairs per reward-model step (32).
+        reward_buffer: the last N comparisons the reward is fitted on (100).
+        relabel: keep the replay buffer and relabel it with the current reward after each fit; ``False``
+            restores the original's empty buffer every round.
+        final_episodes: SAC episodes on the final reward after the last round (20 000).
+        final_stop_at_success: stop that training once greedy success reaches this on every gap.
+        final_eval_every: transitions between greedy evaluations in the final training.
+        eval_episodes: sampled episodes per gap in each round's evaluation.
+        final_eval_episodes: greedy episodes per gap in the final evaluation (Table 2: 100).
+        heldout_pairs: random-play pairs labelled by θ* on which preference accuracy is measured.
+        gamma: discount of returns in preferences (the agent's γ).
+    """
+
+    policy_episodes: int = 1000
+    reward_epochs: int = 1000
+    reward_batch_size: int = 32
+    reward_buffer: int = 100
+    relabel: bool = True
+    final_episodes: int = 20_000
+    final_stop_at_success: float | None = 0.95
+    final_eval_every: int = 10_000
+    eval_episodes: int = 20
+    final_eval_episodes: int = 100
+    heldout_pairs: int = 200
+    gamma: float = 0.9
+
+
+class OffsetTracker:
+    """Logs a per-round trainer's metrics at global transition counts."""
+
+    def __init__(self, tracker: Tracker, offset: int):
+        self.tracker, self.offset = tracker, offset
+
+    def log_metrics(self, metrics, step):
+        self.tracker.log_metrics(metrics, step + self.offset)
+
+    def flush(self):
+        self.tracker.flush()
+
+
+@dataclasses.dataclass
+class LoopState:
+    """Where the loop stands (saved in every checkpoint)."""
+
+    next_round: int = 0
+    frames: int = 0
+    episodes: int = 0
+    finished: bool = False
+
+
+class RLHFLoop:
+    """Orchestrates reward learning from preferences and policy improvement.
+
+    Args:
+        agent: the SAC learner, continued across rounds.
+        ensemble: the reward model(s); their mean rewards the policy.
+        query: pairs episodes. feedback: labels pairs. counts: queries per round (the schedule).
+        make_env: ``(seed, reward) -> BridgeEnv`` for policy training.
+        cfg: the loop's settings. gaps: the task's gaps. sim_kwargs: task settings for evaluation.
+        run_dir: where the preference log and checkpoints live. tracker: metrics sink. seed: base seed.
+        on_round: called after every round with its metrics (progress display, pictures).
+    """
+
+    def __init__(self, agent: SACAgent, ensemble: RewardEnsemble, query: QueryStrategy, feedback: FeedbackSource,
+                 counts: Sequence[int], make_env: Callable, cfg: RLHFConfig, gaps: Sequence[int], sim_kwargs: dict,
+                 run_dir: Path, tracker: Tracker | None = None, seed: int = 0,
+                 on_round: Callable[[int, dict, list[Comparison]], None] | None = None):
+        self.agent, self.ensemble, self.query, self.feedback = agent, ensemble, query, feedback
+        self.counts, self.make_env, self.cfg = list(counts), make_env, cfg
+        self.gaps, self.sim_kwargs, self.seed = tuple(gaps), dict(sim_kwargs), seed
+        self.run_dir = Path(run_dir)
+        self.tracker = tracker or NullTracker()
+        self.on_round = on_round
+        self.preferences = PreferenceLog(self.run_dir / "preferences.jsonl")
+        self.state = LoopState()
+        self.cache = StabilityCache()
+        self.heldout = self._heldout_pairs()
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> dict[int, GapEvaluation]:
+        """All remaining rounds, then the final training and evaluation."""
+        while self.state.next_round < len(self.counts):
+            self.run_round(self.state.next_round)
+        return self.finish()
+
+    def run_round(self, k: int) -> dict[str, float]:
+        """One round: generate, pair, label, fit, relabel, improve the policy; then checkpoint."""
+        rng = np.random.default_rng([self.seed, k])
+        torch.manual_seed(self.seed * 1_000_003 + k)
+        n = self.counts[k]
+        episodes = self.generate(self.query.episodes_needed(n), seed=self.seed * 1_000_003 + k)
+        pairs = self.query.select(episodes, n, self.ensemble, self.cfg.gamma, rng)
+        answered = self.feedback.label(k, [(episodes[i], episodes[j]) for i, j in pairs], rng)
+        self.preferences.add(answered)
+        self.feedback.acknowledge(answered)
+        loss = self.ensemble.fit(self.preferences.latest(self.cfg.reward_buffer), self.cfg.gamma,
+                                 self.cfg.reward_epochs, self.cfg.reward_batch_size, rng)
+        if self.cfg.relabel:
+            self.agent.relabel(self.ensemble)
+        else:
+            self.agent.buffer.empty()
+        self.improve_policy(self.cfg.policy_episodes, seed=self.seed * 1_000_003 + k)
+        metrics = self.round_metrics(k, loss, n_answered=len(answered))
+        self.tracker.log_metrics(metrics, step=k)
+        self.state.next_round = k + 1
+        self.save_checkpoint()
+        if self.on_round:
+            self.on_round(k, metrics, answered)
+        return metrics
+
+    def generate(self, count: int, seed: int) -> list[Episode]:
+        """``count`` episodes of the sampled policy, gaps drawn uniformly."""
+        rng = np.random.default_rng(seed)
+        gaps = rng.choice(self.gaps, size=count)
+        sims = play_episodes(policy_logits(self.agent.actor), gaps, greedy=False, seed=seed,
+                             sim_kwargs=self.sim_kwargs, cache=self.cache)
+        return [Episode.from_sim(sim) for sim in sims]
+
+    def improve_policy(self, episodes: int, seed: int, stop_at_success: float | None = None,
+                       eval_every: int = 0, eval_episodes: int = 1) -> ForwardTrainer:
+        """SAC on the current reward for ``episodes`` episodes (the agent and its buffer continue)."""
+        cfg = TrainConfig(total_frames=10**9, total_episodes=episodes, frames_per_batch=64, eval_every=eval_every,
+                          eval_episodes=eval_episodes, checkpoint_every=10**12, stop_at_success=stop_at_success)
+        trainer = ForwardTrainer(self.agent, lambda s: self.make_env(s, self.ensemble), cfg, self.gaps,
+                                 self.sim_kwargs, tracker=OffsetTracker(self.tracker, self.state.frames), seed=seed)
+        trainer.run(evaluate_at_end=stop_at_success is not None)
+        self.state.frames += trainer.progress.frames
+        self.state.episodes += trainer.progress.episodes
+        return trainer
+
+    def finish(self) -> dict[int, GapEvaluation]:
+        """Train on the final reward, then the greedy Table-2 evaluation."""
+        if not self.state.finished:
+            self.improve_policy(self.cfg.final_episodes, seed=self.seed * 1_000_003 + len(self.counts),
+                                stop_at_success=self.cfg.final_stop_at_success,
+                                eval_every=self.cfg.final_eval_every, eval_episodes=1)
+            self.state.finished = True
+            self.save_checkpoint()
+        results = evaluate(policy_logits(self.agent.actor), self.gaps, self.cfg.final_eval_episodes, greedy=True,
+                           seed=self.seed, gamma=self.cfg.gamma, sim_kwargs=self.sim_kwargs, cache=self.cache)
+        metrics = {f"final/success_gap{g}": r.success_rate for g, r in results.items()}
+        metrics.update({f"final/return_gap{g}": r.mean_return for g, r in results.items()})
+        metrics["final/success_mean"] = float(np.mean([r.success_rate for r in results.values()]))
+        metrics["final/return_mean"] = float(np.mean([r.mean_return for r in results.values()]))
+        metrics.update({f"final/{k}": v for k, v in self.reward_metrics().items()})
+        metrics.update({"final/frames": self.state.frames, "final/episodes": self.state.episodes,
+                        "final/queries": len(self.preferences)})
+        self.tracker.log_metrics(metrics, step=len(self.counts))
+        self.tracker.flush()
+        return results
+
+    # ------------------------------------------------------------------ measurements
+    def reward_metrics(self) -> dict[str, float]:
+        """Coefficients, cosine with θ* (plain and demeaned), held-out preference accuracy."""
+        metrics = {}
+        w = self.ensemble.coefficients
+        if w is not None:
+            theta = np.array(THETA_STAR)
+            metrics.update({f"w_{name}": float(v) for name, v in zip(FEATURE_NAMES, w)})
+            metrics["cosine_theta"] = cosine(w, theta)
+            metrics["cosine_theta_demeaned"] = cosine(w - w.mean(), theta - theta.mean())
+        if self.heldout:
+            first, second, labels = self.heldout
+            p = self.ensemble.preference_probabilities(first, second).mean(0)
+            metrics["heldout_accuracy"] = float(((p > 0.5).float() == labels).float().mean())
+        return metrics
+
+    def round_metrics(self, k: int, loss: float, n_answered: int) -> dict[str, float]:
+        """What MLflow shows per round (rlhf.md; the issue's §4)."""
+        metrics = {f"reward/{name}": v for name, v in self.reward_metrics().items()}
+        metrics["reward/loss"] = loss
+        metrics.update({"queries/total": len(self.preferences), "queries/round": n_answered,
+                        "queries/pending": self.feedback.pending(), "policy/frames": self.state.frames})
+        logits = policy_logits(self.agent.actor)
+        for mode, greedy, episodes in (("sampled", False, self.cfg.eval_episodes), ("greedy", True, 1)):
+            results = evaluate(logits, self.gaps, episodes, greedy=greedy, seed=self.seed + k, gamma=self.cfg.gamma,
+                               sim_kwargs=self.sim_kwargs, cache=self.cache)
+            metrics.update({f"policy/{mode}_success_gap{g}": r.success_rate for g, r in results.items()})
+            metrics[f"policy/{mode}_return"] = float(np.mean([r.mean_return for r in results.values()]))
+            metrics[f"policy/{mode}_discounted_return"] = float(
+                np.mean([r.mean_discounted_return for r in results.values()]))
+            metrics[f"policy/{mode}_success"] = float(np.mean([r.success_rate for r in results.values()]))
+        return metrics
+
+    def _heldout_pairs(self):
+        """Random-play pairs with a strict θ* preference, for measuring preference accuracy."""
+        if self.cfg.heldout_pairs <= 0:
+            return None
+        rng = np.random.default_rng([self.seed, 999_999])
+        teacher = SyntheticTeacher(gamma=self.cfg.gamma)
+        firsts, seconds, labels = [], [], []
+        while len(labels) < self.cfg.heldout_pairs:
+            a, b = (self._random_episode(rng) for _ in range(2))
+            mu = teacher.preference(a, b, rng)
+            if mu in (0.0, 1.0):
+                firsts.append(a), seconds.append(b), labels.append(mu)
+        obs = self.ensemble.needs_observations
+        return (EpisodeBatch.of(firsts, self.cfg.gamma, obs), EpisodeBatch.of(seconds, self.cfg.gamma, obs),
+                torch.tensor(labels))
+
+    def _random_episode(self, rng: np.random.Generator) -> Episode:
+        sim = BridgeSim(gap=int(rng.choice(self.gaps)), rng=rng, cache=self.cache, **self.sim_kwargs)
+        play_random_episode(sim, rng)
+        return Episode.from_sim(sim)
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_checkpoint(self) -> None:
+        """Agent, optimisers, replay buffer, reward models and loop position (written atomically)."""
+        self.tracker.flush()
+        save_checkpoint(self.run_dir / "checkpoint", self.agent, {
+            "ensemble": self.ensemble.state_dict(), "ensemble_optimizers": self.ensemble.optimizer_state(),
+            "loop": dataclasses.asdict(self.state),
+        })
+
+    def load_checkpoint(self) -> bool:
+        """Restore the last checkpoint if there is one; True if it did."""
+        state = load_checkpoint(self.run_dir / "checkpoint", self.agent)
+        if state is None:
+            return False
+        self.ensemble.load_state_dict(state["ensemble"])
+        self.ensemble.load_optimizer_state(state["ensemble_optimizers"])
+        self.state = LoopState(**state["loop"])
+        return True

@@ -1,0 +1,14 @@
+# @package _global_
+# The whole loop in about two minutes: python launch/rlhf.py +experiment=quick
+schedule:
+  total_queries: 40
+  rounds: 4
+rlhf:
+  policy_episodes: 200
+  reward_epochs: 200
+  final_episodes: 3000
+  final_eval_every: 2500
+  eval_episodes: 5
+  final_eval_episodes: 10
+  heldout_pairs: 100
+name: quick-${hydra:runtime.choices.reward_model}-${hydra:runtime.choices.query}-${hydra:runtime.choices.feedback}-seed${seed}

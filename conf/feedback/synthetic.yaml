@@ -1,0 +1,8 @@
+# Labels from θ*'s discounted return. Defaults: the report's perfectly rational teacher (0.5 on ties).
+_target_: bridge.rlhf.feedback.SyntheticTeacher
+gamma: ${rlhf.gamma}
+beta: null                # Boltzmann rationality (null: hard labels)
+myopic: 1.0               # weight myopic^(T−1−t) on step t (1: not myopic)
+mistake: 0.0              # probability of flipping a strict preference
+skip_threshold: null      # skip pairs where neither return exceeds this
+equal_threshold: 0.0      # returns this close are labelled "same"

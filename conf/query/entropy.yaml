@@ -1,0 +1,4 @@
+# The pairs whose ensemble-mean preference probability is most uncertain (highest entropy).
+_target_: bridge.rlhf.queries.EntropyQuery
+oversampling: 2
+ensemble_size: 3

@@ -1,0 +1,7 @@
+# r̂ = w·φ over the six features (action, closer, success, failure, sides, opposing), w ~ N(0, I).
+ensemble_size: 1          # members (a query strategy that needs an ensemble sets its own size)
+model:
+  _target_: bridge.rlhf.reward_models.LinearRewardModel
+  normalisation: report   # report: zero mean, ‖w‖ = 5.40 | ball: ‖w‖ ≤ 5.40 (the original code) | none
+  lr: 1.0e-2              # Adam. The report: 1e-4, but stepped once per pair (2 M steps a run); batched by
+                          # 32 pairs there are 32× fewer steps, and 1e-2 converges within a round (measured)

@@ -1,0 +1,46 @@
+# The report's headline experiment: python launch/rlhf.py
+# Compose: reward_model=linear|cnn query=random|disagreement|entropy feedback=synthetic|human
+#          schedule=hyperbolic|constant|inverse_quadratic, presets: +experiment=quick
+defaults:
+  - sim: default
+  - agent: fast
+  - reward_model: linear
+  - query: random
+  - feedback: synthetic
+  - schedule: hyperbolic
+  - _self_
+
+seed: 0
+gaps: [1, 2, 3, 4, 5, 6, 7]
+envs: 16
+threads: 2
+
+rlhf:
+  policy_episodes: 1000       # SAC episodes per round
+  reward_epochs: 1000         # passes over the reward buffer per round
+  reward_batch_size: 32
+  reward_buffer: 100          # fit on the last N comparisons (FIFO)
+  relabel: true               # keep the replay buffer, relabel it after each fit (false: empty it, the original)
+  final_episodes: 20000       # SAC on the final reward after the last round ...
+  final_stop_at_success: 0.95 # ... stopping once every gap's greedy success reaches this (null: never)
+  final_eval_every: 10000
+  eval_episodes: 20           # sampled episodes per gap in each round's evaluation
+  final_eval_episodes: 100    # greedy, per gap (Table 2)
+  heldout_pairs: 200          # random-play pairs labelled by θ*, for preference accuracy
+  gamma: ${agent.sac.gamma}
+
+mlflow:
+  experiment: bridge-rlhf
+  tracking_uri: null          # null: $MLFLOW_TRACKING_URI, else sqlite:///outputs/mlflow.db
+
+name: rlhf-${hydra:runtime.choices.reward_model}-${hydra:runtime.choices.query}-${hydra:runtime.choices.feedback}-q${schedule.total_queries}-seed${seed}
+progress: true
+
+hydra:
+  run:
+    dir: outputs/rlhf/${name}
+  sweep:
+    dir: outputs/rlhf-sweeps/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${name}
+  job:
+    chdir: false

@@ -1,0 +1,4 @@
+defaults:
+  - hyperbolic
+
+kind: constant

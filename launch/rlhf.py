@@ -1,0 +1,131 @@
+"""The main job: RLHF on the bridge task, the report's headline experiment by default.
+
+    python launch/rlhf.py                                   # linear reward, random queries, synthetic teacher
+    python launch/rlhf.py +experiment=quick                 # the whole loop in about two minutes
+    python launch/rlhf.py reward_model=cnn query=disagreement feedback.mistake=0.1
+    python launch/rlhf.py feedback=human                    # prints the URL of the labelling page
+
+Rerunning the same command continues the run in ``outputs/rlhf/<name>`` at the round it was in.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from bridge.envs import BridgeEnv
+from bridge.experiment import log_pictures, make_agent, make_tracker, sim_settings
+from bridge.rlhf.loop import RLHFConfig, RLHFLoop
+from bridge.rlhf.preferences import Comparison
+from bridge.rlhf.reward_models import RewardEnsemble
+from bridge.rlhf.schedule import query_schedule
+from bridge.tracking import MlflowRun, flatten_config
+
+log = logging.getLogger("rlhf")
+
+
+def make_ensemble(cfg: DictConfig, size: int) -> RewardEnsemble:
+    """``size`` reward models of the chosen kind, each from its own seed."""
+    grid = cfg.sim.grid_size + 1
+    return RewardEnsemble([instantiate(cfg.reward_model.model, seed=cfg.seed * 100 + i, grid=grid)
+                           for i in range(size)])
+
+
+def make_env_factory(cfg: DictConfig):
+    """``(seed, reward) -> BridgeEnv`` for policy improvement on the current reward."""
+    def make_env(seed: int, reward) -> BridgeEnv:
+        return BridgeEnv(batch_size=(cfg.envs,), gaps=tuple(cfg.gaps), reward=reward, seed=seed, **sim_settings(cfg))
+
+    return make_env
+
+
+def log_pairs(round: int, comparisons: list[Comparison], tracker: MlflowRun, folder: Path, count: int = 2) -> None:
+    """Pictures of a few compared pairs (top above bottom, with the label), as artifacts."""
+    from PIL import Image
+
+    from bridge.sim.render import render_structure
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for c in comparisons[:count]:
+        images = [render_structure(e.replay(), title=f"{name} (μ = {c.label:g})" if name == "top" else name, dpi=80)
+                  for name, e in (("top", c.first), ("bottom", c.second))]
+        path = folder / f"round{round:02d}_pair{c.index}.png"
+        Image.fromarray(np.concatenate(images, axis=0)).save(path)
+    tracker.log_artifact(folder, "pairs")
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="rlhf")
+def main(cfg: DictConfig) -> None:
+    """Run (or continue) the RLHF loop and log everything to MLflow."""
+    run_dir = Path(HydraConfig.get().runtime.output_dir).resolve()
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    counts = query_schedule(cfg.schedule.total_queries, cfg.schedule.rounds, cfg.schedule.initial_fraction,
+                            cfg.schedule.kind)
+    query = instantiate(cfg.query)
+    ensemble = make_ensemble(cfg, query.ensemble_size or cfg.reward_model.ensemble_size)
+    agent = make_agent(cfg)
+    loop_cfg = RLHFConfig(**cfg.rlhf)
+    tracker = make_tracker(cfg, run_dir, entry_point="rlhf")
+    tracker.log_params(flatten_config(OmegaConf.to_container(cfg, resolve=True)))
+    tracker.log_params({"schedule.counts": counts})
+    feedback = instantiate(cfg.feedback)
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(counts), unit="round", desc=cfg.name, dynamic_ncols=True)
+
+    def on_round(k: int, metrics: dict, comparisons: list[Comparison]) -> None:
+        tracker.log_artifact(run_dir / "preferences.jsonl", "preferences")
+        log_pairs(k, comparisons, tracker, run_dir / "pairs")
+        summary = (f"round {k}: {metrics['queries/total']} comparisons, cosine "
+                   f"{metrics.get('reward/cosine_theta', float('nan')):.2f}, sampled return "
+                   f"{metrics['policy/sampled_return']:.2f}, greedy success {metrics['policy/greedy_success']:.2f}")
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(summary.split(": ", 1)[1])
+        log.info(summary)
+
+    loop = RLHFLoop(agent, ensemble, query, feedback, counts, make_env_factory(cfg), loop_cfg, cfg.gaps,
+                    sim_settings(cfg), run_dir, tracker=tracker, seed=cfg.seed, on_round=on_round)
+    if loop.load_checkpoint():
+        log.info("resuming %s at round %d", run_dir, loop.state.next_round)
+        if bar is not None:
+            bar.update(loop.state.next_round)
+    status = "FAILED"
+    try:
+        results = loop.run()
+        status = "FINISHED"
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        feedback.close()
+        if status != "FINISHED":
+            tracker.finish(status)
+    log_pictures(results, tracker, run_dir / "constructions")
+    torch.save(ensemble.state_dict(), run_dir / "reward_model.pt")
+    for path, folder in ((run_dir / "reward_model.pt", "reward_model"), (run_dir / "preferences.jsonl", "preferences"),
+                         (run_dir / "checkpoint" / "checkpoint.pt", "checkpoint"), (run_dir / ".hydra", "config")):
+        if path.exists():
+            tracker.log_artifact(path, folder)
+    tracker.finish()
+    w = ensemble.coefficients
+    coefficients = "" if w is None else " w = (" + ", ".join(f"{v:.2f}" for v in w) + ");"
+    print(f"\n{cfg.name}: {len(loop.preferences)} comparisons, {loop.state.frames} transitions;{coefficients} "
+          f"greedy success per gap {' '.join(f'{g}:{r.success_rate:.2f}' for g, r in results.items())}; "
+          f"mean return under θ* {np.mean([r.mean_return for r in results.values()]):.2f}\nMLflow: {tracker.url_hint}")
+
+
+if __name__ == "__main__":
+    main()

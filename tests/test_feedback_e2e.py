@@ -1,0 +1,142 @@
+"""The labelling page in a real headless Chromium (Debian's, driven by Playwright): a phone taps, a keyboard presses.
+
+Set ``FEEDBACK_SCREENSHOTS=docs`` to write the README's screenshots (``feedback_phone.png``, 390 × 844, and
+``feedback_desktop.png``, 1280 × 800) there as well as into the test's temporary folder.
+"""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge.feedback.app import serve_in_background
+from bridge.feedback.examples import example_pairs
+from bridge.feedback.store import QueryStore
+
+CHROMIUM = Path("/usr/bin/chromium")
+if not CHROMIUM.exists():
+    pytest.skip("needs Debian's Chromium at /usr/bin/chromium (apt-get install -y chromium; .ci/run installs it)",
+                allow_module_level=True)
+sync_api = pytest.importorskip("playwright.sync_api", reason="needs the playwright package (pip install -e '.[test]')")
+
+# Headless and quiet: no GPU, no sandbox (CI runs as root), nothing fetched from the network.
+LAUNCH_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+               "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+TOKEN = "an-e2e-test-token-0123456789"
+PHONE = {"viewport": {"width": 390, "height": 844}, "device_scale_factor": 2, "is_mobile": True, "has_touch": True}
+DESKTOP = {"viewport": {"width": 1280, "height": 800}}
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=LAUNCH_ARGS, headless=True)
+        yield browser
+        browser.close()
+
+
+def queue(path: Path, count: int) -> list[int]:
+    store = QueryStore(path)
+    ids = store.add(0, example_pairs(count, np.random.default_rng(3)))
+    store.close()
+    return ids
+
+
+@pytest.fixture
+def served(tmp_path):
+    """A server on loopback (with a token) over a store of three real pairs: ``(url, store path, ids)``."""
+    path = tmp_path / "feedback" / "queries.sqlite"
+    ids = queue(path, 3)
+    url, stop = serve_in_background(path, token=TOKEN)
+    yield url, path, ids
+    stop()
+
+
+def open_page(browser, url: str, size: dict):
+    page = browser.new_context(**size).new_page()
+    page.set_default_timeout(15_000)
+    page.goto(url)
+    wait_for_pair(page, 1)
+    return page
+
+
+def wait_for_pair(page, query_id: int) -> None:
+    """Until pair ``query_id`` is on screen with both animations loaded."""
+    sync_api.expect(page.locator("#pair-title")).to_contain_text(f"pair {query_id},")
+    for side in ("top", "bottom"):  # the page drops "loading" when the GIF has loaded, "broken" marks a failure
+        sync_api.expect(page.locator(f"#frame-{side}")).to_have_class("frame")
+        assert page.evaluate(f"document.getElementById('img-{side}').naturalWidth") == 640
+
+
+def test_a_phone_answers_one_pair_by_tapping_and_one_by_keyboard(browser, served):
+    url, path, ids = served
+    page = open_page(browser, url, PHONE)
+    assert page.evaluate("document.scrollingElement.scrollWidth") <= 390  # no horizontal scrolling
+    for selector in (".answer", ".replay"):
+        for box in (b.bounding_box() for b in page.locator(selector).all()):
+            assert box["width"] >= 48 and box["height"] >= 48, (selector, box)
+    top, bottom = (page.locator(f"#img-{side}").bounding_box() for side in ("top", "bottom"))
+    assert bottom["y"] >= top["y"] + top["height"]  # stacked, top above bottom
+    assert "0 answered · 3 pending" in page.locator("#progress").inner_text()
+
+    page.locator('.answer[data-answer="top"]').tap()
+    wait_for_pair(page, 2)
+    page.keyboard.press("ArrowDown")
+    wait_for_pair(page, 3)
+    sync_api.expect(page.locator("#progress")).to_contain_text("2 answered · 1 pending")
+
+    store = QueryStore(path)
+    assert [(q.id, q.answer) for q in store.unconsumed_answers()] == [(ids[0], "top"), (ids[1], "bottom")]
+    assert store.get(ids[0]).labeller.startswith("device-")
+    store.close()
+
+
+def test_the_page_waits_for_new_pairs_and_shows_them_when_they_come(browser, tmp_path):
+    path = tmp_path / "queries.sqlite"
+    url, stop = serve_in_background(path, token=TOKEN)
+    try:
+        page = browser.new_context(**DESKTOP).new_page()
+        page.goto(url)
+        sync_api.expect(page.locator("#empty")).to_be_visible()
+        sync_api.expect(page.locator("#empty")).to_contain_text("Nothing to label right now")
+        assert page.locator('.answer[data-answer="top"]').is_disabled()
+        queue(path, 1)
+        wait_for_pair(page, 1)  # the page polls every 3 s
+        page.keyboard.press("=")
+        sync_api.expect(page.locator("#empty")).to_be_visible()
+        store = QueryStore(path)
+        assert store.get(1).answer == "same"
+        store.close()
+    finally:
+        stop()
+
+
+def test_screenshots_at_phone_and_desktop_size(browser, tmp_path):
+    """Both layouts with a real pair, late enough in the animations to show the constructions."""
+    docs = os.environ.get("FEEDBACK_SCREENSHOTS")
+    folders = [tmp_path] + ([Path(docs)] if docs else [])
+    path = tmp_path / "feedback" / "queries.sqlite"
+    queue(path, 12)
+    phone = {**PHONE, "device_scale_factor": 1}  # a 390 × 844 picture
+    for name, size, show_outcome in (("phone", phone, False), ("desktop", DESKTOP, True)):
+        url, stop = serve_in_background(path, token=TOKEN, show_outcome=show_outcome)
+        try:
+            page = open_page(browser, url, size)
+            width = size["viewport"]["width"]
+            assert page.evaluate("document.scrollingElement.scrollWidth") <= width
+            if name == "desktop":  # the pair stacked, the answers in a column beside it, all in the window
+                top = page.locator("#img-top").bounding_box()
+                answers = page.locator("#answers").bounding_box()
+                assert answers["x"] >= top["x"] + top["width"]
+                assert page.evaluate("document.scrollingElement.scrollHeight") <= size["viewport"]["height"]
+            if docs:  # both GIFs on their last frame (1.5 frames/s, then a 3 s hold)
+                page.wait_for_timeout(3600)
+            for folder in folders:
+                folder.mkdir(parents=True, exist_ok=True)
+                page.screenshot(path=str(folder / f"feedback_{name}.png"))
+            assert (tmp_path / f"feedback_{name}.png").stat().st_size > 20_000
+            page.context.close()
+        finally:
+            stop()
