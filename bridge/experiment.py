@@ -13,7 +13,8 @@ from omegaconf import DictConfig
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACAgent, SACConfig
 from bridge.sim.observation import NUM_PLANES
-from bridge.tracking import MlflowRun, default_tracking_uri
+from bridge.tracking import MlflowRun, resolve_tracking_uri
+from bridge.tracking.sweep import sweep_parent_run_id, sweep_tags
 
 
 def sim_settings(cfg: DictConfig) -> dict:
@@ -27,17 +28,47 @@ def make_agent(cfg: DictConfig) -> SACAgent:
     return SACAgent(NUM_PLANES, cfg.sim.grid_size + 1, network, SACConfig(**cfg.agent.sac))
 
 
+# Overrides that change where or how visibly a run goes, not what it computes: left out of the ``overrides`` tag.
+COSMETIC_KEYS = ("seed", "name", "progress", "threads", "resume", "mlflow")
+
+
 def config_tags(cfg: DictConfig, entry_point: str) -> dict[str, str]:
-    """Tags for every config group choice, the seed and the entry point (so runs compare in the UI)."""
-    choices = {f"choice.{k}": str(v) for k, v in HydraConfig.get().runtime.choices.items()
-               if not k.startswith("hydra")}
-    return {**choices, "seed": str(cfg.seed), "entry_point": entry_point}
+    """Tags for every config group choice, the seed, the entry point and the other overrides.
+
+    ``overrides`` holds the command-line overrides that are neither a group choice (those are the
+    ``choice.*`` tags) nor cosmetic (:data:`COSMETIC_KEYS`), sorted: runs that differ only in their seed
+    have the same tags but the seed, which is how ``launch/report.py`` groups them.
+    """
+    runtime = HydraConfig.get().runtime
+    choices = {f"choice.{k}": str(v) for k, v in runtime.choices.items() if not k.startswith("hydra")}
+    overrides = sorted(o for o in HydraConfig.get().overrides.task if not _is_group_or_cosmetic(o, runtime.choices))
+    return {**choices, "seed": str(cfg.seed), "entry_point": entry_point, "overrides": " ".join(overrides)}
+
+
+def _is_group_or_cosmetic(override: str, choices) -> bool:
+    key = override.split("=", 1)[0].lstrip("+~").split("@", 1)[0]
+    return key in choices or key.split(".", 1)[0] in COSMETIC_KEYS
+
+
+def check_preset(cfg: DictConfig, entry_point: str) -> None:
+    """Refuse a preset written for the other entry point (it would compose, and run the wrong experiment).
+
+    Raises:
+        ValueError: when the config's ``entry_point`` key (set by the ``experiment`` presets) names another one.
+    """
+    expected = cfg.get("entry_point")
+    if expected is not None and expected != entry_point:
+        preset = HydraConfig.get().runtime.choices.get("experiment")
+        raise ValueError(f"+experiment={preset} is a preset for launch/{expected}.py, not launch/{entry_point}.py")
 
 
 def make_tracker(cfg: DictConfig, run_dir: Path, entry_point: str) -> MlflowRun:
-    """The job's MLflow run (continued if ``run_dir`` already has one)."""
-    uri = cfg.mlflow.tracking_uri or default_tracking_uri(Path("outputs").resolve())
-    return MlflowRun(cfg.mlflow.experiment, run_dir, uri, run_name=cfg.name, tags=config_tags(cfg, entry_point))
+    """The job's MLflow run (continued if ``run_dir`` already has one; a sweep's job is its parent's child)."""
+    check_preset(cfg, entry_point)
+    parent = sweep_parent_run_id()
+    return MlflowRun(cfg.mlflow.experiment, run_dir, resolve_tracking_uri(cfg.mlflow.tracking_uri),
+                     run_name=cfg.name, tags={**config_tags(cfg, entry_point), **sweep_tags(parent)},
+                     parent_run_id=parent)
 
 
 def log_pictures(results: dict, tracker: MlflowRun, folder: Path, prefix: str = "greedy") -> None:

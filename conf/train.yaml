@@ -1,7 +1,7 @@
 # Forward RL on a fixed reward: python launch/train.py [agent=paper] [seed=1] [reward=modular] ...
 defaults:
   - sim: default
-  - agent: fast          # fast (default, measured) | paper (the report's annex A.2)
+  - agent: fast          # fast (default, measured) | small | paper (the report's annex A.2)
   - _self_
 
 seed: 0

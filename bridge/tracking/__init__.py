@@ -1,5 +1,5 @@
-"""Experiment tracking: one MLflow run per job, resumable, with buffered metrics."""
+"""Experiment tracking: one MLflow run per job, resumable, with buffered metrics; sweeps and reports."""
 
-from bridge.tracking.mlflow_run import MlflowRun, default_tracking_uri, flatten_config
+from bridge.tracking.mlflow_run import MlflowRun, default_tracking_uri, flatten_config, resolve_tracking_uri
 
-__all__ = ["MlflowRun", "default_tracking_uri", "flatten_config"]
+__all__ = ["MlflowRun", "default_tracking_uri", "flatten_config", "resolve_tracking_uri"]

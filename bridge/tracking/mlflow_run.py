@@ -28,6 +28,11 @@ def default_tracking_uri(outputs: Path) -> str:
     return f"sqlite:///{(outputs / 'mlflow.db').resolve()}"
 
 
+def resolve_tracking_uri(configured: str | None, outputs: Path = Path("outputs")) -> str:
+    """The configured ``mlflow.tracking_uri``, else :func:`default_tracking_uri` (jobs and sweeps agree)."""
+    return configured or default_tracking_uri(Path(outputs).resolve())
+
+
 def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     """``{"a": {"b": 1}}`` → ``{"a.b": "1"}``: a resolved config as MLflow parameters."""
     flat = {}

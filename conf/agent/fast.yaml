@@ -1,10 +1,10 @@
 # The default: the cheapest agent found by measurement that still learns gaps 1–7 (see README, benchmarks).
 name: fast
-network:
-  conv_layers: 2
-  channels: 16
-  fc_layers: 2
-  fc_width: 64
+network:                # one 3×3 convolution of 8 channels, one hidden layer of 32 units
+  conv_layers: 1
+  channels: 8
+  fc_layers: 1
+  fc_width: 32
   batch_norm: false
   dueling: true
 sac:

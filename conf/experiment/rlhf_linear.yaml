@@ -1,0 +1,11 @@
+# @package _global_
+# Table 2, row "RLHF linear": a linear reward learned from 400 random queries answered by the synthetic θ*
+# teacher, at the report's settings (conf/rlhf.yaml):
+#   python launch/rlhf.py -m +experiment=rlhf_linear seed=0,1,2
+defaults:
+  - override /reward_model: linear
+  - override /query: random
+  - override /feedback: synthetic
+  - override /hydra/callbacks: mlflow_sweep
+
+entry_point: rlhf           # launch/train.py refuses this preset (bridge.experiment.check_preset)

@@ -1,0 +1,63 @@
+"""The report's Table 2, Table 3, Figures 8 and 9 from MLflow runs, mean ± standard error over seeds.
+
+    python launch/report.py                                         # every finished run of both experiments
+    python launch/report.py --parent outputs/rlhf-sweeps/2026-01-31_10-00-00 --parent <run id>
+    python launch/report.py --experiment bridge-rlhf --out docs/replication
+
+Writes ``report.md``, ``figure8.png`` and ``figure9.png`` into ``--out`` and, for each ``--parent`` (a sweep
+folder or a parent run id), as artifacts of that parent run (``report/``). Runs that differ only in their
+seed are one configuration (bridge/tracking/report.py). Argparse, not Hydra: the report reads runs and
+has no configuration of its own to compose or sweep.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DEFAULT_EXPERIMENTS = ("bridge-forward-rl", "bridge-rlhf")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--experiment", action="append", default=[], metavar="NAME",
+                        help=f"an MLflow experiment (repeatable; default: {', '.join(DEFAULT_EXPERIMENTS)})")
+    parser.add_argument("--parent", action="append", default=[], metavar="SWEEP_DIR_OR_RUN_ID",
+                        help="a sweep's parent run: its sweep folder or run id (repeatable)")
+    parser.add_argument("--tracking-uri", default=None,
+                        help="MLflow store (default: $MLFLOW_TRACKING_URI, else sqlite:///outputs/mlflow.db)")
+    parser.add_argument("--out", type=Path, default=Path("outputs/report"), help="output folder")
+    parser.add_argument("--include-unfinished", action="store_true",
+                        help="also use runs that are still running or failed (their logged metrics so far)")
+    parser.add_argument("--round-metric", default="policy/sampled_return",
+                        help="Figure 8's metric per round (e.g. policy/sampled_discounted_return)")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Write the report; a :class:`ReportError` is printed as one line and exits with status 2."""
+    args = parse_args(argv)
+    from bridge.tracking import resolve_tracking_uri
+    from bridge.tracking.report import ReportError, open_client, select_runs, write_report
+
+    default = not args.experiment and not args.parent
+    try:
+        client = open_client(resolve_tracking_uri(args.tracking_uri))
+        selection = select_runs(client, experiments=list(DEFAULT_EXPERIMENTS) if default else args.experiment,
+                                parents=args.parent, strict=not default, include_unfinished=args.include_unfinished)
+        report = write_report(client, selection, args.out, round_metric=args.round_metric)
+    except ReportError as error:
+        print(f"report.py: error: {error}", file=sys.stderr)
+        return 2
+    for note in report.notes:
+        print(f"note: {note}", file=sys.stderr)
+    print((args.out / "report.md").read_text())
+    print(f"wrote {', '.join(str(p) for p in report.files)}"
+          + (f"; logged to parent run(s) {', '.join(selection.parents)}" if selection.parents else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

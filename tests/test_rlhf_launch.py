@@ -1,0 +1,57 @@
+"""launch/rlhf.py end to end: a subprocess with tiny overrides into a temporary MLflow store."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "envs=4", "gaps=[1,2]", "progress=false", "schedule.total_queries=12", "schedule.rounds=3",
+    "rlhf.policy_episodes=12", "rlhf.reward_epochs=10", "rlhf.reward_batch_size=4", "rlhf.final_episodes=12",
+    "rlhf.final_stop_at_success=null", "rlhf.eval_episodes=2", "rlhf.final_eval_episodes=2", "rlhf.heldout_pairs=10",
+    "agent.network.conv_layers=1", "agent.network.channels=4", "agent.network.fc_layers=1",
+    "agent.network.fc_width=16", "agent.sac.warmup=32", "agent.sac.batch_size=16", "agent.sac.buffer_capacity=5000",
+]
+
+
+def run(tmp_path, *overrides):
+    env = dict(os.environ, MLFLOW_TRACKING_URI=f"sqlite:///{tmp_path / 'mlflow.db'}", MLFLOW_DISABLE_TELEMETRY="true",
+               MLFLOW_LOGGING_LEVEL="WARNING")
+    cmd = [sys.executable, str(ROOT / "launch" / "rlhf.py"), *TINY, f"hydra.run.dir={tmp_path / 'run'}", *overrides]
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600, cwd=ROOT), env
+
+
+def test_rlhf_logs_coefficients_per_round_and_the_final_evaluation(tmp_path):
+    out, env = run(tmp_path, "query=disagreement", "feedback.mistake=0.1", "name=smoke")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "comparisons" in out.stdout and "w = (" in out.stdout
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=env["MLFLOW_TRACKING_URI"])
+    exp = client.get_experiment_by_name("bridge-rlhf")
+    (run_,) = client.search_runs([exp.experiment_id])
+    assert run_.info.status == "FINISHED" and run_.data.tags["choice.query"] == "disagreement"
+    assert run_.data.params["feedback.mistake"] == "0.1" and run_.data.params["schedule.counts"] == "[1, 7, 4]"
+    for name in ("action", "closer", "success", "failure", "sides", "opposing"):
+        history = client.get_metric_history(run_.info.run_id, f"reward/w_{name}")
+        assert [m.step for m in history] == [0, 1, 2]
+    w = [run_.data.metrics[f"final/w_{n}"] for n in ("action", "closer", "success", "failure", "sides", "opposing")]
+    # The report's normalisation gives each member zero mean and the norm of θ*; the ensemble shows their mean.
+    assert abs(sum(w)) < 1e-4 and 0 < sum(v * v for v in w) ** 0.5 <= 5.404 + 1e-3
+    for key in ("reward/cosine_theta", "reward/heldout_accuracy", "queries/total", "policy/sampled_return",
+                "policy/greedy_success_gap1", "final/success_mean", "final/return_mean"):
+        assert key in run_.data.metrics, key
+    artifacts = {a.path for a in client.list_artifacts(run_.info.run_id)}
+    assert {"preferences", "pairs", "constructions", "reward_model", "config"} <= artifacts
+    log = (tmp_path / "run" / "preferences.jsonl").read_text().splitlines()
+    assert len(log) == int(run_.data.metrics["final/queries"]) > 0
+
+
+def test_rlhf_bad_overrides_name_the_key_and_allowed_values(tmp_path):
+    bad_query, _ = run(tmp_path, "query=greedy")
+    assert bad_query.returncode != 0 and "query/greedy" in bad_query.stderr and "disagreement" in bad_query.stderr
+    bad_mistake, _ = run(tmp_path, "feedback.mistake=2")
+    assert bad_mistake.returncode != 0 and "feedback.mistake must be a probability" in bad_mistake.stderr
+    bad_norm, _ = run(tmp_path, "reward_model.model.normalisation=unit")
+    assert bad_norm.returncode != 0 and "allowed: report, ball, none" in bad_norm.stderr
