@@ -1,4 +1,4 @@
-# make run   — set up .venv if missing, then the main job
+# make run   — set up .venv if missing, then the main job (launch/rlhf.py, the report's headline experiment)
 # make test  — set up .venv if missing, then the test suite
 # make bench — the benchmarks under launch/
 VENV ?= .venv
@@ -18,7 +18,7 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 run: setup
-	$(PY) launch/simulate.py $(ARGS)
+	$(PY) launch/rlhf.py $(ARGS)
 
 test: setup
 	$(PY) -m pytest -q $(ARGS)

@@ -6,15 +6,17 @@ Shared by the entry points in ``launch/`` so that each reads as a short, linear 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from bridge.agents.networks import NetworkSpec
-from bridge.agents.sac import SACAgent, SACConfig
 from bridge.sim.observation import NUM_PLANES
 from bridge.tracking import MlflowRun, resolve_tracking_uri
 from bridge.tracking.sweep import sweep_parent_run_id, sweep_tags
+
+if TYPE_CHECKING:
+    from bridge.agents.sac import SACAgent
 
 
 def sim_settings(cfg: DictConfig) -> dict:
@@ -24,6 +26,10 @@ def sim_settings(cfg: DictConfig) -> dict:
 
 def make_agent(cfg: DictConfig) -> SACAgent:
     """The SAC agent of the chosen ``agent`` preset."""
+    # Imported here so that the tracking helpers below load without torch and torchrl.
+    from bridge.agents.networks import NetworkSpec
+    from bridge.agents.sac import SACAgent, SACConfig
+
     network = NetworkSpec(**cfg.agent.network)
     return SACAgent(NUM_PLANES, cfg.sim.grid_size + 1, network, SACConfig(**cfg.agent.sac))
 

@@ -260,7 +260,8 @@ def select_runs(client, experiments: Sequence[str] = (), parents: Sequence[str] 
         if not runs:
             raise ReportError(f"none of the {len(unfinished)} runs has finished yet ({listed}); wait for them "
                               "or pass --include-unfinished")
-    source = "; ".join([f"sweep parent run {p}" for p in parent_ids] + [f"experiment {e!r}" for e in experiments])
+    source = ", ".join([f"sweep parent run {p}" for p in parent_ids]
+                       + ([f"experiment(s) {', '.join(map(repr, experiments))}"] if experiments else []))
     return Selection(runs, f"{source} at {client.tracking_uri}", parent_ids, notes)
 
 
@@ -308,10 +309,18 @@ def _label(configs: list[Configuration]) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- tables
-def _values(config: Configuration, metric: str, missing: list[str]) -> list[float]:
-    have = [r for r in config.runs if metric in r.metrics]
-    missing += [f"{r.name} (seed {r.seed}) has no {metric}" for r in config.runs if metric not in r.metrics]
-    return [r.metrics[metric] for r in have]
+def _values(config: Configuration, metric: str, missing: dict[str, list[str]]) -> list[float]:
+    """The runs' values of ``metric``; the runs without it are added to ``missing[metric]``."""
+    missing_here = [f"{r.name} (seed {r.seed})" for r in config.runs if metric not in r.metrics]
+    if missing_here:
+        missing.setdefault(metric, []).extend(missing_here)
+    return [r.metrics[metric] for r in config.runs if metric in r.metrics]
+
+
+def _missing_note(table: str, missing: dict[str, list[str]], notes: list[str]) -> None:
+    for metric, runs in missing.items():
+        listed = ", ".join(runs[:8]) + (f" and {len(runs) - 8} more" if len(runs) > 8 else "")
+        notes.append(f"left out of {table}: {len(runs)} run(s) without {metric}: {listed}.")
 
 
 @dataclasses.dataclass
@@ -326,26 +335,24 @@ class Table2Row:
 
 def table2(configs: Sequence[Configuration], notes: list[str]) -> list[Table2Row]:
     """Table 2 for every configuration with at least one run that logged the final evaluation."""
-    rows, missing = [], []
+    rows, missing = [], {}
     for c in configs:
         ret, success = estimate(_values(c, RETURN, missing)), estimate(_values(c, SUCCESS, missing))
         if ret.n or success.n:
             rows.append(Table2Row(c.label, ret, success, PUBLISHED_TABLE2.get(c.row)))
-    if missing:
-        notes.append("left out of Table 2: " + "; ".join(missing) + ".")
+    _missing_note("Table 2", missing, notes)
     return rows
 
 
 def table3(configs: Sequence[Configuration], notes: list[str]) -> list[tuple[str, list[Estimate], Estimate]]:
     """Table 3: the learned linear coefficients (and their cosine with θ*) of configurations that have them."""
-    rows, missing = [], []
+    rows, missing = [], {}
     for c in configs:
         if not any(f"final/w_{FEATURE_NAMES[0]}" in r.metrics for r in c.runs):
             continue  # not a linear reward model
         weights = [estimate(_values(c, f"final/w_{name}", missing)) for name in FEATURE_NAMES]
         rows.append((c.label, weights, estimate(_values(c, "final/cosine_theta", missing))))
-    if missing:
-        notes.append("left out of Table 3: " + "; ".join(missing) + ".")
+    _missing_note("Table 3", missing, notes)
     return rows
 
 
@@ -444,9 +451,12 @@ def plot_figure8(curves: Sequence[Curve], path: Path, metric: str = ROUND_METRIC
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from matplotlib.ticker import MaxNLocator
+
     fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
     for curve in curves:
         _band(ax, curve, marker="o", markersize=3)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set(xlabel="round", ylabel=f"{metric} (mean over gaps)",
            title="Figure 8: average return under θ* per round (mean ± SE over seeds)")
     ax.grid(alpha=0.3)
@@ -464,13 +474,13 @@ def plot_figure9(panels: Sequence[tuple[str, list[Curve]]], path: Path) -> None:
 
     fig, axes = plt.subplots(len(panels), len(GAP_PANELS), figsize=(11, 3.2 * len(panels)), squeeze=False,
                              sharey=True, constrained_layout=True)
-    colours = plt.get_cmap("viridis")
+    colours = plt.get_cmap("tab10")
     for row, (label, curves) in zip(axes, panels):
         for ax, gaps in zip(row, GAP_PANELS):
             for curve in curves:
                 gap = int(curve.label.split()[-1])
                 if gap in gaps:
-                    _band(ax, curve, color=colours((gap - 1) / 6))
+                    _band(ax, curve, color=colours(gap - 1))
             ax.set(title=f"{label}: gaps {gaps[0]}–{gaps[-1]}", xlabel="training episodes", ylim=(-0.02, 1.02))
             ax.grid(alpha=0.3)
             if ax.lines:

@@ -1,0 +1,244 @@
+"""launch/report.py on a synthetic MLflow store with known values: means, standard errors, counts, curves,
+files and artifacts, and a clear message (not a traceback) for bad input."""
+
+import importlib.util
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge.tracking.report import (
+    ReportError, cumulative_episodes, estimate, open_client, select_runs, write_report,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+FEATURES = ("action", "closer", "success", "failure", "sides", "opposing")
+FORWARD = {"entry_point": "train", "choice.agent": "fast", "choice.sim": "default", "choice.experiment": "forward_rl",
+           "overrides": ""}
+LINEAR = {"entry_point": "rlhf", "choice.agent": "fast", "choice.sim": "default", "choice.reward_model": "linear",
+          "choice.query": "random", "choice.feedback": "synthetic", "choice.schedule": "hyperbolic",
+          "choice.experiment": "rlhf_linear", "overrides": ""}
+CNN = {**LINEAR, "choice.reward_model": "cnn", "choice.experiment": "rlhf_cnn"}
+DISAGREEMENT = {**LINEAR, "choice.query": "disagreement", "choice.experiment": "rlhf_disagreement"}
+# Known values: forward RL seeds 0-2, linear RLHF seeds 0-3, CNN seeds 0-1.
+FORWARD_RETURN, FORWARD_SUCCESS = [6.0, 6.2, 5.8], [1.0, 1.0, 0.9]
+LINEAR_RETURN, LINEAR_SUCCESS = [6.1, 6.3, 5.9, 6.5], [1.0, 1.0, 1.0, 1.0]
+LINEAR_W = np.array([[-0.8, 0.7, 3.4, -2.8, -0.2, -0.3], [-0.9, 0.8, 3.5, -2.7, -0.1, -0.4],
+                     [-0.7, 0.6, 3.3, -2.9, -0.3, -0.2], [-1.0, 0.9, 3.6, -2.6, 0.0, -0.5]])
+CNN_RETURN, CNN_SUCCESS = [-1.0, -1.6], [0.0, 0.2]
+
+
+def sampled_return(seed: int, k: int) -> float:
+    return 0.5 * k + 0.1 * seed  # Figure 8: per round
+
+
+def training_points(seed: int, gap: int, restart_every: int | None):
+    """(step, episodes, success) for Figure 9: success = episodes / 1000 · gap-dependent slope."""
+    rows = []
+    for i in range(1, 21):
+        episodes = 50 * i  # cumulative truth
+        logged = episodes if restart_every is None else episodes - restart_every * ((i - 1) // (restart_every // 50))
+        rows.append((64 * i, logged, min(1.0, episodes / 1000 * (8 - gap) / 7 + 0.01 * seed)))
+    return rows
+
+
+def make_run(client, experiment_id, name, tags, metrics, status="FINISHED", rounds=0, restart=None,
+             parent=None, start=0):
+    from mlflow.entities import Metric
+
+    all_tags = {**tags, "seed": str(metrics.pop("seed"))}
+    if parent:
+        all_tags.update({"mlflow.parentRunId": parent, "sweep": parent, "sweep.role": "job"})
+    run = client.create_run(experiment_id, run_name=name, tags=all_tags, start_time=1_000_000 + start)
+    seed = int(all_tags["seed"])
+    points = [Metric(k, float(v), 0, 99) for k, v in metrics.items()]
+    points += [Metric("policy/sampled_return", sampled_return(seed, k), 0, k) for k in range(rounds)]
+    for gap in (1, 6):
+        for step, episodes, success in training_points(seed, gap, restart):
+            points += [Metric(f"train/success_gap{gap}", success, 0, step), Metric("train/episodes", episodes, 0, step)]
+    client.log_batch(run.info.run_id, metrics=points)
+    client.set_terminated(run.info.run_id, status=status)
+    return run.info.run_id
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """A sqlite store: a forward-RL experiment and an RLHF experiment whose runs are children of a sweep."""
+    folder = tmp_path_factory.mktemp("store")
+    uri = f"sqlite:///{folder / 'mlflow.db'}"
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(uri)
+    forward = client.create_experiment("bridge-forward-rl", artifact_location=(folder / "art").as_uri())
+    rlhf = client.create_experiment("bridge-rlhf", artifact_location=(folder / "art").as_uri())
+    client.create_experiment("empty")
+    sweep_dir = folder / "sweep"
+    sweep_dir.mkdir()
+    parent = client.create_run(rlhf, run_name="sweep rlhf/table2", tags={"sweep.role": "parent"}).info.run_id
+    (sweep_dir / "mlflow_run_id").write_text(parent)
+    make_run(client, forward, "forward-old-seed0", FORWARD, {"seed": 0, "final/return_mean": -9.0,
+                                                               "final/success_mean": 0.0}, start=0)
+    for seed, (r, s) in enumerate(zip(FORWARD_RETURN, FORWARD_SUCCESS)):
+        make_run(client, forward, f"forward-seed{seed}", FORWARD,
+                 {"seed": seed, "final/return_mean": r, "final/success_mean": s}, start=10 + seed)
+    make_run(client, forward, "forward-running", FORWARD, {"seed": 7}, status="RUNNING", start=20)
+    for seed, (r, s) in enumerate(zip(LINEAR_RETURN, LINEAR_SUCCESS)):
+        metrics = {"seed": seed, "final/return_mean": r, "final/success_mean": s, "final/cosine_theta": 0.9}
+        metrics.update({f"final/w_{f}": w for f, w in zip(FEATURES, LINEAR_W[seed])})
+        make_run(client, rlhf, f"linear-seed{seed}", LINEAR, metrics, rounds=5, restart=250, parent=parent, start=30)
+    for seed, (r, s) in enumerate(zip(CNN_RETURN, CNN_SUCCESS)):
+        make_run(client, rlhf, f"cnn-seed{seed}", CNN, {"seed": seed, "final/return_mean": r, "final/success_mean": s},
+                 rounds=4 + seed, parent=parent, start=40)
+    make_run(client, rlhf, "disagreement-seed0", DISAGREEMENT, {"seed": 0, "final/success_mean": 1.0}, parent=parent,
+             start=50)
+    return {"uri": uri, "client": client, "parent": parent, "sweep_dir": sweep_dir, "folder": folder}
+
+
+def se(values):
+    return float(np.std(values, ddof=1) / math.sqrt(len(values)))
+
+
+@pytest.fixture(scope="module")
+def report(store, tmp_path_factory):
+    client = open_client(store["uri"])
+    selection = select_runs(client, experiments=["bridge-forward-rl", "bridge-rlhf"])
+    return write_report(client, selection, tmp_path_factory.mktemp("report"))
+
+
+def test_estimate_is_the_mean_and_the_standard_error_over_seeds():
+    e = estimate([1.0, 2.0, 4.0])
+    assert e.n == 3 and e.mean == pytest.approx(7 / 3) and e.se == pytest.approx(se([1, 2, 4]))
+    assert math.isnan(estimate([3.0]).se) and str(estimate([3.0])) == "3.00 ± –" and estimate([]).n == 0
+
+
+def test_table2_has_means_standard_errors_and_seed_counts_beside_the_report(report):
+    rows = {r.label: r for r in report.table2}
+    assert list(rows) == ["forward RL (θ*)", "RLHF linear", "RLHF disagreement", "RLHF CNN"]
+    forward = rows["forward RL (θ*)"]  # the older duplicate of seed 0 (return −9) and the running run are out
+    assert forward.ret.n == 3 and forward.ret.mean == pytest.approx(6.0) and forward.ret.se == pytest.approx(se(FORWARD_RETURN))
+    assert forward.success.mean == pytest.approx(np.mean(FORWARD_SUCCESS))
+    assert forward.success.se == pytest.approx(se(FORWARD_SUCCESS)) and forward.published == (6.03, 1.0)
+    linear = rows["RLHF linear"]
+    assert linear.ret.n == 4 and linear.ret.mean == pytest.approx(np.mean(LINEAR_RETURN))
+    assert linear.ret.se == pytest.approx(se(LINEAR_RETURN)) and linear.success.se == pytest.approx(0.0)
+    cnn = rows["RLHF CNN"]
+    assert (cnn.ret.n, cnn.published) == (2, (-1.32, 0.0)) and cnn.ret.se == pytest.approx(se(CNN_RETURN))
+    assert rows["RLHF disagreement"].ret.n == 0 and rows["RLHF disagreement"].success.n == 1
+    text = (report.files[0]).read_text()
+    assert "| forward RL (θ*) | 3 | 6.00 ± 0.12 | 6.03 | 0.97 ± 0.03 | 1.00 |" in text
+    assert f"| RLHF CNN | 2 | -1.30 ± {se(CNN_RETURN):.2f} | -1.32 |" in text
+
+
+def test_notes_name_the_runs_left_out_and_why(report):
+    notes = " ".join(report.notes)
+    assert "forward-running (RUNNING)" in notes
+    assert "1 earlier run(s) of an already counted seed" in notes
+    assert "left out of Table 2: 1 run(s) without final/return_mean: disagreement-seed0 (seed 0)." in notes
+
+
+def test_table3_has_the_coefficients_mean_and_se_beside_the_report(report):
+    (label, weights, cosine), = report.table3
+    assert label == "RLHF linear" and cosine.mean == pytest.approx(0.9)
+    assert [w.n for w in weights] == [4] * 6
+    np.testing.assert_allclose([w.mean for w in weights], LINEAR_W.mean(0))
+    np.testing.assert_allclose([w.se for w in weights], LINEAR_W.std(0, ddof=1) / 2)
+    text = report.files[0].read_text()
+    assert "| θ* − mean | | -0.74 | -0.14 | 4.46 | -2.54 | -0.49 | -0.54 | |" in text
+    assert "| *report: RLHF linear* | 1 | *-0.84* | *0.74* | *3.44* | *-2.80* | *-0.18* | *-0.36* | |" in text
+
+
+def test_figure8_is_the_mean_and_se_per_round(report):
+    curves = {c.label: c for c in report.figure8}
+    assert set(curves) == {"RLHF linear", "RLHF CNN"}  # forward RL has no rounds
+    linear = curves["RLHF linear"]
+    np.testing.assert_allclose(linear.x, range(5))
+    np.testing.assert_allclose(linear.mean, [0.5 * k + 0.15 for k in range(5)])
+    np.testing.assert_allclose(linear.se, se([0.0, 0.1, 0.2, 0.3]))
+    cnn = curves["RLHF CNN"]  # seed 1 logged one round more: n drops to 1 there, without an SE
+    assert list(cnn.n) == [2, 2, 2, 2, 1] and math.isnan(cnn.se[-1]) and cnn.mean[-1] == pytest.approx(2.1)
+
+
+def test_figure9_is_training_success_over_cumulative_episodes(report):
+    panels = dict(report.figure9)
+    assert set(panels) == {"forward RL (θ*)", "RLHF linear", "RLHF CNN", "RLHF disagreement"}
+    linear = {c.label: c for c in panels["RLHF linear"]}
+    assert set(linear) == {"gap 1", "gap 6"}
+    gap6 = linear["gap 6"]  # per-round restarts of train/episodes made cumulative again: x reaches 1000
+    assert gap6.x[-1] == pytest.approx(1000) and gap6.n[-1] == 4
+    expected = np.mean([min(1.0, gap6.x[100] / 1000 * 2 / 7 + 0.01 * s) for s in range(4)])
+    assert gap6.mean[100] == pytest.approx(expected, abs=1e-9)
+    assert gap6.se[100] == pytest.approx(se([0.01 * s for s in range(4)]))
+
+
+def test_cumulative_episodes_undoes_restarts():
+    np.testing.assert_allclose(cumulative_episodes([5, 10, 3, 8, 2]), [5, 10, 13, 18, 20])
+
+
+def test_the_figures_are_pngs(report):
+    from PIL import Image
+
+    names = {p.name for p in report.files}
+    assert names == {"report.md", "figure8.png", "figure9.png"}
+    for path in report.files[1:]:
+        with Image.open(path) as image:
+            assert image.format == "PNG" and image.size[0] > 600
+
+
+def load_cli():
+    spec = importlib.util.spec_from_file_location("report_cli", ROOT / "launch" / "report.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_command_reads_a_sweep_folder_and_logs_the_report_to_its_parent(store, tmp_path, capsys):
+    cli = load_cli()
+    assert cli.main(["--parent", str(store["sweep_dir"]), "--tracking-uri", store["uri"], "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "| RLHF linear | 4 |" in out and "forward RL" not in out.split("## Table 3")[0]  # only the sweep's runs
+    artifacts = {a.path for a in store["client"].list_artifacts(store["parent"], "report")}
+    assert artifacts == {"report/report.md", "report/figure8.png", "report/figure9.png"}
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--experiment", "empty"], "the MLflow experiment 'empty' has no runs"),
+    (["--experiment", "nope"], "no MLflow experiment named 'nope'"),
+    (["--parent", "0123456789abcdef"], "no MLflow run '0123456789abcdef'"),
+])
+def test_bad_input_gets_one_clear_line(store, tmp_path, capsys, argv, message):
+    cli = load_cli()
+    assert cli.main([*argv, "--tracking-uri", store["uri"], "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and err.count("\n") == 1
+
+
+def test_a_parent_without_children_a_missing_database_and_unfinished_runs_are_explained(store, tmp_path, capsys):
+    client = store["client"]
+    lonely = client.create_run(client.create_experiment("lonely"), run_name="lonely").info.run_id
+    with pytest.raises(ReportError, match="has no child runs yet"):
+        select_runs(client, parents=[lonely])
+    with pytest.raises(ReportError, match="not a sweep folder"):
+        select_runs(client, parents=[str(tmp_path)])
+    with pytest.raises(ReportError, match="none of the 1 runs has finished yet"):
+        select_runs(client, experiments=["lonely"])  # its one run is still RUNNING
+    with pytest.raises(ReportError, match="no MLflow database at"):
+        open_client(f"sqlite:///{tmp_path / 'missing.db'}")
+    assert not (tmp_path / "missing.db").exists()
+
+
+def test_runs_without_any_report_metric_get_a_message_not_a_traceback(store, tmp_path):
+    env = dict(os.environ, MLFLOW_DISABLE_TELEMETRY="true", MLFLOW_LOGGING_LEVEL="WARNING")
+    client = store["client"]
+    experiment = client.create_experiment("unrelated")
+    run = client.create_run(experiment, run_name="other", tags={"seed": "0"})
+    client.log_metric(run.info.run_id, "loss", 1.0)
+    client.set_terminated(run.info.run_id)
+    out = subprocess.run([sys.executable, str(ROOT / "launch" / "report.py"), "--experiment", "unrelated",
+                          "--tracking-uri", store["uri"], "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert "none of the 1 runs logged final/return_mean" in out.stderr
