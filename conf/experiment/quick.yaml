@@ -4,11 +4,11 @@ schedule:
   total_queries: 40
   rounds: 4
 rlhf:
-  policy_episodes: 200
-  reward_epochs: 200
-  final_episodes: 3000
+  policy_episodes: 100
+  reward_epochs: 100
+  final_episodes: 1500
   final_eval_every: 2500
-  eval_episodes: 5
+  eval_episodes: 3
   final_eval_episodes: 10
   heldout_pairs: 100
 name: quick-${hydra:runtime.choices.reward_model}-${hydra:runtime.choices.query}-${hydra:runtime.choices.feedback}-seed${seed}
