@@ -1,11 +1,12 @@
 # make run   — set up .venv if missing, then the main job (launch/rlhf.py, the report's headline experiment)
 # make test  — set up .venv if missing, then the test suite
 # make bench — the benchmarks under launch/
+# make table2 — the report's Table 2 replicated over seeds, then its tables and figures (launch/report.py)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 ARGS ?=
 
-.PHONY: run test bench setup
+.PHONY: run test bench setup table2
 
 setup: $(VENV)/.installed
 
@@ -25,3 +26,16 @@ test: setup
 
 bench: setup
 	$(PY) launch/bench_sim.py $(ARGS)
+
+# make table2 SEEDS=0,1,2,3,4 LAUNCHER=workstation|slurm ARGS="threads=1 hydra.launcher.n_jobs=2"
+# Two sweeps, forward RL (launch/train.py) and the RLHF rows (launch/rlhf.py), each with an MLflow parent run;
+# ARGS go to both, TRAIN_ARGS / RLHF_ARGS to one (a reduced budget: TRAIN_ARGS=train.total_episodes=4000
+# RLHF_ARGS="rlhf.policy_episodes=100 rlhf.final_episodes=2000"). One folder holds the sweeps and report/.
+SEEDS ?= 0,1,2
+LAUNCHER ?= workstation
+TABLE2_DIR := $(or $(TABLE2),outputs/table2/$(shell date +%Y-%m-%d_%H-%M-%S))
+
+table2: setup
+	$(PY) launch/train.py -m +experiment=forward_rl seed=$(SEEDS) hydra/launcher=$(LAUNCHER) hydra.sweep.dir=$(TABLE2_DIR)/forward_rl $(ARGS) $(TRAIN_ARGS)
+	$(PY) launch/rlhf.py -m +experiment=table2 seed=$(SEEDS) hydra/launcher=$(LAUNCHER) hydra.sweep.dir=$(TABLE2_DIR)/rlhf $(ARGS) $(RLHF_ARGS)
+	$(PY) launch/report.py --parent $(TABLE2_DIR)/forward_rl --parent $(TABLE2_DIR)/rlhf --out $(TABLE2_DIR)/report

@@ -8,6 +8,7 @@ defaults:
   - query: random
   - feedback: synthetic
   - schedule: hyperbolic
+  - override hydra/callbacks: mlflow_sweep   # a parent MLflow run per -m sweep
   - _self_
 
 seed: 0

@@ -2,6 +2,7 @@
 defaults:
   - sim: default
   - agent: fast          # fast (default, measured) | small | paper (the report's annex A.2)
+  - override hydra/callbacks: mlflow_sweep   # a parent MLflow run per -m sweep
   - _self_
 
 seed: 0

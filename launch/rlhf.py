@@ -84,7 +84,8 @@ def main(cfg: DictConfig) -> None:
         bar = tqdm(total=len(counts), unit="round", desc=cfg.name, dynamic_ncols=True)
 
     def on_round(k: int, metrics: dict, comparisons: list[Comparison]) -> None:
-        tracker.log_artifact(run_dir / "preferences.jsonl", "preferences")
+        if (run_dir / "preferences.jsonl").exists():  # a round may have had no query at all
+            tracker.log_artifact(run_dir / "preferences.jsonl", "preferences")
         log_pairs(k, comparisons, tracker, run_dir / "pairs")
         summary = (f"round {k}: {metrics['queries/total']} comparisons, cosine "
                    f"{metrics.get('reward/cosine_theta', float('nan')):.2f}, sampled return "

@@ -242,3 +242,14 @@ def test_runs_without_any_report_metric_get_a_message_not_a_traceback(store, tmp
                          capture_output=True, text=True, timeout=120, env=env, cwd=ROOT)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert "none of the 1 runs logged final/return_mean" in out.stderr
+
+
+def test_a_configuration_off_the_reports_settings_is_flagged(store, tmp_path):
+    client = store["client"]
+    experiment = client.create_experiment("reduced")
+    make_run(client, experiment, "short", {**FORWARD, "overrides": "train.total_episodes=4000"},
+             {"seed": 0, "final/return_mean": 5.0, "final/success_mean": 1.0})
+    report = write_report(client, select_runs(client, experiments=["reduced"]), tmp_path)
+    text = report.files[0].read_text()
+    assert "| forward RL (θ*) † | 1 | 5.00 ± – | 6.03 |" in text and "† not the report's settings" in text
+    assert "overrides=train.total_episodes=4000" in text

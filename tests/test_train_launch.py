@@ -40,7 +40,8 @@ def runs_of(env, experiment="bridge-forward-rl"):
 def test_train_logs_metrics_params_tags_and_artifacts(tmp_path, mlflow_env):
     run_dir = tmp_path / "run"
     out = subprocess.run(
-        train_command(run_dir, "train.total_frames=256", "train.eval_every=128", "name=logged", "seed=3"),
+        train_command(run_dir, "train.total_frames=256", "train.eval_every=128", "train.stop_at_success=null",
+                      "name=logged", "seed=3"),
         env=mlflow_env, capture_output=True, text=True, timeout=600, cwd=ROOT,
     )
     assert out.returncode == 0, out.stderr[-3000:]

@@ -66,12 +66,14 @@ class RLHFConfig:
 
 
 class OffsetTracker:
-    """Logs a per-round trainer's metrics at global transition counts."""
+    """Logs a per-round trainer's metrics at global transition and episode counts."""
 
-    def __init__(self, tracker: Tracker, offset: int):
-        self.tracker, self.offset = tracker, offset
+    def __init__(self, tracker: Tracker, offset: int, episodes: int):
+        self.tracker, self.offset, self.episodes = tracker, offset, episodes
 
     def log_metrics(self, metrics, step):
+        if "train/episodes" in metrics:
+            metrics = {**metrics, "train/episodes": metrics["train/episodes"] + self.episodes}
         self.tracker.log_metrics(metrics, step + self.offset)
 
     def flush(self):
@@ -162,7 +164,8 @@ class RLHFLoop:
         cfg = TrainConfig(total_frames=10**9, total_episodes=episodes, frames_per_batch=64, eval_every=eval_every,
                           eval_episodes=eval_episodes, checkpoint_every=10**12, stop_at_success=stop_at_success)
         trainer = ForwardTrainer(self.agent, lambda s: self.make_env(s, self.ensemble), cfg, self.gaps,
-                                 self.sim_kwargs, tracker=OffsetTracker(self.tracker, self.state.frames), seed=seed)
+                                 self.sim_kwargs, tracker=OffsetTracker(self.tracker, self.state.frames, self.state.episodes),
+                                 seed=seed)
         trainer.run(evaluate_at_end=stop_at_success is not None)
         self.state.frames += trainer.progress.frames
         self.state.episodes += trainer.progress.episodes

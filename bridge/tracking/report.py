@@ -60,10 +60,12 @@ ROWS: tuple[tuple[str, Callable[[Mapping[str, str]], bool]], ...] = (
     ("RLHF CNN", _rlhf("cnn", "random", "synthetic")),
     ("RLHF human", _rlhf("linear", None, "human")),
 )
+# The presets that run a row as the report did (conf/experiment/); any other preset or override is flagged.
+ROW_PRESETS = ("forward_rl", "rlhf_linear", "rlhf_disagreement", "rlhf_cnn")
 RETURN, SUCCESS = "final/return_mean", "final/success_mean"
 ROUND_METRIC = "policy/sampled_return"
 TRAINING_SUCCESS, TRAINING_EPISODES = "train/success_gap", "train/episodes"
-GAP_PANELS = ((1, 2, 3, 4, 5), (6, 7))
+GAP_PANELS = ((1, 2, 3, 4, 5), (6, 7))  # Figure 9's two panels: the report's easy and hard gaps
 
 
 class ReportError(Exception):
@@ -98,6 +100,12 @@ class Configuration:
     @property
     def seeds(self) -> list[str]:
         return sorted((r.seed for r in self.runs), key=lambda s: (len(s), s))
+
+    @property
+    def modified(self) -> bool:
+        """True if the runs overrode settings or used a preset other than a row's (e.g. a reduced budget)."""
+        preset = self.tags.get("choice.experiment")
+        return bool(self.tags.get("overrides")) or (preset is not None and preset not in ROW_PRESETS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -331,6 +339,7 @@ class Table2Row:
     ret: Estimate
     success: Estimate
     published: tuple[float, float] | None
+    modified: bool = False
 
 
 def table2(configs: Sequence[Configuration], notes: list[str]) -> list[Table2Row]:
@@ -339,7 +348,7 @@ def table2(configs: Sequence[Configuration], notes: list[str]) -> list[Table2Row
     for c in configs:
         ret, success = estimate(_values(c, RETURN, missing)), estimate(_values(c, SUCCESS, missing))
         if ret.n or success.n:
-            rows.append(Table2Row(c.label, ret, success, PUBLISHED_TABLE2.get(c.row)))
+            rows.append(Table2Row(c.label, ret, success, PUBLISHED_TABLE2.get(c.row), c.modified))
     _missing_note("Table 2", missing, notes)
     return rows
 
@@ -359,18 +368,22 @@ def table3(configs: Sequence[Configuration], notes: list[str]) -> list[tuple[str
 # ---------------------------------------------------------------------------------------------- curves
 @dataclasses.dataclass
 class Curve:
-    """A mean curve with its standard error and the number of runs at each point."""
+    """A mean curve with its standard error and the number of runs at each point (Figure 9's: of one gap)."""
 
     label: str
     x: np.ndarray
     mean: np.ndarray
     se: np.ndarray
     n: np.ndarray
+    gap: int | None = None
 
 
 def _history(client, run_id: str, key: str) -> list[tuple[int, float]]:
-    points = sorted(client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp))
-    return [(m.step, m.value) for m in points]
+    """``(step, value)`` in step order; a step logged twice (a resumed run redoing it) keeps its latest value."""
+    latest = {}
+    for m in sorted(client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp)):
+        latest[m.step] = m.value
+    return sorted(latest.items())
 
 
 def _stack(label: str, x: np.ndarray, columns: Sequence[np.ndarray]) -> Curve:
@@ -411,8 +424,9 @@ def cumulative_episodes(counts: Sequence[float]) -> np.ndarray:
 
 def training_success(client, run: RunRecord, gap: int) -> tuple[np.ndarray, np.ndarray]:
     """One run's training success on ``gap`` (moving average) against the episodes trained so far."""
-    steps, counts = zip(*_history(client, run.run_id, TRAINING_EPISODES)) if TRAINING_EPISODES in run.metrics \
-        else ((), ())
+    if TRAINING_EPISODES not in run.metrics:
+        return np.empty(0), np.empty(0)
+    steps, counts = zip(*_history(client, run.run_id, TRAINING_EPISODES))
     episodes = dict(zip(steps, cumulative_episodes(counts)))
     points = [(episodes[s], v) for s, v in _history(client, run.run_id, f"{TRAINING_SUCCESS}{gap}") if s in episodes]
     if not points:
@@ -432,7 +446,7 @@ def training_curves(client, config: Configuration, gaps: Iterable[int], points: 
             continue
         grid = np.linspace(0.0, max(float(x[-1]) for x, _ in series), points)
         columns = [np.interp(grid, x, y, left=np.nan, right=np.nan) for x, y in series]
-        curves.append(_stack(f"gap {gap}", grid, columns))
+        curves.append(dataclasses.replace(_stack(f"gap {gap}", grid, columns), gap=gap))
     return curves
 
 
@@ -450,7 +464,6 @@ def plot_figure8(curves: Sequence[Curve], path: Path, metric: str = ROUND_METRIC
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
     from matplotlib.ticker import MaxNLocator
 
     fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
@@ -465,6 +478,14 @@ def plot_figure8(curves: Sequence[Curve], path: Path, metric: str = ROUND_METRIC
     plt.close(fig)
 
 
+def _gap_names(gaps: Sequence[int]) -> str:
+    if len(gaps) == 1:
+        return f"gap {gaps[0]}"
+    if list(gaps) == list(range(gaps[0], gaps[-1] + 1)):
+        return f"gaps {gaps[0]}–{gaps[-1]}"
+    return "gaps " + ", ".join(map(str, gaps))
+
+
 def plot_figure9(panels: Sequence[tuple[str, list[Curve]]], path: Path) -> None:
     """Training success per gap over episodes: a row per configuration, gaps 1–5 and 6–7 side by side."""
     import matplotlib
@@ -472,21 +493,23 @@ def plot_figure9(panels: Sequence[tuple[str, list[Curve]]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(panels), len(GAP_PANELS), figsize=(11, 3.2 * len(panels)), squeeze=False,
-                             sharey=True, constrained_layout=True)
+    present = {c.gap for _, curves in panels for c in curves}
+    others = tuple(sorted(present.difference(*GAP_PANELS)))
+    columns = [shown for shown in [tuple(g for g in gaps if g in present) for gaps in GAP_PANELS] + [others] if shown]
+    fig, axes = plt.subplots(len(panels), len(columns), figsize=(max(8.0, 5.5 * len(columns)), 3.2 * len(panels)),
+                             squeeze=False, sharey=True, constrained_layout=True)
     colours = plt.get_cmap("tab10")
     for row, (label, curves) in zip(axes, panels):
-        for ax, gaps in zip(row, GAP_PANELS):
+        for ax, gaps in zip(row, columns):
             for curve in curves:
-                gap = int(curve.label.split()[-1])
-                if gap in gaps:
-                    _band(ax, curve, color=colours(gap - 1))
-            ax.set(title=f"{label}: gaps {gaps[0]}–{gaps[-1]}", xlabel="training episodes", ylim=(-0.02, 1.02))
+                if curve.gap in gaps:
+                    _band(ax, curve, color=colours(curve.gap - 1))
+            ax.set(title=f"{label}: {_gap_names(gaps)}", xlabel="training episodes", ylim=(-0.02, 1.02))
             ax.grid(alpha=0.3)
             if ax.lines:
                 ax.legend(fontsize=7, loc="lower right")
         row[0].set_ylabel("training success (last 100 episodes)")
-    fig.suptitle("Figure 9: training success rate per gap (sampled actions; mean ± SE over seeds)")
+    fig.suptitle("Figure 9: training success rate per gap, sampled actions (mean ± SE over seeds)")
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -501,8 +524,10 @@ def markdown_table2(rows: Sequence[Table2Row]) -> str:
              "|---|---|---|---|---|---|"]
     for r in rows:
         ret, success = r.published or (None, None)
-        lines.append(f"| {r.label} | {max(r.ret.n, r.success.n)} | {r.ret} | {_published(ret)} | {r.success} "
-                     f"| {_published(success)} |")
+        lines.append(f"| {r.label}{' †' if r.modified else ''} | {max(r.ret.n, r.success.n)} | {r.ret} "
+                     f"| {_published(ret)} | {r.success} | {_published(success)} |")
+    if any(r.modified for r in rows):
+        lines.append("\n† not the report's settings: overrides or another preset (see Configurations).")
     return "\n".join(lines)
 
 
