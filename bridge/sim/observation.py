@@ -15,8 +15,8 @@ The original Q-networks divided the hold plane by 30 (a defect, task.md §7); it
 implicit in the original, is plane 14.
 
 Built in a few vectorised numpy operations from the simulator's body-id grid: it runs at every environment step.
-This reads ``sim._owner`` (body id per cell, shape ``(N+1, N+1, 2)``: −1 empty, 0 / 1 the supports, ``k + 2``
-hexagon ``k``) and ``sim._body_region`` (region per body id) read-only; everything else comes from public
+This reads ``sim.body_grid`` (body id per cell, shape ``(N+1, N+1, 2)``: −1 empty, 0 / 1 the supports, ``k + 2``
+hexagon ``k``) and ``sim.body_regions`` (region per body id); everything else comes from public
 attributes. Pure numpy: importing it does not import torch.
 """
 
@@ -81,7 +81,7 @@ def observation_planes(sim: BridgeSim, out: np.ndarray | None = None) -> np.ndar
     Returns:
         float32 array of shape ``(15, N+1, N+1)``, indexed ``[plane, x, y]`` (see the module docstring).
     """
-    owner = sim._owner  # (N+1, N+1, 2), read-only
+    owner = sim.body_grid  # (N+1, N+1, 2)
     size = owner.shape[0]
     if out is None:
         out = np.empty((NUM_PLANES, size, size), dtype=np.float32)
@@ -96,7 +96,7 @@ def observation_planes(sim: BridgeSim, out: np.ndarray | None = None) -> np.ndar
     out[OUTER_SIDE_PLANES] = (own != EMPTY) & (own != flat[twin_idx])
 
     # Planes 6–13 from one lookup table over body ids (row 0: an empty cell, row b + 1: body b).
-    regions = sim._body_region
+    regions = sim.body_regions
     table = np.empty((len(regions) + 1, 4), dtype=np.float32)
     table[0] = (0.0, 0.0, _EMPTY_VALUE, _EMPTY_VALUE)
     table[1:, 0] = 0.0

@@ -204,6 +204,21 @@ class BridgeSim:
         """Region of each hexagon (0: joined to the left support, 1: to the right)."""
         return self._body_region[FIRST_BLOCK:]
 
+    @property
+    def body_grid(self) -> np.ndarray:
+        """Body id of every cell, shape ``(N+1, N+1, 2)`` indexed ``[x, y, t]`` (a read-only view).
+
+        −1 empty, 0 / 1 the left / right support, ``k + 2`` hexagon ``k``.
+        """
+        view = self._owner.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def body_regions(self) -> list[int]:
+        """Region of every body id (the two supports first, then the hexagons)."""
+        return list(self._body_region)
+
     def body_at(self, x: int, y: int, t: int) -> int:
         """Body id occupying cell ``(x, y, t)``: -1 empty, 0/1 a support, ``k + 2`` hexagon ``k``."""
         return int(self._owner[x, y, t])
