@@ -183,3 +183,15 @@ def test_replay_rebuilds_an_episode_from_its_gap_and_directions():
     assert again.offsets == sim.offsets and again.success == sim.success and again.failure_reason == sim.failure_reason
     for a, b in zip(again.history, sim.history):
         np.testing.assert_array_equal(a.features, b.features)
+
+
+def test_an_episode_at_a_random_gap_position_replays_at_the_same_position():
+    from bridge.sim.episode import Episode
+
+    rng = np.random.default_rng(11)
+    sim = BridgeSim(gap=3, gap_position="random", rng=rng)
+    play_random_episode(sim, rng)
+    again = Episode.from_dict(Episode.from_sim(sim).to_dict()).replay()
+    assert again.right_support_x == sim.right_support_x and again.offsets == sim.offsets
+    with pytest.raises(ValueError, match=r"right_support_x must be in 4\.\.14"):
+        BridgeSim(gap=3, right_support_x=2)

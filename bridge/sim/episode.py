@@ -24,7 +24,7 @@ class Episode:
         features: ``φ`` of every transition, shape ``(T, 6)``.
         success: whether it ended in success.
         failure_reason: why it failed, if it did.
-        sim_kwargs: the other ``BridgeSim`` settings (grid_size, friction, max_blocks).
+        sim_kwargs: the other ``BridgeSim`` settings (grid_size, friction, max_blocks, right_support_x).
     """
 
     gap: int
@@ -38,7 +38,8 @@ class Episode:
     def from_sim(cls, sim: BridgeSim) -> "Episode":
         """The record of ``sim``'s episode so far."""
         features = np.array([s.features for s in sim.history]).reshape(-1, 6)
-        kwargs = {"grid_size": sim.grid_size, "friction": sim.friction, "max_blocks": sim.max_blocks}
+        kwargs = {"grid_size": sim.grid_size, "friction": sim.friction, "max_blocks": sim.max_blocks,
+                  "right_support_x": sim.right_support_x}
         return cls(sim.gap, tuple(sim.directions), features, sim.success, sim.failure_reason, kwargs)
 
     def __len__(self) -> int:

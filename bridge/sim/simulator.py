@@ -104,6 +104,8 @@ class BridgeSim:
         backend: stability solver path, ``"clarabel"`` (fast) or ``"cvxpy"`` (reference).
         solver: the cvxpy solver when ``backend="cvxpy"`` (e.g. ``"CLARABEL"``, ``"HIGHS"``).
         cache: a :class:`StabilityCache` shared by many episodes, or ``None`` to solve every check.
+        right_support_x: put the right support at ▼(right_support_x, 0) (gap+1..grid_size−1) instead of
+            choosing by ``gap_position``; replays of random-position episodes use it.
 
     Raises:
         ValueError: for any argument outside its allowed values.
@@ -120,6 +122,7 @@ class BridgeSim:
         backend: str = "clarabel",
         solver: str = "CLARABEL",
         cache: "StabilityCache | None" = None,
+        right_support_x: int | None = None,
     ):
         if not isinstance(grid_size, (int, np.integer)) or grid_size < 3:
             raise ValueError(f"grid_size must be an integer ≥ 3 (a hexagon needs 3 rows), got {grid_size!r}")
@@ -134,7 +137,10 @@ class BridgeSim:
             raise ValueError(f"max_blocks must be an integer ≥ 2, got {max_blocks!r}")
         if gap_position not in GAP_POSITIONS:
             raise ValueError(f"gap_position must be one of {', '.join(GAP_POSITIONS)}; got {gap_position!r}")
-        if gap_position == "random" and rng is None:
+        if right_support_x is not None and not gap + 1 <= right_support_x <= grid_size - 1:
+            raise ValueError(
+                f"right_support_x must be in {gap + 1}..{grid_size - 1} for gap={gap}, got {right_support_x}")
+        if gap_position == "random" and rng is None and right_support_x is None:
             raise ValueError("gap_position='random' needs a numpy Generator as rng")
         if backend not in BACKENDS:
             raise ValueError(f"unknown stability backend {backend!r}; allowed: {', '.join(BACKENDS)}")
@@ -142,7 +148,10 @@ class BridgeSim:
         self.backend, self.solver, self.cache = backend, solver, cache
         n = self.grid_size
         # The right support is ▼(p, 0); the left support is ▼(i, 0) for i = 0 .. p − 1 − gap.
-        self.right_support_x = n - 1 if gap_position == "right" else int(rng.integers(self.gap + 1, n))
+        if right_support_x is not None:
+            self.right_support_x = int(right_support_x)
+        else:
+            self.right_support_x = n - 1 if gap_position == "right" else int(rng.integers(self.gap + 1, n))
         self.left_support_cells = [(i, 0, L.DOWN) for i in range(self.right_support_x - self.gap)]
         self.right_support_cells = [(self.right_support_x, 0, L.DOWN)]
 
