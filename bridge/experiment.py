@@ -87,3 +87,40 @@ def log_pictures(results: dict, tracker: MlflowRun, folder: Path, prefix: str = 
             render_structure(result.example, folder / f"{prefix}_gap{gap}.png", title=f"{prefix}, gap {gap}")
             render_episode(result.example, folder / f"{prefix}_gap{gap}.gif")
     tracker.log_artifact(folder, "constructions")
+
+
+# Settings a resumed run may change: display, threads, and how long forward RL goes on.
+RESUMABLE_CHANGES = ("progress", "threads", "mlflow.", "train.total_frames", "train.total_episodes",
+                     "train.stop_at_success", "train.eval_every", "train.checkpoint_every")
+RUN_CONFIG = "run_config.yaml"
+
+
+def check_resumed_config(cfg: DictConfig, run_dir: Path) -> None:
+    """Refuse to continue a run folder with other settings than those it was started with.
+
+    A start with no checkpoint yet (re)writes the resolved config to ``run_dir/run_config.yaml``; a rerun that
+    would continue from a checkpoint compares against it.
+
+    Raises:
+        ValueError: naming the keys that differ, when a rerun would silently mix two configurations.
+    """
+    from omegaconf import OmegaConf
+
+    from bridge.tracking import flatten_config
+
+    current = flatten_config(OmegaConf.to_container(cfg, resolve=True))
+    path = Path(run_dir) / RUN_CONFIG
+    checkpoint = Path(run_dir) / "checkpoint"
+    if not path.exists() or not (checkpoint.exists() or checkpoint.with_name("checkpoint.old").exists()):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        OmegaConf.save(OmegaConf.create(current), path)
+        return
+    started = {k: str(v) for k, v in OmegaConf.to_container(OmegaConf.load(path)).items()}
+    changed = sorted(k for k in set(started) | set(current)
+                     if started.get(k) != current.get(k) and not k.startswith(RESUMABLE_CHANGES))
+    if changed:
+        details = ", ".join(f"{k}: {started.get(k)} → {current.get(k)}" for k in changed[:8])
+        raise ValueError(
+            f"{run_dir} was started with other settings ({details}{', …' if len(changed) > 8 else ''}); "
+            f"rerunning continues a run, so pass another name=... for a new run, or delete that folder"
+        )

@@ -21,7 +21,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from bridge.envs import BridgeEnv
-from bridge.experiment import log_pictures, make_agent, make_tracker, sim_settings
+from bridge.experiment import check_resumed_config, log_pictures, make_agent, make_tracker, sim_settings
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.preferences import Comparison
 from bridge.rlhf.reward_models import RewardEnsemble
@@ -65,6 +65,7 @@ def log_pairs(round: int, comparisons: list[Comparison], tracker: MlflowRun, fol
 def main(cfg: DictConfig) -> None:
     """Run (or continue) the RLHF loop and log everything to MLflow."""
     run_dir = Path(HydraConfig.get().runtime.output_dir).resolve()
+    check_resumed_config(cfg, run_dir)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     counts = query_schedule(cfg.schedule.total_queries, cfg.schedule.rounds, cfg.schedule.initial_fraction,

@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from bridge.agents.evaluate import GapEvaluation
 from bridge.agents.training import ForwardTrainer, Progress, TrainConfig
 from bridge.envs import BridgeEnv, make_reward
-from bridge.experiment import log_pictures, make_agent, make_tracker, sim_settings
+from bridge.experiment import check_resumed_config, log_pictures, make_agent, make_tracker, sim_settings
 from bridge.tracking import flatten_config
 
 log = logging.getLogger("train")
@@ -40,6 +40,7 @@ def make_env_factory(cfg: DictConfig):
 def main(cfg: DictConfig) -> None:
     """Train, evaluate as in Table 2, and log everything to MLflow."""
     run_dir = Path(cfg.resume or HydraConfig.get().runtime.output_dir).resolve()
+    check_resumed_config(cfg, run_dir)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     train_cfg = TrainConfig(**cfg.train)

@@ -55,3 +55,19 @@ def test_rlhf_bad_overrides_name_the_key_and_allowed_values(tmp_path):
     assert bad_mistake.returncode != 0 and "feedback.mistake must be a probability" in bad_mistake.stderr
     bad_norm, _ = run(tmp_path, "reward_model.model.normalisation=unit")
     assert bad_norm.returncode != 0 and "allowed: report, ball, none" in bad_norm.stderr
+
+
+def test_a_run_folder_refuses_to_continue_with_other_settings(tmp_path):
+    import pytest
+    from omegaconf import OmegaConf
+
+    from bridge.experiment import check_resumed_config
+
+    cfg = OmegaConf.create({"seed": 0, "schedule": {"rounds": 5}, "progress": True, "train": {"total_frames": 10}})
+    check_resumed_config(cfg, tmp_path)  # first start: remembered
+    check_resumed_config(OmegaConf.merge(cfg, {"schedule": {"rounds": 6}}), tmp_path)  # no checkpoint yet: fine
+    check_resumed_config(cfg, tmp_path)
+    (tmp_path / "checkpoint").mkdir()
+    check_resumed_config(OmegaConf.merge(cfg, {"progress": False, "train": {"total_frames": 99}}), tmp_path)
+    with pytest.raises(ValueError, match=r"schedule.rounds: 5 → 7\); rerunning continues a run"):
+        check_resumed_config(OmegaConf.merge(cfg, {"schedule": {"rounds": 7}}), tmp_path)

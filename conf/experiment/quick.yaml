@@ -1,12 +1,12 @@
 # @package _global_
 # The whole loop in about two minutes: python launch/rlhf.py +experiment=quick
 schedule:
-  total_queries: 40
-  rounds: 4
+  total_queries: 60
+  rounds: 5
 rlhf:
-  policy_episodes: 100
-  reward_epochs: 100
-  final_episodes: 1500
+  policy_episodes: 200
+  reward_epochs: 1000
+  final_episodes: 3000
   final_eval_every: 2500
   eval_episodes: 3
   final_eval_episodes: 10
