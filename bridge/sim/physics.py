@@ -20,7 +20,6 @@ want to train on.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Sequence
 
 import numpy as np
@@ -363,8 +362,3 @@ def solve_stability(
     if backend == "cvxpy":
         return solve_cvxpy(structure, holding, solver=solver)
     raise ValueError(f"unknown stability backend {backend!r}; allowed: {', '.join(BACKENDS)}")
-
-
-def is_close_objective(a: float, b: float, rtol: float = 1e-6) -> bool:
-    """Objectives agree within ``rtol`` relative."""
-    return math.isclose(a, b, rel_tol=rtol, abs_tol=rtol)
