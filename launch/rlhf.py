@@ -102,19 +102,13 @@ def main(cfg: DictConfig) -> None:
         log.info("resuming %s at round %d", run_dir, loop.state.next_round)
         if bar is not None:
             bar.update(loop.state.next_round)
-    status = "FAILED"
     try:
-        results = loop.run()
-        status = "FINISHED"
-    except KeyboardInterrupt:
-        status = "KILLED"
-        raise
+        with tracker.marking_failures():
+            results = loop.run()
     finally:
         if bar is not None:
             bar.close()
         feedback.close()
-        if status != "FINISHED":
-            tracker.finish(status)
     log_pictures(results, tracker, run_dir / "constructions")
     torch.save(ensemble.state_dict(), run_dir / "reward_model.pt")
     for path, folder in ((run_dir / "reward_model.pt", "reward_model"), (run_dir / "preferences.jsonl", "preferences"),

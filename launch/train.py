@@ -70,20 +70,16 @@ def main(cfg: DictConfig) -> None:
             log.info("frames %d greedy %s", progress.frames, progress.greedy_success)
 
     trainer.on_evaluation = on_evaluation
-    status = "FAILED"
     try:
-        progress = trainer.run(progress_bar=bar)
-        status = "FINISHED"
-    except KeyboardInterrupt:
-        trainer.save_checkpoint()
-        status = "KILLED"
-        raise
+        with tracker.marking_failures():
+            try:
+                progress = trainer.run(progress_bar=bar)
+            except KeyboardInterrupt:
+                trainer.save_checkpoint()  # Ctrl-C loses nothing either
+                raise
     finally:
         if bar is not None:
             bar.close()
-        tracker.flush()
-        if status != "FINISHED":
-            tracker.finish(status)
     summary = {f"final/success_gap{g}": r.success_rate for g, r in final.items()}
     summary.update({f"final/return_gap{g}": r.mean_return for g, r in final.items()})
     summary["final/success_mean"] = sum(r.success_rate for r in final.values()) / len(final)

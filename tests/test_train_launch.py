@@ -103,3 +103,14 @@ def test_a_bad_override_names_the_key_or_the_allowed_values(tmp_path, mlflow_env
     bad_reward = subprocess.run(train_command(tmp_path / "c", "reward=sparse"), env=mlflow_env,
                                 capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert bad_reward.returncode != 0 and "allowed: linear, modular" in bad_reward.stderr
+
+
+@pytest.mark.parametrize("error,status", [(RuntimeError, "FAILED"), (KeyboardInterrupt, "KILLED")])
+def test_an_exception_closes_the_mlflow_run_as_failed_or_killed(tmp_path, mlflow_env, error, status):
+    from bridge.tracking import MlflowRun
+
+    run = MlflowRun("bridge-tests", tmp_path / "run", mlflow_env["MLFLOW_TRACKING_URI"], run_name="boom")
+    with pytest.raises(error):
+        with run.marking_failures():
+            raise error()
+    assert run.client.get_run(run.run_id).info.status == status

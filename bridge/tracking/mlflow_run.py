@@ -8,6 +8,7 @@ by a launcher (joblib) cannot leak a run from one job into the next.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import time
@@ -143,6 +144,18 @@ class MlflowRun:
             self.client.log_artifacts(self.run_id, str(path), artifact_path)
         else:
             self.client.log_artifact(self.run_id, str(path), artifact_path)
+
+    @contextlib.contextmanager
+    def marking_failures(self):
+        """Within it, an exception closes the run as FAILED (KILLED for Ctrl-C) and goes on; success leaves it open."""
+        try:
+            yield self
+        except KeyboardInterrupt:
+            self.finish("KILLED")
+            raise
+        except BaseException:
+            self.finish("FAILED")
+            raise
 
     def finish(self, status: str = "FINISHED") -> None:
         """Flush and close the run (``"FINISHED"``, ``"FAILED"`` or ``"KILLED"``)."""
