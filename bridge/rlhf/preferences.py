@@ -14,6 +14,7 @@ import torch
 
 from bridge.sim.episode import Episode
 from bridge.sim.observation import observation_planes
+from bridge.sim.simulator import replay
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,7 +144,7 @@ class EpisodeBatch:
 
 def _next_observations(episode: Episode, length: int) -> np.ndarray:
     """The observation after each transition of ``episode``, zero-padded to ``length``."""
-    sim = Episode(episode.gap, (), episode.features[:0], False, None, episode.sim_kwargs).replay()
+    sim = replay(episode.gap, (), **episode.sim_kwargs)  # the start; stepped below, one plane set a step
     planes = observation_planes(sim)
     out = np.zeros((length, *planes.shape), dtype=np.float32)
     for t, d in enumerate(episode.directions):
