@@ -6,8 +6,9 @@
 
 Writes ``report.md``, ``figure8.png`` and ``figure9.png`` into ``--out`` and, for each ``--parent`` (a sweep
 folder or a parent run id), as artifacts of that parent run (``report/``). Runs that differ only in their
-seed are one configuration (bridge/tracking/report.py). Argparse, not Hydra: the report reads runs and
-has no configuration of its own to compose or sweep.
+seed are one configuration (``bridge.tracking.runs``), named after the report's row it reproduces
+(``bridge.study.rows``). Argparse, not Hydra: the report reads runs and has no configuration of its own to
+compose or sweep.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     """Write the report; a :class:`ReportError` is printed as one line and exits with status 2."""
     args = parse_args(argv)
     from bridge.tracking import resolve_tracking_uri
-    from bridge.tracking.report import ReportError, open_client, select_runs, write_report
+    from bridge.study.report import write_report
+    from bridge.tracking.runs import ReportError, open_client, select_runs
 
     default = not args.experiment and not args.parent
     try:

@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge.tracking.report import (
-    ReportError, cumulative_episodes, estimate, open_client, select_runs, write_report,
-)
+from bridge.study.curves import cumulative_episodes
+from bridge.study.estimates import estimate
+from bridge.study.report import write_report
+from bridge.tracking.runs import ReportError, open_client, publishable_uri, select_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 FEATURES = ("action", "closer", "success", "failure", "sides", "opposing")
@@ -253,3 +254,43 @@ def test_a_configuration_off_the_reports_settings_is_flagged(store, tmp_path):
     text = report.files[0].read_text()
     assert "| forward RL (θ*) † | 1 | 5.00 ± – | 6.03 |" in text and "† not the report's settings" in text
     assert "overrides=train.total_episodes=4000" in text
+
+
+def test_the_row_presets_are_the_conf_experiment_files_that_name_a_row(tmp_path):
+    from hydra import compose, initialize_config_dir
+    from hydra.core.hydra_config import HydraConfig
+
+    from bridge.experiment import check_preset, config_tags  # as the entry points compose (schemas registered)
+    from bridge.study.rows import ROW_PRESETS, ROWS, row_presets
+
+    assert dict(ROW_PRESETS) == {"forward_rl": "forward RL (θ*)", "rlhf_linear": "RLHF linear",
+                                 "rlhf_disagreement": "RLHF disagreement", "rlhf_cnn": "RLHF CNN"}
+    for preset, row in ROW_PRESETS.items():  # the key composes into the entry point's config, which ignores it
+        entry_point = "train" if preset == "forward_rl" else "rlhf"
+        with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf"), job_name=entry_point):
+            cfg = compose(entry_point, overrides=[f"+experiment={preset}", "seed=1"], return_hydra_config=True)
+        HydraConfig.instance().set_config(cfg)
+        try:
+            check_preset(cfg, entry_point)
+            tags = config_tags(cfg, entry_point)
+        finally:
+            HydraConfig.instance().cfg = None
+        assert cfg.report_row == row and tags["choice.experiment"] == preset and tags["overrides"] == ""
+    (tmp_path / "longer.yaml").write_text("# @package _global_\nreport_row: RLHF linear\nrlhf:\n  final_episodes: 9\n")
+    (tmp_path / "other.yaml").write_text("# @package _global_\nseed: 3\n")
+    assert row_presets(tmp_path) == {"longer": "RLHF linear"}  # a new preset is one file
+    (tmp_path / "typo.yaml").write_text("report_row: RLHF linaer\n")
+    with pytest.raises(ValueError, match="none of the report's rows"):
+        row_presets(tmp_path)
+    assert {row for _, row in ROW_PRESETS.items()} <= {name for name, _ in ROWS}
+
+
+def test_the_report_names_its_store_relative_to_the_project_or_not_at_all(report, store):
+    root = Path("/home/someone/bridge")
+    assert publishable_uri("sqlite:////home/someone/bridge/outputs/mlflow.db", root) == "sqlite:///outputs/mlflow.db"
+    assert publishable_uri("sqlite:////scratch/x/mlflow.db", root) == "sqlite:///…/mlflow.db"
+    assert publishable_uri("sqlite:///outputs/mlflow.db", root) == "sqlite:///outputs/mlflow.db"
+    assert publishable_uri("file:///home/someone/bridge/mlruns", root) == "mlruns"
+    assert publishable_uri("https://user:secret@mlflow.example.org:5000", root) == "https://mlflow.example.org:5000"
+    text = report.files[0].read_text()
+    assert str(store["folder"]) not in text and "at sqlite:///…/mlflow.db;" in text  # the test store is elsewhere

@@ -10,6 +10,7 @@ defaults:
   - override /hydra/callbacks: mlflow_sweep
 
 entry_point: train          # launch/rlhf.py refuses this preset (bridge.experiment.check_preset)
+report_row: "forward RL (θ*)"  # its row in the report's Table 2 (launch/report.py flags runs of other presets)
 reward: linear              # θ*
 train:
   total_frames: 1000000     # a ceiling above 41 000 episodes × 15 actions: the episode budget decides

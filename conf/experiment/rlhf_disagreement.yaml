@@ -9,3 +9,4 @@ defaults:
   - override /hydra/callbacks: mlflow_sweep
 
 entry_point: rlhf
+report_row: "RLHF disagreement"  # its row in the report's Table 2 (launch/report.py flags runs of other presets)

@@ -9,3 +9,4 @@ defaults:
   - override /hydra/callbacks: mlflow_sweep
 
 entry_point: rlhf           # launch/train.py refuses this preset (bridge.experiment.check_preset)
+report_row: "RLHF linear"  # its row in the report's Table 2 (launch/report.py flags runs of other presets)

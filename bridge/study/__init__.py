@@ -1,0 +1,12 @@
+"""The study this project replicates: the report's Table 2, Table 3, Figure 8 and Figure 9, regenerated from
+MLflow runs as mean ± standard error over seeds, beside the report's own single-run numbers.
+
+- ``bridge.study.rows``: the report's rows, their published numbers, and the ``conf/experiment`` presets
+  that run them;
+- ``bridge.study.estimates``: means and standard errors over seeds;
+- ``bridge.study.tables``: Tables 2 and 3, and their Markdown;
+- ``bridge.study.curves`` and ``bridge.study.figures``: Figures 8 and 9, their data and their drawing;
+- ``bridge.study.report``: all of it as ``report.md`` and PNGs (``launch/report.py``).
+
+It reads runs with ``bridge.tracking.runs``; nothing in ``bridge.tracking`` imports it.
+"""

@@ -1,0 +1,78 @@
+"""Figures 8 and 9 drawn as PNGs: mean curves over seeds with a shaded ±SE band.
+
+Drawn with matplotlib's object API (:class:`~matplotlib.figure.Figure` on an Agg canvas), as
+``bridge.sim.render`` does, so that it never touches pyplot's global state or needs a display.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+
+from bridge.study.curves import ROUND_METRIC, Curve
+
+GAP_PANELS = ((1, 2, 3, 4, 5), (6, 7))  # Figure 9's two panels: the report's easy and hard gaps
+
+
+def _band(ax, curve: Curve, **style) -> None:
+    line, = ax.plot(curve.x, curve.mean, label=f"{curve.label} (n = {int(curve.n.max())})", **style)
+    ok = np.isfinite(curve.se)
+    ax.fill_between(curve.x, curve.mean - curve.se, curve.mean + curve.se, where=ok, color=line.get_color(),
+                    alpha=0.25, linewidth=0)
+
+
+def plot_figure8(curves: Sequence[Curve], path: Path, metric: str = ROUND_METRIC) -> None:
+    """Mean ``metric`` per round, one line per configuration, with a shaded ±SE band."""
+    fig = Figure(figsize=(7, 4.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    for curve in curves:
+        _band(ax, curve, marker="o", markersize=3)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set(xlabel="round", ylabel=f"{metric} (mean over gaps)",
+           title="Figure 8: average return under θ* per round (mean ± SE over seeds)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=120)
+
+
+def _gap_names(gaps: Sequence[int]) -> str:
+    if len(gaps) == 1:
+        return f"gap {gaps[0]}"
+    if list(gaps) == list(range(gaps[0], gaps[-1] + 1)):
+        return f"gaps {gaps[0]}–{gaps[-1]}"
+    return "gaps " + ", ".join(map(str, gaps))
+
+
+def plot_figure9(panels: Sequence[tuple[str, list[Curve]]], path: Path) -> None:
+    """Training success per gap over episodes: a row per configuration, gaps 1–5 and 6–7 side by side.
+
+    Args:
+        panels: each configuration's label and its curves, one per gap.
+        path: the PNG to write.
+    """
+    present = {c.gap for _, curves in panels for c in curves}
+    others = tuple(sorted(present.difference(*GAP_PANELS)))
+    columns = [shown for shown in [tuple(g for g in gaps if g in present) for gaps in GAP_PANELS] + [others] if shown]
+    fig = Figure(figsize=(max(8.0, 5.5 * len(columns)), 3.2 * len(panels)), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(panels), len(columns), squeeze=False, sharey=True)
+    colours = colormaps["tab10"]
+    for row, (label, curves) in zip(axes, panels):
+        for ax, gaps in zip(row, columns):
+            for curve in curves:
+                if curve.gap in gaps:
+                    _band(ax, curve, color=colours(curve.gap - 1))
+            ax.set(title=f"{label}: {_gap_names(gaps)}", xlabel="training episodes", ylim=(-0.02, 1.02))
+            ax.grid(alpha=0.3)
+            if ax.lines:
+                ax.legend(fontsize=7, loc="lower right")
+        row[0].set_ylabel("training success (last 100 episodes)")
+    fig.suptitle("Figure 9: training success rate per gap, sampled actions (mean ± SE over seeds)")
+    fig.savefig(path, dpi=110)

@@ -1,0 +1,125 @@
+"""The report's Table 2 (average return under θ* and greedy success rate) and Table 3 (learned linear
+coefficients) over seeds, beside its published single runs, and their Markdown."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Mapping, NamedTuple, Sequence
+
+import numpy as np
+
+from bridge.sim import FEATURE_NAMES, THETA_STAR
+from bridge.study.estimates import Estimate, estimate
+from bridge.study.rows import PUBLISHED_TABLE2, PUBLISHED_TABLE3, ReportConfiguration
+
+RETURN, SUCCESS = "final/return_mean", "final/success_mean"
+WEIGHT_PREFIX, COSINE = "final/w_", "final/cosine_theta"
+
+
+@dataclasses.dataclass
+class Table2Row:
+    """One configuration's average return under θ* and greedy success rate."""
+
+    label: str
+    ret: Estimate
+    success: Estimate
+    published: tuple[float, float] | None
+    modified: bool = False
+
+
+class Table3Row(NamedTuple):
+    """One configuration's learned linear coefficients (in the order of FEATURE_NAMES) and their cosine with θ*."""
+
+    label: str
+    weights: list[Estimate]
+    cosine: Estimate
+
+
+def _values(config: ReportConfiguration, metric: str, missing: dict[str, list[str]]) -> list[float]:
+    """The runs' values of ``metric``; the runs without it are added to ``missing[metric]``."""
+    missing_here = [f"{r.name} (seed {r.seed})" for r in config.runs if metric not in r.metrics]
+    if missing_here:
+        missing.setdefault(metric, []).extend(missing_here)
+    return [r.metrics[metric] for r in config.runs if metric in r.metrics]
+
+
+def _missing_note(table: str, missing: dict[str, list[str]], notes: list[str]) -> None:
+    for metric, runs in missing.items():
+        listed = ", ".join(runs[:8]) + (f" and {len(runs) - 8} more" if len(runs) > 8 else "")
+        notes.append(f"left out of {table}: {len(runs)} run(s) without {metric}: {listed}.")
+
+
+def table2(configs: Sequence[ReportConfiguration], notes: list[str]) -> list[Table2Row]:
+    """Table 2 for every configuration with at least one run that logged the final evaluation.
+
+    Args:
+        configs: the configurations, in the order of the table.
+        notes: where to name the runs left out for want of a metric.
+    """
+    rows, missing = [], {}
+    for c in configs:
+        ret, success = estimate(_values(c, RETURN, missing)), estimate(_values(c, SUCCESS, missing))
+        if ret.n or success.n:
+            rows.append(Table2Row(c.label, ret, success, PUBLISHED_TABLE2.get(c.row), c.modified))
+    _missing_note("Table 2", missing, notes)
+    return rows
+
+
+def table3(configs: Sequence[ReportConfiguration], notes: list[str]) -> list[Table3Row]:
+    """Table 3: the learned linear coefficients (and their cosine with θ*) of configurations that have them;
+    ``configs`` and ``notes`` as for :func:`table2`."""
+    rows, missing = [], {}
+    for c in configs:
+        if not any(f"{WEIGHT_PREFIX}{FEATURE_NAMES[0]}" in r.metrics for r in c.runs):
+            continue  # not a linear reward model
+        weights = [estimate(_values(c, f"{WEIGHT_PREFIX}{name}", missing)) for name in FEATURE_NAMES]
+        rows.append(Table3Row(c.label, weights, estimate(_values(c, COSINE, missing))))
+    _missing_note("Table 3", missing, notes)
+    return rows
+
+
+def _published(value: float | None) -> str:
+    return "–" if value is None else f"{value:.2f}"
+
+
+def markdown_table2(rows: Sequence[Table2Row]) -> str:
+    """Table 2 in Markdown, the report's single runs beside each estimate; † marks a modified configuration."""
+    lines = ["| configuration | seeds | average return under θ* | report | greedy success rate | report |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        ret, success = r.published or (None, None)
+        lines.append(f"| {r.label}{' †' if r.modified else ''} | {max(r.ret.n, r.success.n)} | {r.ret} "
+                     f"| {_published(ret)} | {r.success} | {_published(success)} |")
+    if any(r.modified for r in rows):
+        lines.append("\n† not the report's settings: overrides or another preset (see Configurations).")
+    return "\n".join(lines)
+
+
+def markdown_table3(rows: Sequence[Table3Row], labels_to_rows: Mapping[str, str | None]) -> str:
+    """Table 3 in Markdown, after a row of θ* less its mean, with the report's coefficients under each
+    configuration that reproduces a row of its Table 3.
+
+    Args:
+        rows: the table's rows.
+        labels_to_rows: each configuration's label → the report's row it reproduces (or None).
+    """
+    theta = np.asarray(THETA_STAR)
+    lines = ["| | seeds | " + " | ".join(FEATURE_NAMES) + " | cos(w, θ*) |",
+             "|---|---|" + "---|" * (len(FEATURE_NAMES) + 1),
+             "| θ* − mean | | " + " | ".join(f"{v:.2f}" for v in theta - theta.mean()) + " | |"]
+    for label, weights, cosine in rows:
+        lines.append(f"| {label} | {max(w.n for w in weights)} | " + " | ".join(map(str, weights)) + f" | {cosine} |")
+        published = PUBLISHED_TABLE3.get(labels_to_rows.get(label))
+        if published:
+            lines.append(f"| *report: {labels_to_rows[label]}* | 1 | " + " | ".join(f"*{v:.2f}*" for v in published)
+                         + " | |")
+    return "\n".join(lines)
+
+
+def markdown_configurations(configs: Sequence[ReportConfiguration]) -> str:
+    """A Markdown list of the configurations: their seeds and every tag that defines them."""
+    lines = []
+    for c in configs:
+        tags = ", ".join(f"{k.removeprefix('choice.')}={v}" for k, v in sorted(c.tags.items()) if v)
+        lines.append(f"- **{c.label}**: seeds {', '.join(c.seeds)}; {tags}")
+    return "\n".join(lines)
