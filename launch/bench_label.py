@@ -26,7 +26,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-from bridge.feedback.app import serve_in_background
+from bridge.feedback.server import serve_in_background
 from bridge.feedback.examples import example_pairs
 from bridge.feedback.store import QueryStore
 

@@ -13,7 +13,8 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from bridge.feedback.app import is_loopback, serve
+from bridge.feedback.access import is_loopback
+from bridge.feedback.server import serve
 
 STORE = Path("feedback") / "queries.sqlite"  # inside the run's folder, where the RLHF loop queues its pairs
 

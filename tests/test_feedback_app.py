@@ -1,4 +1,4 @@
-"""The labelling app (bridge.feedback.app): its JSON API, token, media, concurrency, restarts and launchers."""
+"""The labelling app (bridge.feedback.app, .server, .access, .media): its JSON API, token, media, concurrency, restarts and launchers."""
 
 import json
 import os
@@ -14,7 +14,9 @@ import pytest
 from PIL import Image
 from starlette.testclient import TestClient
 
-from bridge.feedback.app import access_token, is_loopback, make_app, serve_in_background
+from bridge.feedback.access import access_token, is_loopback
+from bridge.feedback.app import make_app
+from bridge.feedback.server import serve_in_background
 from bridge.feedback.examples import example_pairs
 from bridge.feedback.store import ANSWERS, QueryStore
 from bridge.sim.render import BANNER_COLOURS

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge.feedback.app import serve_in_background
+from bridge.feedback.server import serve_in_background
 from bridge.feedback.examples import example_pairs
 from bridge.feedback.store import QueryStore
 

@@ -9,7 +9,7 @@ from bridge.sim.episode import Episode
 
 
 def arch_episode() -> Episode:
-    """The three-block arch over gap 1 (task.md §4): a success in three actions."""
+    """The three-block arch over gap 1: a success in three actions."""
     sim = BridgeSim(gap=1)
     for direction in (1, 2, 3):
         sim.step(direction)
