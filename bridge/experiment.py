@@ -6,22 +6,23 @@ Shared by the entry points in ``launch/`` so that each reads as a short, linear 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable, Mapping
 
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from bridge.configs import task_settings
 from bridge.sim.observation import NUM_PLANES
 from bridge.tracking import MlflowRun, resolve_tracking_uri
 from bridge.tracking.sweep import sweep_parent_run_id, sweep_tags
 
 if TYPE_CHECKING:
     from bridge.agents.sac import SACAgent
+    from bridge.envs import BridgeEnv
+    from bridge.rlhf.reward_models import RewardEnsemble
 
-
-def sim_settings(cfg: DictConfig) -> dict:
-    """The task settings shared by training environments and evaluation episodes."""
-    return {k: cfg.sim[k] for k in ("grid_size", "friction", "max_blocks", "gap_position")}
+__all__ = ["task_settings", "make_agent", "make_env_factory", "make_ensemble", "make_tracker", "log_pictures",
+           "log_run_artifacts", "check_resumed_config", "config_tags"]
 
 
 def make_agent(cfg: DictConfig) -> SACAgent:
@@ -31,7 +32,28 @@ def make_agent(cfg: DictConfig) -> SACAgent:
     from bridge.agents.sac import SACAgent, SACConfig
 
     network = NetworkSpec(**cfg.agent.network)
-    return SACAgent(NUM_PLANES, cfg.sim.grid_size + 1, network, SACConfig(**cfg.agent.sac))
+    return SACAgent(NUM_PLANES, task_settings(cfg.sim).grid_size + 1, network, SACConfig(**cfg.agent.sac))
+
+
+def make_env_factory(cfg: DictConfig) -> Callable[[int, object], BridgeEnv]:
+    """``(seed, reward) -> BridgeEnv``: ``cfg.envs`` episodes of the task ``cfg.sim``, paid by ``reward``."""
+    from bridge.envs import BridgeEnv
+
+    settings = task_settings(cfg.sim)
+
+    def make_env(seed: int, reward) -> BridgeEnv:
+        return BridgeEnv(batch_size=(cfg.envs,), settings=settings, reward=reward, seed=seed)
+
+    return make_env
+
+
+def make_ensemble(cfg: DictConfig, size: int) -> RewardEnsemble:
+    """``size`` reward models of the chosen ``reward_model``, each initialised from its own seed."""
+    from hydra.utils import instantiate
+
+    from bridge.rlhf.reward_models import RewardEnsemble
+
+    return RewardEnsemble([instantiate(cfg.reward_model.model, seed=cfg.seed * 100 + i) for i in range(size)])
 
 
 # Overrides that change where or how visibly a run goes, not what it computes: left out of the ``overrides`` tag.
@@ -89,8 +111,16 @@ def log_pictures(results: dict, tracker: MlflowRun, folder: Path, prefix: str = 
     tracker.log_artifact(folder, "constructions")
 
 
+def log_run_artifacts(tracker: MlflowRun, run_dir: Path, files: Mapping[str, str] | None = None) -> None:
+    """The run's last checkpoint, its resolved config and ``files`` (name in ``run_dir`` → artifact folder)."""
+    run_dir = Path(run_dir)
+    for name, folder in {**(files or {}), "checkpoint/checkpoint.pt": "checkpoint", ".hydra": "config"}.items():
+        if (run_dir / name).exists():
+            tracker.log_artifact(run_dir / name, folder)
+
+
 # Settings a resumed run may change: display, threads, and how long forward RL goes on.
-RESUMABLE_CHANGES = ("progress", "threads", "mlflow.", "train.total_frames", "train.total_episodes",
+RESUMABLE_CHANGES = ("progress", "threads", "mlflow.", "report_row", "train.total_frames", "train.total_episodes",
                      "train.stop_at_success", "train.eval_every", "train.checkpoint_every")
 RUN_CONFIG = "run_config.yaml"
 

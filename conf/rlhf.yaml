@@ -12,7 +12,6 @@ defaults:
   - _self_
 
 seed: 0
-gaps: [1, 2, 3, 4, 5, 6, 7]
 envs: 16
 threads: 2
 

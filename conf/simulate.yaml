@@ -4,7 +4,6 @@ defaults:
   - _self_
 
 episodes: 1000         # random episodes per gap
-gaps: [1, 2, 3, 4, 5, 6, 7]
 seed: 0
 pictures: true         # a PNG and a GIF of the shortest successful construction per gap
 

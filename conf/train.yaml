@@ -6,7 +6,6 @@ defaults:
   - _self_
 
 seed: 0
-gaps: [1, 2, 3, 4, 5, 6, 7]  # each episode draws its gap uniformly from these
 envs: 16                 # sub-environments stepped together
 reward: linear           # linear (θ*, the report's Table 1) | modular (Vallat's variant)
 threads: 2               # torch threads

@@ -29,6 +29,7 @@ from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.queries import RandomQuery
 from bridge.rlhf.reward_models import LinearRewardModel, RewardEnsemble
 from bridge.rlhf.schedule import query_schedule
+from bridge.sim import TaskSettings
 from bridge.sim.observation import NUM_PLANES
 
 
@@ -42,7 +43,7 @@ def make_loop(run_dir: Path, feedback, rounds: int, queries: int) -> RLHFLoop:
     return RLHFLoop(agent, RewardEnsemble([LinearRewardModel(seed=0, lr=1e-2)]), RandomQuery(), feedback,
                     query_schedule(queries, rounds), lambda seed, reward: BridgeEnv(batch_size=(16,), reward=reward,
                                                                                     seed=seed),
-                    cfg, gaps=range(1, 8), sim_kwargs={}, run_dir=run_dir, seed=0)
+                    cfg, TaskSettings(), run_dir=run_dir, seed=0)
 
 
 def scripted_labeller(url: str, store_path: Path, stop: threading.Event, latencies: list) -> None:

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from bridge.sim import BridgeSim, StabilityCache, play_random_episode
+from bridge.sim import BridgeSim, StabilityCache, TaskSettings, play_random_episode
 
 GOAL_PLACEMENTS_PER_S = 1500
 
@@ -23,11 +23,12 @@ def run_path(episodes: int, seed: int, backend: str, cache: bool) -> dict:
     """Play ``episodes`` random episodes cycling over gaps 1–7; time placements and solves."""
     rng = np.random.default_rng(seed)
     shared = StabilityCache() if cache else None
+    settings = TaskSettings(backend=backend)
     placements = solves = 0
     solve_seconds = 0.0
     start = time.perf_counter()
     for i in range(episodes):
-        sim = BridgeSim(gap=1 + i % 7, backend=backend, cache=shared)
+        sim = BridgeSim(1 + i % 7, settings, cache=shared)
         play_random_episode(sim, rng)
         placements += sim.num_blocks
         solves += sim.stats["solves"]

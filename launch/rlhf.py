@@ -20,30 +20,22 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from bridge.envs import BridgeEnv
-from bridge.experiment import check_resumed_config, log_pictures, make_agent, make_tracker, sim_settings
+from bridge.experiment import (
+    check_resumed_config,
+    log_pictures,
+    log_run_artifacts,
+    make_agent,
+    make_ensemble,
+    make_env_factory,
+    make_tracker,
+    task_settings,
+)
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.preferences import Comparison
-from bridge.rlhf.reward_models import RewardEnsemble
 from bridge.rlhf.schedule import query_schedule
 from bridge.tracking import MlflowRun, flatten_config
 
 log = logging.getLogger("rlhf")
-
-
-def make_ensemble(cfg: DictConfig, size: int) -> RewardEnsemble:
-    """``size`` reward models of the chosen kind, each from its own seed."""
-    grid = cfg.sim.grid_size + 1
-    return RewardEnsemble([instantiate(cfg.reward_model.model, seed=cfg.seed * 100 + i, grid=grid)
-                           for i in range(size)])
-
-
-def make_env_factory(cfg: DictConfig):
-    """``(seed, reward) -> BridgeEnv`` for policy improvement on the current reward."""
-    def make_env(seed: int, reward) -> BridgeEnv:
-        return BridgeEnv(batch_size=(cfg.envs,), gaps=tuple(cfg.gaps), reward=reward, seed=seed, **sim_settings(cfg))
-
-    return make_env
 
 
 def log_pairs(round: int, comparisons: list[Comparison], tracker: MlflowRun, folder: Path, count: int = 2) -> None:
@@ -66,6 +58,7 @@ def main(cfg: DictConfig) -> None:
     """Run (or continue) the RLHF loop and log everything to MLflow."""
     run_dir = Path(HydraConfig.get().runtime.output_dir).resolve()
     check_resumed_config(cfg, run_dir)
+    settings = task_settings(cfg.sim)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     counts = query_schedule(cfg.schedule.total_queries, cfg.schedule.rounds, cfg.schedule.initial_fraction,
@@ -96,8 +89,8 @@ def main(cfg: DictConfig) -> None:
             bar.set_postfix_str(summary.split(": ", 1)[1])
         log.info(summary)
 
-    loop = RLHFLoop(agent, ensemble, query, feedback, counts, make_env_factory(cfg), loop_cfg, cfg.gaps,
-                    sim_settings(cfg), run_dir, tracker=tracker, seed=cfg.seed, on_round=on_round)
+    loop = RLHFLoop(agent, ensemble, query, feedback, counts, make_env_factory(cfg), loop_cfg, settings, run_dir,
+                    tracker=tracker, seed=cfg.seed, on_round=on_round)
     if loop.load_checkpoint():
         log.info("resuming %s at round %d", run_dir, loop.state.next_round)
         if bar is not None:
@@ -111,10 +104,7 @@ def main(cfg: DictConfig) -> None:
         feedback.close()
     log_pictures(results, tracker, run_dir / "constructions")
     torch.save(ensemble.state_dict(), run_dir / "reward_model.pt")
-    for path, folder in ((run_dir / "reward_model.pt", "reward_model"), (run_dir / "preferences.jsonl", "preferences"),
-                         (run_dir / "checkpoint" / "checkpoint.pt", "checkpoint"), (run_dir / ".hydra", "config")):
-        if path.exists():
-            tracker.log_artifact(path, folder)
+    log_run_artifacts(tracker, run_dir, {"reward_model.pt": "reward_model", "preferences.jsonl": "preferences"})
     tracker.finish()
     w = ensemble.coefficients
     coefficients = "" if w is None else " w = (" + ", ".join(f"{v:.2f}" for v in w) + ");"

@@ -1,7 +1,7 @@
 """Random play on the bridge task: success rate, mean actions and speed per gap, and pictures.
 
     python launch/simulate.py                       # 1000 episodes on each gap 1..7
-    python launch/simulate.py episodes=200 gaps=[1,5] sim.friction=0.5
+    python launch/simulate.py episodes=200 sim.gaps=[1,5] sim.friction=0.5
 """
 
 from __future__ import annotations
@@ -16,26 +16,20 @@ import numpy as np
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from bridge.sim import BridgeSim, StabilityCache, play_random_episode
+from bridge.configs import task_settings
+from bridge.sim import BridgeSim, TaskSettings, play_random_episode
+from bridge.sim.stability_cache import new_cache
 
 log = logging.getLogger("simulate")
 
 
-def make_sim(cfg: DictConfig, gap: int, rng: np.random.Generator, cache: StabilityCache | None) -> BridgeSim:
-    """A new episode on ``gap`` with the task settings of ``cfg.sim``."""
-    return BridgeSim(
-        gap=gap, grid_size=cfg.grid_size, friction=cfg.friction, max_blocks=cfg.max_blocks,
-        gap_position=cfg.gap_position, rng=rng, backend=cfg.backend, solver=cfg.solver, cache=cache,
-    )
-
-
-def play_gap(cfg: DictConfig, gap: int, rng: np.random.Generator) -> dict:
-    """Play ``cfg.episodes`` random episodes on ``gap``; return statistics and the shortest success."""
-    cache = StabilityCache() if cfg.sim.cache else None
+def play_gap(settings: TaskSettings, episodes: int, gap: int, rng: np.random.Generator) -> dict:
+    """Play ``episodes`` random episodes on ``gap``; return statistics and the shortest success."""
+    cache = new_cache(settings)
     successes, actions, placements, trouble, best = 0, 0, 0, 0, None
     start = time.perf_counter()
-    for _ in range(cfg.episodes):
-        sim = make_sim(cfg.sim, gap, rng, cache)
+    for _ in range(episodes):
+        sim = BridgeSim(gap, settings, rng=rng, cache=cache)
         steps = play_random_episode(sim, rng)
         actions += len(steps)
         placements += sim.num_blocks
@@ -45,10 +39,10 @@ def play_gap(cfg: DictConfig, gap: int, rng: np.random.Generator) -> dict:
             if best is None or sim.num_actions < best.num_actions:
                 best = sim
     seconds = time.perf_counter() - start
-    rate = successes / cfg.episodes
+    rate = successes / episodes
     return {
-        "gap": gap, "success": rate, "se": math.sqrt(rate * (1 - rate) / cfg.episodes),
-        "mean_actions": actions / cfg.episodes, "fewest": best.num_actions if best else None,
+        "gap": gap, "success": rate, "se": math.sqrt(rate * (1 - rate) / episodes),
+        "mean_actions": actions / episodes, "fewest": best.num_actions if best else None,
         "placements_per_s": placements / seconds, "trouble": trouble, "best": best,
     }
 
@@ -69,10 +63,11 @@ def format_table(rows: list[dict]) -> str:
 def main(cfg: DictConfig) -> None:
     """Play, print the table, write pictures of one successful construction per gap."""
     out = Path(HydraConfig.get().runtime.output_dir)
+    settings = task_settings(cfg.sim)
     rng = np.random.default_rng(cfg.seed)
     rows = []
-    for gap in cfg.gaps:
-        row = play_gap(cfg, int(gap), rng)
+    for gap in settings.gaps:
+        row = play_gap(settings, cfg.episodes, gap, rng)
         rows.append(row)
         log.info("gap %d: success %.3f, %.0f placements/s", gap, row["success"], row["placements_per_s"])
         if cfg.pictures and row["best"] is not None:
@@ -81,7 +76,7 @@ def main(cfg: DictConfig) -> None:
             render_structure(row["best"], out / f"success_gap{gap}.png", title=f"gap {gap}: random play")
             render_episode(row["best"], out / f"success_gap{gap}.gif")
     table = format_table(rows)
-    print(f"\nRandom play, {cfg.episodes} episodes per gap, μ = {cfg.sim.friction}:\n{table}")
+    print(f"\nRandom play, {cfg.episodes} episodes per gap, μ = {settings.friction}:\n{table}")
     (out / "random_play.txt").write_text(table + "\n")
     print(f"\nPictures and table in {out}")
 

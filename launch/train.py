@@ -17,23 +17,21 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from bridge.agents.evaluate import GapEvaluation
+from bridge.agents.evaluate import GapEvaluation, gap_metrics
 from bridge.agents.training import ForwardTrainer, Progress, TrainConfig
-from bridge.envs import BridgeEnv, make_reward
-from bridge.experiment import check_resumed_config, log_pictures, make_agent, make_tracker, sim_settings
+from bridge.envs import make_reward
+from bridge.experiment import (
+    check_resumed_config,
+    log_pictures,
+    log_run_artifacts,
+    make_agent,
+    make_env_factory,
+    make_tracker,
+    task_settings,
+)
 from bridge.tracking import flatten_config
 
 log = logging.getLogger("train")
-
-
-def make_env_factory(cfg: DictConfig):
-    """A function seed → batched training environment with the configured reward."""
-    reward = make_reward(cfg.reward)
-
-    def make_env(seed: int) -> BridgeEnv:
-        return BridgeEnv(batch_size=(cfg.envs,), gaps=tuple(cfg.gaps), reward=reward, seed=seed, **sim_settings(cfg))
-
-    return make_env
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
@@ -41,14 +39,16 @@ def main(cfg: DictConfig) -> None:
     """Train, evaluate as in Table 2, and log everything to MLflow."""
     run_dir = Path(cfg.resume or HydraConfig.get().runtime.output_dir).resolve()
     check_resumed_config(cfg, run_dir)
+    settings = task_settings(cfg.sim)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     train_cfg = TrainConfig(**cfg.train)
     agent = make_agent(cfg)
     tracker = make_tracker(cfg, run_dir, entry_point="train")
     tracker.log_params(flatten_config(OmegaConf.to_container(cfg, resolve=True)))
+    make_env, reward = make_env_factory(cfg), make_reward(cfg.reward)
     trainer = ForwardTrainer(
-        agent, make_env_factory(cfg), train_cfg, gaps=cfg.gaps, sim_kwargs=sim_settings(cfg), tracker=tracker,
+        agent, lambda seed: make_env(seed, reward), train_cfg, settings, tracker=tracker,
         checkpoint_path=run_dir / "checkpoint", seed=cfg.seed,
     )
     if trainer.load_checkpoint():
@@ -80,17 +80,12 @@ def main(cfg: DictConfig) -> None:
     finally:
         if bar is not None:
             bar.close()
-    summary = {f"final/success_gap{g}": r.success_rate for g, r in final.items()}
-    summary.update({f"final/return_gap{g}": r.mean_return for g, r in final.items()})
-    summary["final/success_mean"] = sum(r.success_rate for r in final.values()) / len(final)
-    summary["final/return_mean"] = sum(r.mean_return for r in final.values()) / len(final)
+    summary = gap_metrics(final, "final/")
     summary.update({"final/frames": progress.frames, "final/updates": agent.num_updates,
                     "final/episodes": progress.episodes, "final/seconds": progress.seconds})
     tracker.log_metrics(summary, step=progress.frames)
     log_pictures(final, tracker, run_dir / "constructions")
-    tracker.log_artifact(run_dir / "checkpoint" / "checkpoint.pt", "checkpoint")
-    if (run_dir / ".hydra").exists():
-        tracker.log_artifact(run_dir / ".hydra", "config")
+    log_run_artifacts(tracker, run_dir)
     tracker.finish()
     print(
         f"\n{cfg.name}: {progress.frames} transitions, {agent.num_updates} updates, {progress.seconds / 60:.1f} min; "

@@ -12,7 +12,9 @@ from bridge.agents.sac import SACAgent, SACConfig
 from bridge.agents.training import ForwardTrainer, TrainConfig
 from bridge.envs import BridgeEnv
 from bridge.envs.bridge_env import MaskedRandomPolicy
+from bridge.sim import TaskSettings
 
+GAP_1 = TaskSettings(gaps=(1,))
 TINY = NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=32, batch_norm=False)
 
 
@@ -113,9 +115,9 @@ def test_replay_buffer_stores_observations_compactly_and_returns_them_exactly():
 def test_checkpoint_round_trip_continues_the_counts(tmp_path):
     def trainer(agent):
         return ForwardTrainer(
-            agent, lambda s: BridgeEnv(batch_size=(4,), gaps=(1,), seed=s),
+            agent, lambda s: BridgeEnv(batch_size=(4,), settings=GAP_1, seed=s),
             TrainConfig(total_frames=128, frames_per_batch=32, eval_every=0, eval_episodes=1, checkpoint_every=64),
-            gaps=(1,), sim_kwargs={}, checkpoint_path=tmp_path, seed=0,
+            GAP_1, checkpoint_path=tmp_path, seed=0,
         )
 
     first = trainer(tiny_agent())
@@ -135,15 +137,15 @@ def test_training_on_gap_one_beats_random_play():
     agent = SACAgent(15, 16, NetworkSpec(conv_layers=2, channels=16, fc_layers=2, fc_width=64, batch_norm=False),
                      SACConfig(batch_size=64, warmup=256, buffer_capacity=20000, lr=1e-3, tau=0.01, updates_per_step=0.5))
     logits = policy_logits(agent.actor)
-    before = evaluate(logits, gaps=(1,), episodes_per_gap=200, greedy=False, seed=1)[1].success_rate
+    before = evaluate(logits, GAP_1, episodes_per_gap=200, greedy=False, seed=1)[1].success_rate
     trainer = ForwardTrainer(
-        agent, lambda s: BridgeEnv(batch_size=(8,), gaps=(1,), seed=s),
+        agent, lambda s: BridgeEnv(batch_size=(8,), settings=GAP_1, seed=s),
         TrainConfig(total_frames=2500, frames_per_batch=32, eval_every=0, eval_episodes=1, stop_at_success=None),
-        gaps=(1,), sim_kwargs={}, seed=0,
+        GAP_1, seed=0,
     )
     trainer.run()
-    greedy = evaluate(logits, gaps=(1,), episodes_per_gap=1, greedy=True)[1].success_rate
-    sampled = evaluate(logits, gaps=(1,), episodes_per_gap=200, greedy=False, seed=1)[1].success_rate
+    greedy = evaluate(logits, GAP_1, episodes_per_gap=1, greedy=True)[1].success_rate
+    sampled = evaluate(logits, GAP_1, episodes_per_gap=200, greedy=False, seed=1)[1].success_rate
     assert before < 0.35  # an untrained policy is about as good as random play (0.24)
     assert greedy == 1.0
     assert sampled > before + 0.3

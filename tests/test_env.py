@@ -15,6 +15,7 @@ from bridge.envs import (
     make_reward,
     masked_random_policy,
 )
+from bridge.sim import TaskSettings
 from bridge.sim.observation import NUM_PLANES
 
 THETA = torch.tensor(THETA_STAR)
@@ -98,7 +99,7 @@ def test_set_seed_restarts_the_gap_sequence():
 
 
 def test_gaps_are_drawn_from_the_given_set():
-    env = BridgeEnv(batch_size=(32,), gaps=(2, 5), seed=0)
+    env = BridgeEnv(batch_size=(32,), settings=TaskSettings(gaps=(2, 5)), seed=0)
     gaps = env.reset()["gap"]
     assert set(gaps.tolist()) == {2, 5}
     assert [sim.gap for sim in env.sims] == gaps.tolist()
@@ -111,7 +112,7 @@ def step(env, td, d):
 
 
 def test_hand_checked_episode_reward():
-    env = BridgeEnv(gaps=(1,), seed=0)
+    env = BridgeEnv(settings=TaskSettings(gaps=(1,)), seed=0)
     td = env.reset()
     assert td["gap"] == 1
     rewards, features = [], []
@@ -128,7 +129,7 @@ def test_hand_checked_episode_reward():
 
 
 def test_modular_reward():
-    env = BridgeEnv(gaps=(1,), seed=0, reward="modular")
+    env = BridgeEnv(settings=TaskSettings(gaps=(1,)), seed=0, reward="modular")
     td = env.reset()
     for d in (1, 2, 3):
         td, _ = step(env, td, d)
@@ -157,7 +158,7 @@ def test_masked_action_raises_and_changes_nothing():
 
 
 def test_stepping_an_ended_episode_raises():
-    env = BridgeEnv(gaps=(1,), seed=0)
+    env = BridgeEnv(settings=TaskSettings(gaps=(1,)), seed=0)
     td = env.reset()
     for d in (1, 2, 3):
         td, _ = step(env, td, d)
@@ -209,7 +210,7 @@ def test_collector_with_partial_resets(policy):
 
 def test_gap_position_random():
     torch.manual_seed(0)
-    env = BridgeEnv(batch_size=(4,), gap_position="random", seed=0)
+    env = BridgeEnv(batch_size=(4,), settings=TaskSettings(gap_position="random"), seed=0)
     data = env.rollout(20, break_when_any_done=False)
     assert_valid_actions(data)
     assert len({sim.right_support_x for sim in env.sims}) > 1  # deterministic for this seed
@@ -225,15 +226,7 @@ def test_shared_stability_cache():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({"gaps": ()}, "gaps must be a non-empty sequence"),
-        ({"gaps": (0, 2)}, r"bad entries: \[0\]"),
-        ({"gaps": (14,)}, "in 1..13"),
-        ({"gaps": (1.5,)}, "bad entries"),
-        ({"gaps": 3}, "gaps must be a non-empty sequence"),
-        ({"grid_size": 2}, "grid_size must be an integer"),
-        ({"friction": -1.0}, "friction"),
-        ({"max_blocks": 1}, "max_blocks"),
-        ({"gap_position": "left"}, "gap_position"),
+        ({"settings": {"friction": 0.5}}, "settings must be a TaskSettings, got dict"),
         ({"reward": 3}, "reward must be a callable"),
         ({"reward": "quadratic"}, "allowed: linear, modular"),
         ({"batch_size": (0,)}, "batch_size"),

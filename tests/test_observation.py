@@ -7,7 +7,7 @@ import timeit
 import numpy as np
 import pytest
 
-from bridge.sim import BridgeSim, play_random_episode
+from bridge.sim import BridgeSim, TaskSettings, play_random_episode
 from bridge.sim import lattice as L
 from bridge.sim.observation import NUM_PLANES, PLANE_NAMES, observation_planes
 
@@ -116,7 +116,7 @@ def test_success_state_matches_reference(sim):
 def test_random_episodes_match_reference(gap_position):
     rng = np.random.default_rng(0)
     for _ in range(6):
-        sim = BridgeSim(gap=int(rng.integers(1, 8)), gap_position=gap_position, rng=rng)
+        sim = BridgeSim(int(rng.integers(1, 8)), TaskSettings(gap_position=gap_position), rng=rng)
         np.testing.assert_array_equal(observation_planes(sim), reference_planes(sim))
         while not sim.done:
             sim.step(int(rng.choice(np.flatnonzero(sim.valid_directions()))))
@@ -124,7 +124,7 @@ def test_random_episodes_match_reference(gap_position):
 
 
 def test_small_grid_and_out_argument():
-    sim = BridgeSim(gap=1, grid_size=5)
+    sim = BridgeSim(1, TaskSettings(grid_size=5, gaps=(1,)))
     play_random_episode(sim, np.random.default_rng(1))
     out = np.full((NUM_PLANES, 6, 6), 7.0, dtype=np.float32)
     assert observation_planes(sim, out=out) is out

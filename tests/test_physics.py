@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bridge.sim import BridgeSim, StabilityCache, physics
+from bridge.sim import BridgeSim, StabilityCache, TaskSettings, physics
 from bridge.sim.physics import (
     STABLE,
     TROUBLE,
@@ -22,8 +22,8 @@ from bridge.sim.physics import (
 ARCH_OPTIMUM = 30.0194708774847
 
 
-def built(gap, directions, **kw):
-    sim = BridgeSim(gap=gap, **kw)
+def built(gap, directions, **settings):
+    sim = BridgeSim(gap, TaskSettings(**settings))
     for d in directions:
         sim.step(d)
     return sim

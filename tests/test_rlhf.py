@@ -16,10 +16,11 @@ from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog, bra
 from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, RandomQuery
 from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble, cosine
 from bridge.rlhf.schedule import query_schedule
-from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, play_random_episode
+from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, TaskSettings, play_random_episode
 from bridge.sim.episode import Episode
 
 CACHE = StabilityCache()
+GAPS_1_2 = TaskSettings(gaps=(1, 2))
 
 
 def random_episodes(n, seed=0, gaps=(1, 2, 3, 4, 5, 6, 7)):
@@ -249,8 +250,8 @@ def tiny_loop(run_dir, rounds=3):
                      final_stop_at_success=None, final_eval_every=0, eval_episodes=2, final_eval_episodes=2,
                      heldout_pairs=10)
     return RLHFLoop(agent, ensemble, RandomQuery(), SyntheticTeacher(), [4] * rounds,
-                    lambda seed, reward: BridgeEnv(batch_size=(4,), gaps=(1, 2), reward=reward, seed=seed),
-                    cfg, gaps=(1, 2), sim_kwargs={}, run_dir=run_dir, seed=7)
+                    lambda seed, reward: BridgeEnv(batch_size=(4,), settings=GAPS_1_2, reward=reward, seed=seed),
+                    cfg, GAPS_1_2, run_dir=run_dir, seed=7)
 
 
 def test_killed_mid_round_the_loop_resumes_loses_no_comparison_and_ends_like_an_uninterrupted_run(tmp_path):
@@ -277,3 +278,14 @@ def test_killed_mid_round_the_loop_resumes_loses_no_comparison_and_ends_like_an_
         [(c.round, c.index, c.label, c.first.directions) for c in b]
     np.testing.assert_allclose(resumed.ensemble.coefficients, uninterrupted.ensemble.coefficients, rtol=1e-5)
     assert resumed.state.frames == uninterrupted.state.frames
+
+
+def test_a_cnn_reward_model_is_seeded_without_reseeding_torch():
+    network = {"conv_layers": 1, "channels": 4, "fc_layers": 1, "fc_width": 8, "batch_norm": False}
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    a = CNNRewardModel(seed=5, network=network, grid_size=5)
+    assert torch.equal(torch.rand(3), expected)  # the caller's generator went on as if nothing happened
+    b = CNNRewardModel(seed=5, network=network, grid_size=5)
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
-    "envs=4", "gaps=[1,2]", "progress=false", "schedule.total_queries=12", "schedule.rounds=3",
+    "envs=4", "sim.gaps=[1,2]", "progress=false", "schedule.total_queries=12", "schedule.rounds=3",
     "rlhf.policy_episodes=12", "rlhf.reward_epochs=10", "rlhf.reward_batch_size=4", "rlhf.final_episodes=12",
     "rlhf.final_stop_at_success=null", "rlhf.eval_episodes=2", "rlhf.final_eval_episodes=2", "rlhf.heldout_pairs=10",
     "agent.network.conv_layers=1", "agent.network.channels=4", "agent.network.fc_layers=1",

@@ -1,16 +1,25 @@
-"""Episode dynamics, features, regions and error paths of BridgeSim (task.md §3, §5, §6, §8)."""
+"""Episode dynamics, features, regions and error paths of BridgeSim (docs/the-task.md)."""
 
+import dataclasses
 import sys
 
 import numpy as np
 import pytest
 
-from bridge.sim import BridgeSim, StabilityCache, play_random_episode
+from bridge.sim import BridgeSim, StabilityCache, TaskSettings, play_random_episode
 from bridge.sim.simulator import BLOCK_CAP, BOXED_IN, UNSTABLE_RELEASE
+
+SETTINGS_KEYS = {f.name for f in dataclasses.fields(TaskSettings)}
+
+
+def make_sim(gap, **kw):
+    """A simulator from keyword arguments, the task settings among them gathered into TaskSettings."""
+    settings = TaskSettings(**{k: v for k, v in kw.items() if k in SETTINGS_KEYS})
+    return BridgeSim(gap, settings, **{k: v for k, v in kw.items() if k not in SETTINGS_KEYS})
 
 
 def play(gap, directions, **kw):
-    sim = BridgeSim(gap=gap, **kw)
+    sim = make_sim(gap, **kw)
     return sim, [sim.step(d) for d in directions]
 
 
@@ -94,19 +103,21 @@ def test_episode_has_at_most_fifteen_actions():
         ({"gap": 0}, r"gap must be an integer in 1\.\.13 for grid_size=15"),
         ({"gap": 14}, r"gap must be an integer in 1\.\.13"),
         ({"gap": 2.5}, r"gap must be an integer"),
-        ({"gap": 3, "grid_size": 4}, r"gap must be an integer in 1\.\.2 for grid_size=4"),
-        ({"gap": 1, "grid_size": 2}, r"grid_size must be an integer ≥ 3"),
+        ({"gap": 3, "grid_size": 4, "gaps": [1]}, r"gap must be an integer in 1\.\.2 for grid_size=4"),
+        ({"gap": 1, "grid_size": 4}, r"sim.gaps must be a non-empty list of integers in 1\.\.2 for grid_size=4"),
+        ({"gap": 1, "gaps": []}, r"sim.gaps must be a non-empty list"),
+        ({"gap": 1, "grid_size": 2, "gaps": [1]}, r"grid_size must be an integer ≥ 3"),
         ({"gap": 1, "friction": -0.1}, r"friction must be a finite number ≥ 0"),
         ({"gap": 1, "friction": float("nan")}, r"friction must be a finite number ≥ 0"),
         ({"gap": 1, "max_blocks": 1}, r"max_blocks must be an integer ≥ 2"),
         ({"gap": 1, "gap_position": "left"}, r"gap_position must be one of right, random; got 'left'"),
         ({"gap": 1, "gap_position": "random"}, r"needs a numpy Generator"),
-        ({"gap": 1, "backend": "scipy"}, r"allowed: clarabel, cvxpy"),
+        ({"gap": 1, "backend": "scipy"}, r"sim.backend must be one of clarabel, cvxpy; got 'scipy'"),
     ],
 )
 def test_bad_construction_arguments_say_what_is_allowed(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        BridgeSim(**kwargs)
+        make_sim(**kwargs)
 
 
 def test_bad_actions_say_what_is_allowed():
@@ -137,7 +148,7 @@ def test_random_gap_position_moves_both_supports_and_keeps_the_gap():
     rng = np.random.default_rng(3)
     positions = set()
     for _ in range(30):
-        sim = BridgeSim(gap=4, gap_position="random", rng=rng)
+        sim = BridgeSim(4, TaskSettings(gap_position="random"), rng=rng)
         positions.add(sim.right_support_x)
         assert sim.right_support_x - (sim.left_support_cells[-1][0] + 1) == 4
         sim.step(1)
@@ -189,7 +200,7 @@ def test_an_episode_at_a_random_gap_position_replays_at_the_same_position():
     from bridge.sim.episode import Episode
 
     rng = np.random.default_rng(11)
-    sim = BridgeSim(gap=3, gap_position="random", rng=rng)
+    sim = BridgeSim(3, TaskSettings(gap_position="random"), rng=rng)
     play_random_episode(sim, rng)
     again = Episode.from_dict(Episode.from_sim(sim).to_dict()).replay()
     assert again.right_support_x == sim.right_support_x and again.offsets == sim.offsets

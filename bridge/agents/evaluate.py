@@ -12,8 +12,9 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from bridge.sim import THETA_STAR, BridgeSim, StabilityCache
+from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, TaskSettings
 from bridge.sim.observation import observation_planes
+from bridge.sim.stability_cache import new_cache
 
 _THETA_STAR = np.array(THETA_STAR)
 
@@ -59,7 +60,7 @@ def play_episodes(
     gaps: Sequence[int],
     greedy: bool,
     seed: int = 0,
-    sim_kwargs: dict | None = None,
+    settings: TaskSettings | None = None,
     cache: StabilityCache | None = None,
 ) -> list[BridgeSim]:
     """Play one episode per entry of ``gaps`` with the policy, all at once; return the finished simulators.
@@ -69,13 +70,14 @@ def play_episodes(
         gaps: the gap of each episode.
         greedy: take the most probable valid direction (the report's evaluation) or sample.
         seed: seed of the sampling (and of random gap positions).
-        sim_kwargs: other ``BridgeSim`` arguments (friction, grid_size, ...).
-        cache: stability cache to share.
+        settings: the task (the report's by default).
+        cache: stability cache to share (by default a new one, if ``settings.cache`` is on).
     """
+    settings = TaskSettings() if settings is None else settings
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
-    cache = cache if cache is not None else StabilityCache()
-    sims = [BridgeSim(gap=int(g), rng=rng, cache=cache, **(sim_kwargs or {})) for g in gaps]
+    cache = cache if cache is not None else new_cache(settings)
+    sims = [BridgeSim(int(g), settings, rng=rng, cache=cache) for g in gaps]
     while True:
         active = [i for i, sim in enumerate(sims) if not sim.done]
         if not active:
@@ -93,21 +95,26 @@ def play_episodes(
 
 def evaluate(
     logits_fn: LogitsFn,
-    gaps: Sequence[int] = (1, 2, 3, 4, 5, 6, 7),
+    settings: TaskSettings | None = None,
     episodes_per_gap: int = 100,
     greedy: bool = True,
     seed: int = 0,
     gamma: float = 0.9,
-    sim_kwargs: dict | None = None,
     cache: StabilityCache | None = None,
+    gaps: Sequence[int] | None = None,
 ) -> dict[int, GapEvaluation]:
     """Play ``episodes_per_gap`` episodes on every gap with the policy (arguments as :func:`play_episodes`).
+
+    Args:
+        gaps: the gaps to evaluate (default: ``settings.gaps``).
 
     Returns:
         One :class:`GapEvaluation` per gap, returns under θ* (undiscounted, and discounted by ``gamma``).
     """
+    settings = TaskSettings() if settings is None else settings
+    gaps = settings.gaps if gaps is None else tuple(gaps)
     all_gaps = [g for g in gaps for _ in range(episodes_per_gap)]
-    sims = play_episodes(logits_fn, all_gaps, greedy, seed, sim_kwargs, cache)
+    sims = play_episodes(logits_fn, all_gaps, greedy, seed, settings, cache)
     results = {}
     for k, g in enumerate(gaps):
         group = sims[k * episodes_per_gap : (k + 1) * episodes_per_gap]
@@ -122,3 +129,19 @@ def evaluate(
             example=group[0],
         )
     return results
+
+
+def gap_metrics(results: dict[int, GapEvaluation], prefix: str, mean_suffix: str = "_mean") -> dict[str, float]:
+    """An evaluation's success and return per gap and their means over gaps, as metrics named ``prefix…``.
+
+    The one place that names these metrics: ``{prefix}success_gap<g>``, ``{prefix}return_gap<g>``, and the
+    means ``{prefix}success{mean_suffix}``, ``{prefix}return{mean_suffix}``,
+    ``{prefix}discounted_return{mean_suffix}``. A greedy evaluation with ``prefix="final/"`` is the report's
+    Table 2 (``final/success_mean``, ``final/return_mean``).
+    """
+    metrics = {f"{prefix}success_gap{g}": r.success_rate for g, r in results.items()}
+    metrics.update({f"{prefix}return_gap{g}": r.mean_return for g, r in results.items()})
+    for name, attribute in (("success", "success_rate"), ("return", "mean_return"),
+                            ("discounted_return", "mean_discounted_return")):
+        metrics[f"{prefix}{name}{mean_suffix}"] = float(np.mean([getattr(r, attribute) for r in results.values()]))
+    return metrics

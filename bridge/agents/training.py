@@ -7,18 +7,17 @@ import dataclasses
 import logging
 import time
 from pathlib import Path
-from typing import Callable, Protocol, Sequence
+from typing import Callable, Protocol
 
 import torch
 from torchrl.collectors import Collector
 
 from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
-from bridge.agents.evaluate import GapEvaluation, evaluate, policy_logits
+from bridge.agents.evaluate import GapEvaluation, evaluate, gap_metrics, policy_logits
 from bridge.agents.sac import SACAgent
+from bridge.sim import Feature, TaskSettings
 
 log = logging.getLogger(__name__)
-
-SUCCESS, FAILURE = 2, 3  # feature indices
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +81,7 @@ class ForwardTrainer:
 
     Args:
         agent: the learner. make_env: builds the (batched) training environment given a seed.
-        cfg: the schedule. gaps: evaluated gaps. sim_kwargs: task settings for evaluation.
+        cfg: the schedule. settings: the task (its gaps are the ones evaluated).
         tracker: metrics sink. checkpoint_path: where checkpoints go (``None``: none).
         seed: base seed of environments and evaluation.
         on_evaluation: called with each evaluation (pictures, progress bars).
@@ -93,20 +92,19 @@ class ForwardTrainer:
         agent: SACAgent,
         make_env: Callable[[int], object],
         cfg: TrainConfig,
-        gaps: Sequence[int],
-        sim_kwargs: dict,
+        settings: TaskSettings,
         tracker: Tracker | None = None,
         checkpoint_path: Path | None = None,
         seed: int = 0,
         on_evaluation: Callable[[dict[int, GapEvaluation], Progress], None] | None = None,
     ):
         self.agent, self.make_env, self.cfg = agent, make_env, cfg
-        self.gaps, self.sim_kwargs, self.seed = tuple(gaps), dict(sim_kwargs), seed
+        self.settings, self.seed = settings, seed
         self.tracker = tracker or NullTracker()
         self.checkpoint_path = checkpoint_path
         self.on_evaluation = on_evaluation
         self.progress = Progress()
-        self.recent = {g: collections.deque(maxlen=cfg.success_window) for g in self.gaps}
+        self.recent = {g: collections.deque(maxlen=cfg.success_window) for g in settings.gaps}
 
     # ------------------------------------------------------------------ the loop
     def run(self, progress_bar=None, evaluate_at_end: bool = True) -> Progress:
@@ -157,7 +155,7 @@ class ForwardTrainer:
         if not done.any():
             return {}
         gaps = data.get("gap")[done].tolist()
-        success = data.get(("next", "features"))[done, SUCCESS].tolist()
+        success = data.get(("next", "features"))[done, Feature.SUCCESS].tolist()
         for g, s in zip(gaps, success):
             if g in self.recent:
                 self.recent[g].append(s)
@@ -169,17 +167,11 @@ class ForwardTrainer:
     def evaluate_now(self) -> dict[int, GapEvaluation]:
         """Greedy evaluation on every gap; logs it and decides whether the task is solved."""
         p = self.progress
-        results = evaluate(
-            policy_logits(self.agent.actor), self.gaps, self.cfg.eval_episodes, greedy=True,
-            seed=self.seed, gamma=self.agent.cfg.gamma, sim_kwargs=self.sim_kwargs,
-        )
+        results = evaluate(policy_logits(self.agent.actor), self.settings, self.cfg.eval_episodes, greedy=True,
+                           seed=self.seed, gamma=self.agent.cfg.gamma)
         p.last_eval = p.frames
         p.greedy_success = {g: r.success_rate for g, r in results.items()}
-        metrics = {f"eval/success_gap{g}": r.success_rate for g, r in results.items()}
-        metrics.update({f"eval/return_gap{g}": r.mean_return for g, r in results.items()})
-        metrics["eval/success_mean"] = sum(p.greedy_success.values()) / len(results)
-        metrics["eval/return_mean"] = sum(r.mean_return for r in results.values()) / len(results)
-        self.tracker.log_metrics(metrics, step=p.frames)
+        self.tracker.log_metrics(gap_metrics(results, "eval/"), step=p.frames)
         threshold = self.cfg.stop_at_success
         p.solved = threshold is not None and min(p.greedy_success.values()) >= threshold
         if self.on_evaluation:

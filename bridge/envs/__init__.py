@@ -1,6 +1,6 @@
 """The bridge task as a torchrl environment, and the rewards it can pay (:mod:`bridge.envs.rewards`)."""
 
-from bridge.envs.bridge_env import DEFAULT_GAPS, BridgeEnv, MaskedRandomPolicy, masked_random_policy
+from bridge.envs.bridge_env import BridgeEnv, MaskedRandomPolicy, masked_random_policy
 from bridge.envs.rewards import (
     REWARD_NAMES,
     THETA_STAR,
@@ -11,6 +11,6 @@ from bridge.envs.rewards import (
 )
 
 __all__ = [
-    "BridgeEnv", "MaskedRandomPolicy", "masked_random_policy", "DEFAULT_GAPS",
+    "BridgeEnv", "MaskedRandomPolicy", "masked_random_policy",
     "LinearFeatureReward", "ModularReward", "RewardFn", "make_reward", "THETA_STAR", "REWARD_NAMES",
 ]

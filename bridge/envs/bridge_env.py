@@ -42,10 +42,9 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from bridge.envs.rewards import THETA_STAR, LinearFeatureReward, RewardFn, make_reward
-from bridge.sim import NUM_DIRECTIONS, NUM_FEATURES, BridgeSim, StabilityCache
+from bridge.sim import NUM_DIRECTIONS, NUM_FEATURES, BridgeSim, StabilityCache, TaskSettings
+from bridge.sim.stability_cache import new_cache
 from bridge.sim.observation import NUM_PLANES, observation_planes
-
-DEFAULT_GAPS = (1, 2, 3, 4, 5, 6, 7)
 
 
 class BridgeEnv(EnvBase):
@@ -53,18 +52,14 @@ class BridgeEnv(EnvBase):
 
     Args:
         batch_size: ``()`` for one episode, ``(B,)`` (or any shape) for that many independent episodes.
-        gaps: the gaps an episode's gap is drawn from, uniformly, at every (partial) reset.
-        friction: friction coefficient μ of the blocks.
-        grid_size: the lattice is ``grid_size × grid_size`` cells of each orientation; planes are
-            ``(grid_size + 1)²``.
-        max_blocks: the action that would place the ``max_blocks``-th hexagon fails.
-        gap_position: ``"right"`` (the report's layout) or ``"random"``.
+        settings: the task; an episode's gap is drawn uniformly from ``settings.gaps`` at every (partial)
+            reset. The report's task by default.
         reward: ``reward(features, next_observation) -> Tensor[...]``, a name for
             :func:`~bridge.envs.rewards.make_reward` (``"linear"``, ``"modular"``), or ``None`` for θ*·φ.
         seed: seed of the generator that draws gaps (and gap positions); ``None`` for fresh entropy.
         device: where the output tensors live.
         cache: a :class:`~bridge.sim.StabilityCache` to share (e.g. with other envs); by default one per env,
-            shared by its sub-environments.
+            shared by its sub-environments, when ``settings.cache`` is on.
 
     Raises:
         ValueError: for any argument outside its allowed values.
@@ -73,11 +68,7 @@ class BridgeEnv(EnvBase):
     def __init__(
         self,
         batch_size: int | Sequence[int] | torch.Size = (),
-        gaps: Sequence[int] = DEFAULT_GAPS,
-        friction: float = 0.7,
-        grid_size: int = 15,
-        max_blocks: int = 15,
-        gap_position: str = "right",
+        settings: TaskSettings | None = None,
         reward: RewardFn | str | None = None,
         seed: int | None = None,
         device: str | torch.device = "cpu",
@@ -86,18 +77,16 @@ class BridgeEnv(EnvBase):
         batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
         if any(b < 1 for b in batch_size):
             raise ValueError(f"batch_size must have positive entries, got {tuple(batch_size)}")
-        gaps = self._check_gaps(gaps, grid_size)
-        # Let the simulator validate the rest with its own messages (friction, max_blocks, gap_position).
-        BridgeSim(max(gaps), grid_size, friction, max_blocks, gap_position, rng=np.random.default_rng(0))
+        settings = TaskSettings() if settings is None else settings
+        if not isinstance(settings, TaskSettings):
+            raise ValueError(f"settings must be a TaskSettings, got {type(settings).__name__}")
         super().__init__(device=device, batch_size=batch_size)
-        self.gaps = gaps
-        self.friction, self.grid_size, self.max_blocks = float(friction), int(grid_size), int(max_blocks)
-        self.gap_position = gap_position
+        self.settings = settings
         self.reward_fn = self._make_reward_fn(reward)
-        self.cache = StabilityCache() if cache is None else cache
+        self.cache = new_cache(settings) if cache is None else cache
         self._num_envs = math.prod(batch_size)
         self._sims: list[BridgeSim | None] = [None] * self._num_envs
-        size = self.grid_size + 1
+        size = settings.grid_size + 1
         self._observation = np.zeros((self._num_envs, NUM_PLANES, size, size), dtype=np.float32)
         self._features = np.zeros((self._num_envs, NUM_FEATURES), dtype=np.float32)
         self._mask = np.ones((self._num_envs, NUM_DIRECTIONS), dtype=bool)
@@ -105,23 +94,6 @@ class BridgeEnv(EnvBase):
         self._make_specs(batch_size, size)
 
     # ------------------------------------------------------------------ construction
-    @staticmethod
-    def _check_gaps(gaps, grid_size) -> tuple[int, ...]:
-        if not isinstance(grid_size, (int, np.integer)) or isinstance(grid_size, bool) or grid_size < 3:
-            raise ValueError(f"grid_size must be an integer ≥ 3, got {grid_size!r}")
-        try:
-            gaps = list(gaps)
-        except TypeError:
-            raise ValueError(f"gaps must be a non-empty sequence of integers, got {gaps!r}") from None
-        allowed = range(1, grid_size - 1)
-        bad = [g for g in gaps if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g not in allowed]
-        if not gaps or bad:
-            raise ValueError(
-                f"gaps must be a non-empty sequence of integers in 1..{grid_size - 2} for grid_size={grid_size}; "
-                f"got {gaps!r}" + (f" (bad entries: {bad})" if bad else "")
-            )
-        return tuple(int(g) for g in gaps)
-
     def _make_reward_fn(self, reward) -> RewardFn:
         if reward is None:
             reward = LinearFeatureReward(THETA_STAR)
@@ -138,7 +110,7 @@ class BridgeEnv(EnvBase):
             observation=Bounded(-0.5, 1.0, shape=(*batch, NUM_PLANES, size, size), dtype=torch.float32, device=self.device),
             action_mask=Binary(n=NUM_DIRECTIONS, shape=(*batch, NUM_DIRECTIONS), dtype=torch.bool, device=self.device),
             features=Unbounded(shape=(*batch, NUM_FEATURES), dtype=torch.float32, device=self.device),
-            gap=Bounded(min(self.gaps), max(self.gaps), shape=batch, dtype=torch.int64, device=self.device),
+            gap=Bounded(min(self.settings.gaps), max(self.settings.gaps), shape=batch, dtype=torch.int64, device=self.device),
             shape=batch,
         )
         self.action_spec = Categorical(NUM_DIRECTIONS, shape=batch, dtype=torch.int64, device=self.device)
@@ -186,10 +158,8 @@ class BridgeEnv(EnvBase):
 
     # ------------------------------------------------------------------ internals
     def _new_episode(self, i: int) -> None:
-        gap = int(self._rng.choice(self.gaps))
-        self._sims[i] = BridgeSim(
-            gap, self.grid_size, self.friction, self.max_blocks, self.gap_position, rng=self._rng, cache=self.cache
-        )
+        gap = int(self._rng.choice(self.settings.gaps))
+        self._sims[i] = BridgeSim(gap, self.settings, rng=self._rng, cache=self.cache)
         self._features[i] = 0.0
         self._observe(i)
 
@@ -219,7 +189,7 @@ class BridgeEnv(EnvBase):
     def _output(self) -> TensorDictBase:
         """The current state of every sub-environment (also refreshes the action spec's mask)."""
         batch, device = self.batch_size, self.device
-        size = self.grid_size + 1
+        size = self.settings.grid_size + 1
         mask = torch.from_numpy(self._mask.copy()).reshape(*batch, NUM_DIRECTIONS)
         done = torch.tensor([sim.done for sim in self._sims], dtype=torch.bool).reshape(*batch, 1)
         gap = torch.tensor([sim.gap for sim in self._sims], dtype=torch.int64).reshape(batch)

@@ -1,7 +1,7 @@
 """Rewards of a transition, pluggable into :class:`~bridge.envs.bridge_env.BridgeEnv`.
 
 The contract (:class:`RewardFn`): ``reward(features, next_observation) -> Tensor`` with ``features`` of shape
-``(..., 6)`` (``φ = (action, closer, success, failure, sides, opposing)``, task.md §6) and ``next_observation``
+``(..., 6)`` (``φ = (action, closer, success, failure, sides, opposing)``, docs/the-task.md#features) and ``next_observation``
 of shape ``(..., 15, N+1, N+1)``; it returns one reward per transition, shape ``(...)``. The handcrafted rewards
 here read only the features; a learned reward model (RLHF) may read the observation too.
 """
@@ -13,12 +13,9 @@ from typing import Protocol, Sequence
 import torch
 from torch import nn
 
-from bridge.sim.simulator import FEATURE_NAMES, NUM_FEATURES, THETA_STAR
+from bridge.sim.features import FEATURE_NAMES, NUM_FEATURES, THETA_STAR, Feature
 
 REWARD_NAMES = ("linear", "modular")
-
-_ACTION, _CLOSER, _SUCCESS, _FAILURE, _SIDES, _OPPOSING = range(NUM_FEATURES)
-assert FEATURE_NAMES[_CLOSER] == "closer" and FEATURE_NAMES[_SIDES] == "sides"
 
 
 class RewardFn(Protocol):
@@ -56,7 +53,7 @@ class LinearFeatureReward(nn.Module):
 
 
 class ModularReward(nn.Module):
-    """The variant Vallat's own agent was trained with (task.md §6).
+    """The variant Vallat's own agent was trained with (docs/the-task.md#features).
 
     −2 on failure alone; otherwise −0.2 + 5·success + 0.4·[closer = +1] + 0.05·sides.
     """
@@ -66,11 +63,11 @@ class ModularReward(nn.Module):
         features = features.float()
         alive = (
             -0.2
-            + 5.0 * features[..., _SUCCESS]
-            + 0.4 * (features[..., _CLOSER] > 0.5).float()
-            + 0.05 * features[..., _SIDES]
+            + 5.0 * features[..., Feature.SUCCESS]
+            + 0.4 * (features[..., Feature.CLOSER] > 0.5).float()
+            + 0.05 * features[..., Feature.SIDES]
         )
-        return torch.where(features[..., _FAILURE] > 0.5, torch.full_like(alive, -2.0), alive)
+        return torch.where(features[..., Feature.FAILURE] > 0.5, torch.full_like(alive, -2.0), alive)
 
 
 def make_reward(name: str) -> nn.Module:

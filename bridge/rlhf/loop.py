@@ -1,4 +1,4 @@
-"""The RLHF loop as the report ran it, with the original's defects fixed (rlhf.md §1).
+"""The RLHF loop as the report ran it, with the original's defects fixed (docs/algorithm.md).
 
 Per round: generate episodes with the sampled policy → pair them (query strategy) → label them (feedback
 source) → fit the reward models on the last N comparisons → relabel the replay buffer → improve the policy
@@ -18,17 +18,23 @@ import numpy as np
 import torch
 
 from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
-from bridge.agents.evaluate import GapEvaluation, evaluate, play_episodes, policy_logits
+from bridge.agents.evaluate import GapEvaluation, evaluate, gap_metrics, play_episodes, policy_logits
 from bridge.agents.sac import SACAgent
 from bridge.agents.training import ForwardTrainer, NullTracker, TrainConfig, Tracker
 from bridge.rlhf.feedback import FeedbackSource, SyntheticTeacher
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
 from bridge.rlhf.queries import QueryStrategy
 from bridge.rlhf.reward_models import RewardEnsemble, cosine
-from bridge.sim import FEATURE_NAMES, THETA_STAR, BridgeSim, StabilityCache, play_random_episode
+from bridge.sim import FEATURE_NAMES, THETA_STAR, BridgeSim, TaskSettings, play_random_episode
 from bridge.sim.episode import Episode
+from bridge.sim.stability_cache import new_cache
 
 log = logging.getLogger(__name__)
+
+
+def round_seed(seed: int, round: int) -> int:
+    """The seed of everything random in round ``round`` of the run seeded ``seed`` (distinct across both)."""
+    return seed * 1_000_003 + round
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,24 +104,24 @@ class RLHFLoop:
         ensemble: the reward model(s); their mean rewards the policy.
         query: pairs episodes. feedback: labels pairs. counts: queries per round (the schedule).
         make_env: ``(seed, reward) -> BridgeEnv`` for policy training.
-        cfg: the loop's settings. gaps: the task's gaps. sim_kwargs: task settings for evaluation.
+        cfg: the loop's settings. settings: the task (its gaps are drawn from and evaluated).
         run_dir: where the preference log and checkpoints live. tracker: metrics sink. seed: base seed.
         on_round: called after every round with its metrics (progress display, pictures).
     """
 
     def __init__(self, agent: SACAgent, ensemble: RewardEnsemble, query: QueryStrategy, feedback: FeedbackSource,
-                 counts: Sequence[int], make_env: Callable, cfg: RLHFConfig, gaps: Sequence[int], sim_kwargs: dict,
+                 counts: Sequence[int], make_env: Callable, cfg: RLHFConfig, settings: TaskSettings,
                  run_dir: Path, tracker: Tracker | None = None, seed: int = 0,
                  on_round: Callable[[int, dict, list[Comparison]], None] | None = None):
         self.agent, self.ensemble, self.query, self.feedback = agent, ensemble, query, feedback
         self.counts, self.make_env, self.cfg = list(counts), make_env, cfg
-        self.gaps, self.sim_kwargs, self.seed = tuple(gaps), dict(sim_kwargs), seed
+        self.settings, self.seed = settings, seed
         self.run_dir = Path(run_dir)
         self.tracker = tracker or NullTracker()
         self.on_round = on_round
         self.preferences = PreferenceLog(self.run_dir / "preferences.jsonl")
         self.state = LoopState()
-        self.cache = StabilityCache()
+        self.cache = new_cache(settings)
         self.heldout = self._heldout_pairs()
 
     # ------------------------------------------------------------------ the loop
@@ -128,9 +134,9 @@ class RLHFLoop:
     def run_round(self, k: int) -> dict[str, float]:
         """One round: generate, pair, label, fit, relabel, improve the policy; then checkpoint."""
         rng = np.random.default_rng([self.seed, k])
-        torch.manual_seed(self.seed * 1_000_003 + k)
+        torch.manual_seed(round_seed(self.seed, k))
         n = self.counts[k]
-        episodes = self.generate(self.query.episodes_needed(n), seed=self.seed * 1_000_003 + k)
+        episodes = self.generate(self.query.episodes_needed(n), seed=round_seed(self.seed, k))
         pairs = self.query.select(episodes, n, self.ensemble, self.cfg.gamma, rng)
         answered = self.feedback.label(k, [(episodes[i], episodes[j]) for i, j in pairs], rng)
         self.preferences.add(answered)
@@ -141,7 +147,7 @@ class RLHFLoop:
             self.agent.relabel(self.ensemble)
         else:
             self.agent.buffer.empty()
-        self.improve_policy(self.cfg.policy_episodes, seed=self.seed * 1_000_003 + k)
+        self.improve_policy(self.cfg.policy_episodes, seed=round_seed(self.seed, k))
         metrics = self.round_metrics(k, loss, n_answered=len(answered))
         self.tracker.log_metrics(metrics, step=k)
         self.state.next_round = k + 1
@@ -153,9 +159,9 @@ class RLHFLoop:
     def generate(self, count: int, seed: int) -> list[Episode]:
         """``count`` episodes of the sampled policy, gaps drawn uniformly."""
         rng = np.random.default_rng(seed)
-        gaps = rng.choice(self.gaps, size=count)
+        gaps = rng.choice(self.settings.gaps, size=count)
         sims = play_episodes(policy_logits(self.agent.actor), gaps, greedy=False, seed=seed,
-                             sim_kwargs=self.sim_kwargs, cache=self.cache)
+                             settings=self.settings, cache=self.cache)
         return [Episode.from_sim(sim) for sim in sims]
 
     def improve_policy(self, episodes: int, seed: int, stop_at_success: float | None = None,
@@ -163,8 +169,8 @@ class RLHFLoop:
         """SAC on the current reward for ``episodes`` episodes (the agent and its buffer continue)."""
         cfg = TrainConfig(total_frames=10**9, total_episodes=episodes, frames_per_batch=64, eval_every=eval_every,
                           eval_episodes=eval_episodes, checkpoint_every=10**12, stop_at_success=stop_at_success)
-        trainer = ForwardTrainer(self.agent, lambda s: self.make_env(s, self.ensemble), cfg, self.gaps,
-                                 self.sim_kwargs, tracker=OffsetTracker(self.tracker, self.state.frames, self.state.episodes),
+        trainer = ForwardTrainer(self.agent, lambda s: self.make_env(s, self.ensemble), cfg, self.settings,
+                                 tracker=OffsetTracker(self.tracker, self.state.frames, self.state.episodes),
                                  seed=seed)
         trainer.run(evaluate_at_end=stop_at_success is not None)
         self.state.frames += trainer.progress.frames
@@ -174,17 +180,14 @@ class RLHFLoop:
     def finish(self) -> dict[int, GapEvaluation]:
         """Train on the final reward, then the greedy Table-2 evaluation."""
         if not self.state.finished:
-            self.improve_policy(self.cfg.final_episodes, seed=self.seed * 1_000_003 + len(self.counts),
+            self.improve_policy(self.cfg.final_episodes, seed=round_seed(self.seed, len(self.counts)),
                                 stop_at_success=self.cfg.final_stop_at_success,
                                 eval_every=self.cfg.final_eval_every, eval_episodes=1)
             self.state.finished = True
             self.save_checkpoint()
-        results = evaluate(policy_logits(self.agent.actor), self.gaps, self.cfg.final_eval_episodes, greedy=True,
-                           seed=self.seed, gamma=self.cfg.gamma, sim_kwargs=self.sim_kwargs, cache=self.cache)
-        metrics = {f"final/success_gap{g}": r.success_rate for g, r in results.items()}
-        metrics.update({f"final/return_gap{g}": r.mean_return for g, r in results.items()})
-        metrics["final/success_mean"] = float(np.mean([r.success_rate for r in results.values()]))
-        metrics["final/return_mean"] = float(np.mean([r.mean_return for r in results.values()]))
+        results = evaluate(policy_logits(self.agent.actor), self.settings, self.cfg.final_eval_episodes, greedy=True,
+                           seed=self.seed, gamma=self.cfg.gamma, cache=self.cache)
+        metrics = gap_metrics(results, "final/")
         metrics.update({f"final/{k}": v for k, v in self.reward_metrics().items()})
         metrics.update({"final/frames": self.state.frames, "final/episodes": self.state.episodes,
                         "final/queries": len(self.preferences)})
@@ -209,20 +212,16 @@ class RLHFLoop:
         return metrics
 
     def round_metrics(self, k: int, loss: float, n_answered: int) -> dict[str, float]:
-        """What MLflow shows per round (rlhf.md; the issue's §4)."""
+        """What MLflow shows per round: the reward's coefficients and accuracy, queries, the policy per gap."""
         metrics = {f"reward/{name}": v for name, v in self.reward_metrics().items()}
         metrics["reward/loss"] = loss
         metrics.update({"queries/total": len(self.preferences), "queries/round": n_answered,
                         "queries/pending": self.feedback.pending(), "policy/frames": self.state.frames})
         logits = policy_logits(self.agent.actor)
         for mode, greedy, episodes in (("sampled", False, self.cfg.eval_episodes), ("greedy", True, 1)):
-            results = evaluate(logits, self.gaps, episodes, greedy=greedy, seed=self.seed + k, gamma=self.cfg.gamma,
-                               sim_kwargs=self.sim_kwargs, cache=self.cache)
-            metrics.update({f"policy/{mode}_success_gap{g}": r.success_rate for g, r in results.items()})
-            metrics[f"policy/{mode}_return"] = float(np.mean([r.mean_return for r in results.values()]))
-            metrics[f"policy/{mode}_discounted_return"] = float(
-                np.mean([r.mean_discounted_return for r in results.values()]))
-            metrics[f"policy/{mode}_success"] = float(np.mean([r.success_rate for r in results.values()]))
+            results = evaluate(logits, self.settings, episodes, greedy=greedy, seed=self.seed + k, gamma=self.cfg.gamma,
+                               cache=self.cache)
+            metrics.update(gap_metrics(results, f"policy/{mode}_", mean_suffix=""))
         return metrics
 
     def _heldout_pairs(self):
@@ -242,7 +241,7 @@ class RLHFLoop:
                 torch.tensor(labels))
 
     def _random_episode(self, rng: np.random.Generator) -> Episode:
-        sim = BridgeSim(gap=int(rng.choice(self.gaps)), rng=rng, cache=self.cache, **self.sim_kwargs)
+        sim = BridgeSim(int(rng.choice(self.settings.gaps)), self.settings, rng=rng, cache=self.cache)
         play_random_episode(sim, rng)
         return Episode.from_sim(sim)
 

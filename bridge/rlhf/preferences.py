@@ -1,4 +1,4 @@
-"""Comparisons, their durable log, and the Bradley–Terry preference model (rlhf.md §2)."""
+"""Comparisons, their durable log, and the Bradley–Terry preference model (docs/algorithm.md)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import numpy as np
 import torch
 
 from bridge.sim.episode import Episode
+from bridge.sim.features import NUM_FEATURES
 from bridge.sim.observation import observation_planes
-from bridge.sim.simulator import replay
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,7 +124,7 @@ class EpisodeBatch:
     def of(cls, episodes: Sequence[Episode], gamma: float, with_observations: bool = False) -> "EpisodeBatch":
         """Build the batch; observations (replayed from the simulator) only when asked for."""
         length = max(len(e) for e in episodes)
-        features = np.zeros((len(episodes), length, 6), dtype=np.float32)
+        features = np.zeros((len(episodes), length, NUM_FEATURES), dtype=np.float32)
         mask = np.zeros((len(episodes), length), dtype=bool)
         for i, e in enumerate(episodes):
             features[i, : len(e)] = e.features
@@ -144,7 +144,7 @@ class EpisodeBatch:
 
 def _next_observations(episode: Episode, length: int) -> np.ndarray:
     """The observation after each transition of ``episode``, zero-padded to ``length``."""
-    sim = replay(episode.gap, (), **episode.sim_kwargs)  # the start; stepped below, one plane set a step
+    sim = episode.start()  # stepped below, one plane set a step
     planes = observation_planes(sim)
     out = np.zeros((length, *planes.shape), dtype=np.float32)
     for t, d in enumerate(episode.directions):

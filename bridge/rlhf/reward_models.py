@@ -2,7 +2,7 @@
 
 Every model maps a transition to a reward, ``forward(features, next_observation) -> (...)``: the same
 function is fitted to the preferences, relabels the replay buffer and rewards the policy (the original code
-fitted w on unit-normalised features but rewarded the policy with raw ones; rlhf.md §5).
+fitted w on unit-normalised features but rewarded the policy with raw ones; docs/algorithm.md).
 """
 
 from __future__ import annotations
@@ -55,14 +55,13 @@ class LinearRewardModel(RewardModel):
         normalisation: after each step, ``"report"``: zero mean and norm 5.40 (what the report describes),
             ``"ball"``: projection onto ‖w‖ ≤ 5.40 (what the original code did), ``"none"``.
         lr: Adam learning rate (the report: 1e-4).
-        norm: the norm of the normalisation (‖θ*‖ = 5.40). grid: unused; every reward model takes it.
+        norm: the norm of the normalisation (‖θ*‖ = 5.40).
 
     Raises:
         ValueError: for an unknown normalisation.
     """
 
-    def __init__(self, seed: int = 0, normalisation: str = "report", lr: float = 1e-4, norm: float = THETA_NORM,
-                 grid: int = 16):
+    def __init__(self, seed: int = 0, normalisation: str = "report", lr: float = 1e-4, norm: float = THETA_NORM):
         super().__init__()
         if normalisation not in NORMALISATIONS:
             raise ValueError(f"unknown normalisation {normalisation!r}; allowed: {', '.join(NORMALISATIONS)}")
@@ -102,19 +101,21 @@ class CNNRewardModel(RewardModel):
     The output is bounded, ``bound·tanh(·)`` (the original: 5.40·tanh).
 
     Args:
-        seed: seed of the initialisation. network: encoder and layer sizes. lr, weight_decay: NAdam settings.
-        grid: side of the planes (grid_size + 1). bound: the largest reward.
+        seed: seed of the initialisation (torch's global generator is left as it was).
+        network: encoder and layer sizes. lr, weight_decay: NAdam settings.
+        grid_size: the task's grid (the planes are ``grid_size + 1`` wide). bound: the largest reward.
     """
 
     needs_observations = True
 
     def __init__(self, seed: int = 0, network: dict | NetworkSpec | None = None, lr: float = 3e-5,
-                 weight_decay: float = 1e-4, grid: int = 16, bound: float = THETA_NORM):
+                 weight_decay: float = 1e-4, grid_size: int = 15, bound: float = THETA_NORM):
         super().__init__()
         spec = network if isinstance(network, NetworkSpec) else NetworkSpec(**(network or {}))
-        torch.manual_seed(seed)
-        self.encoder, size = make_encoder(NUM_PLANES, grid, spec)
-        self.head = make_mlp(size, spec, 1)
+        with torch.random.fork_rng(devices=[]):  # seeded layers, without reseeding the caller's generator
+            torch.manual_seed(seed)
+            self.encoder, size = make_encoder(NUM_PLANES, grid_size + 1, spec)
+            self.head = make_mlp(size, spec, 1)
         self.lr, self.weight_decay, self.bound = lr, weight_decay, bound
 
     def forward(self, features: torch.Tensor, next_observation: torch.Tensor | None = None) -> torch.Tensor:

@@ -1,8 +1,9 @@
-"""The bridge task (``shared/spec/task.md``): lattice, hexagons, contact-force stability and features.
+"""The bridge task (docs/the-task.md): lattice, hexagons, contact-force stability and features.
 
 Pure numpy (plus cvxpy/Clarabel for the stability problem); importing it does not import torch.
 """
 
+from bridge.sim.features import FEATURE_NAMES, NUM_FEATURES, THETA_STAR, Feature, feature_vector
 from bridge.sim.physics import (
     STABLE,
     TROUBLE,
@@ -15,20 +16,13 @@ from bridge.sim.physics import (
     solve_highs,
     solve_stability,
 )
-from bridge.sim.simulator import (
-    FEATURE_NAMES,
-    NUM_DIRECTIONS,
-    NUM_FEATURES,
-    THETA_STAR,
-    BridgeSim,
-    StabilityCache,
-    StepResult,
-    play_random_episode,
-    replay,
-)
+from bridge.sim.settings import ALL_GAPS, GAP_POSITIONS, TaskSettings
+from bridge.sim.simulator import NUM_DIRECTIONS, BridgeSim, StepResult, play_random_episode, replay
+from bridge.sim.stability_cache import StabilityCache
 
 __all__ = [
-    "BridgeSim", "StabilityCache", "StepResult", "play_random_episode", "replay", "FEATURE_NAMES", "NUM_FEATURES", "THETA_STAR", "NUM_DIRECTIONS",
-    "Structure", "StabilityResult", "SolverTroubleError", "solve_stability", "solve_clarabel", "solve_cvxpy",
-    "solve_highs", "STABLE", "UNSTABLE", "TROUBLE",
+    "BridgeSim", "TaskSettings", "StabilityCache", "StepResult", "play_random_episode", "replay",
+    "Feature", "FEATURE_NAMES", "NUM_FEATURES", "THETA_STAR", "feature_vector", "NUM_DIRECTIONS", "ALL_GAPS",
+    "GAP_POSITIONS", "Structure", "StabilityResult", "SolverTroubleError", "solve_stability", "solve_clarabel",
+    "solve_cvxpy", "solve_highs", "STABLE", "UNSTABLE", "TROUBLE",
 ]

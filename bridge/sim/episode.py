@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from bridge.sim.features import NUM_FEATURES
+from bridge.sim.settings import TaskSettings
 from bridge.sim.simulator import BridgeSim, replay
 
 
@@ -24,7 +26,8 @@ class Episode:
         features: ``φ`` of every transition, shape ``(T, 6)``.
         success: whether it ended in success.
         failure_reason: why it failed, if it did.
-        sim_kwargs: the other ``BridgeSim`` settings (grid_size, friction, max_blocks, right_support_x).
+        settings: the task it was played in.
+        right_support_x: where its right support stood (``None``: where ``settings`` puts it).
     """
 
     gap: int
@@ -32,15 +35,15 @@ class Episode:
     features: np.ndarray
     success: bool
     failure_reason: str | None = None
-    sim_kwargs: dict = dataclasses.field(default_factory=dict)
+    settings: TaskSettings = dataclasses.field(default_factory=TaskSettings)
+    right_support_x: int | None = None
 
     @classmethod
     def from_sim(cls, sim: BridgeSim) -> "Episode":
         """The record of ``sim``'s episode so far."""
-        features = np.array([s.features for s in sim.history]).reshape(-1, 6)
-        kwargs = {"grid_size": sim.grid_size, "friction": sim.friction, "max_blocks": sim.max_blocks,
-                  "right_support_x": sim.right_support_x}
-        return cls(sim.gap, tuple(sim.directions), features, sim.success, sim.failure_reason, kwargs)
+        features = np.array([s.features for s in sim.history]).reshape(-1, NUM_FEATURES)
+        return cls(sim.gap, tuple(sim.directions), features, sim.success, sim.failure_reason, sim.settings,
+                   sim.right_support_x)
 
     def __len__(self) -> int:
         return len(self.directions)
@@ -52,20 +55,31 @@ class Episode:
 
     def replay(self) -> BridgeSim:
         """The episode rebuilt in a simulator (for pictures and observations)."""
-        return replay(self.gap, self.directions, **self.sim_kwargs)
+        return replay(self.gap, self.directions, self.settings, self.right_support_x)
+
+    def start(self) -> BridgeSim:
+        """A simulator at the episode's first state (before any action)."""
+        return replay(self.gap, (), self.settings, self.right_support_x)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
         return {
             "gap": self.gap, "directions": list(self.directions), "features": self.features.tolist(),
-            "success": self.success, "failure_reason": self.failure_reason, "sim_kwargs": dict(self.sim_kwargs),
+            "success": self.success, "failure_reason": self.failure_reason, "settings": self.settings.to_dict(),
+            "right_support_x": self.right_support_x,
         }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "Episode":
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict` (also reads records written before the settings had a type of their own)."""
+        if "sim_kwargs" in data:
+            settings = dict(data["sim_kwargs"])
+            right_support_x = settings.pop("right_support_x", None)
+        else:
+            settings, right_support_x = data.get("settings", {}), data.get("right_support_x")
         return cls(
             int(data["gap"]), tuple(int(d) for d in data["directions"]),
-            np.array(data["features"], dtype=float).reshape(-1, 6), bool(data["success"]),
-            data.get("failure_reason"), dict(data.get("sim_kwargs", {})),
+            np.array(data["features"], dtype=float).reshape(-1, NUM_FEATURES), bool(data["success"]),
+            data.get("failure_reason"), TaskSettings.from_dict(settings),
+            None if right_support_x is None else int(right_support_x),
         )

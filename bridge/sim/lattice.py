@@ -7,6 +7,7 @@ Units: triangle edge 1.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -104,3 +105,40 @@ def hexagon_vertices(a: int, b: int) -> np.ndarray:
     cx, cy = hexagon_centre(a, b)
     angles = np.radians(np.arange(6) * 60.0)
     return np.stack([cx + np.cos(angles), cy + np.sin(angles)], axis=1)
+
+
+def support_vertices(first: int, end: int) -> np.ndarray:
+    """The distinct vertices of the support row ▼(i, 0), ``first <= i < end``.
+
+    Top corners ``P(i, 0)`` for ``first <= i <= end``, bottom corners ``P(i + 1, −1)``.
+    """
+    top = np.stack([np.arange(first, end + 1, dtype=float), np.zeros(end + 1 - first)], axis=1)
+    bottom = np.stack([np.arange(first, end, dtype=float) + 0.5, np.full(end - first, -SQRT3 / 2)], axis=1)
+    return np.concatenate([top, bottom])
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactFace:
+    """An outer side of the reference hexagon, as a contact it may make (precomputed once)."""
+
+    cell: tuple[int, int, int]
+    twin_cell: tuple[int, int, int]
+    orientation: int
+    points: np.ndarray  # the two contact points (inner 80 % of the face), relative to the hexagon's offset
+    normal: np.ndarray  # unit normal of the face it would rest on, pointing into the hexagon
+    tangent: np.ndarray
+
+
+def _contact_faces() -> tuple[ContactFace, ...]:
+    sides = []
+    for x, y, t, s in HEXAGON_OUTER_SIDES:
+        tx, ty, tt, _ = twin(x, y, t, s)
+        a, b = (np.array(v) for v in side_vertices(x, y, t, s))
+        o = orientation(t, s)
+        points = np.stack([a + 0.1 * (b - a), b + 0.1 * (a - b)])
+        normal = unit_vector(OUTWARD_NORMAL_DEG[o] + 180.0)
+        sides.append(ContactFace((x, y, t), (tx, ty, tt), o, points, normal, (b - a) / np.linalg.norm(b - a)))
+    return tuple(sides)
+
+
+HEXAGON_CONTACT_FACES = _contact_faces()

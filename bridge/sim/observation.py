@@ -45,6 +45,8 @@ LAST_BLOCK_PLANES = slice(6, 8)
 SUPPORT_PLANES = slice(8, 10)
 HELD_PLANES = slice(10, 12)
 REGION_PLANES = slice(12, 14)
+# The last-block, support, held and region planes come from one lookup table over body ids, in this order.
+BODY_TABLE_PLANES = slice(LAST_BLOCK_PLANES.start, REGION_PLANES.stop)
 ROBOT_PLANE = 14
 
 # Per-body plane values (last block, support, held, region) for an empty cell and for an unheld body.
@@ -95,7 +97,7 @@ def observation_planes(sim: BridgeSim, out: np.ndarray | None = None) -> np.ndar
     own = flat[own_idx]
     out[OUTER_SIDE_PLANES] = (own != EMPTY) & (own != flat[twin_idx])
 
-    # Planes 6–13 from one lookup table over body ids (row 0: an empty cell, row b + 1: body b).
+    # The body-table planes from one lookup over body ids (row 0: an empty cell, row b + 1: body b).
     regions = sim.body_regions
     table = np.empty((len(regions) + 1, 4), dtype=np.float32)
     table[0] = (0.0, 0.0, _EMPTY_VALUE, _EMPTY_VALUE)
@@ -109,8 +111,8 @@ def observation_planes(sim: BridgeSim, out: np.ndarray | None = None) -> np.ndar
         if block is not None:
             table[1 + FIRST_BLOCK + block, 2] = 0.5 * robot
     table[1:, 3] = 0.5 * np.asarray(regions, dtype=np.float32)
-    # table.T[:, grid + 1] has shape (4, 2, N+1, N+1): feature-major, then t, exactly planes 6..13.
-    out[6:14] = table.T[:, grid + 1].reshape(8, size, size)
+    # table.T[:, grid + 1] has shape (4, 2, N+1, N+1): feature-major, then t, exactly the body-table planes.
+    out[BODY_TABLE_PLANES] = table.T[:, grid + 1].reshape(8, size, size)
 
     out[ROBOT_PLANE] = sim.robot_to_act
     return out

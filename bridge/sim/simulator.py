@@ -1,18 +1,17 @@
-"""One episode of the bridge task: release, place, hold; regions, distance, features (task.md §2–§6)."""
+"""One episode of the bridge task: release, place, hold; regions, distance, features (docs/the-task.md)."""
 
 from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import time
 from typing import Sequence
 
 import numpy as np
 
 from bridge.sim import lattice as L
+from bridge.sim.features import Feature, failed_action_features, placement_features
 from bridge.sim.physics import (
-    BACKENDS,
     SolverTroubleError,
     StabilityResult,
     Structure,
@@ -20,16 +19,13 @@ from bridge.sim.physics import (
     solve_highs,
     solve_stability,
 )
+from bridge.sim.settings import TaskSettings
+from bridge.sim.stability_cache import StabilityCache
 
 log = logging.getLogger(__name__)
 
-FEATURE_NAMES = ("action", "closer", "success", "failure", "sides", "opposing")
-NUM_FEATURES = len(FEATURE_NAMES)
-# Vallat et al.'s handcrafted reward r = θ*·φ (task.md §6): the synthetic teacher's truth, Table 1.
-THETA_STAR = (-0.2, 0.4, 5.0, -2.0, 0.05, 0.0)
 NUM_DIRECTIONS = 6
 DISTANCE_TOLERANCE = 1e-5
-GAP_POSITIONS = ("right", "random")
 
 # Body ids in the occupancy grid: the two supports, then block k is body k + 2.
 EMPTY, LEFT_SUPPORT, RIGHT_SUPPORT, FIRST_BLOCK = -1, 0, 1, 2
@@ -59,33 +55,6 @@ class StepResult:
     reason: str | None = None
 
 
-@dataclasses.dataclass(frozen=True)
-class _OuterSide:
-    """An outer side of the reference hexagon, precomputed once."""
-
-    cell: tuple[int, int, int]
-    twin_cell: tuple[int, int, int]
-    orientation: int
-    points: np.ndarray  # the two contact points (inner 80 % of the face), relative to the hexagon's offset
-    normal: np.ndarray  # unit normal of the face it would rest on, pointing into the hexagon
-    tangent: np.ndarray
-
-
-def _outer_sides() -> tuple[_OuterSide, ...]:
-    sides = []
-    for x, y, t, s in L.HEXAGON_OUTER_SIDES:
-        tx, ty, tt, _ = L.twin(x, y, t, s)
-        a, b = (np.array(v) for v in L.side_vertices(x, y, t, s))
-        o = L.orientation(t, s)
-        points = np.stack([a + 0.1 * (b - a), b + 0.1 * (a - b)])
-        normal = L.unit_vector(L.OUTWARD_NORMAL_DEG[o] + 180.0)
-        sides.append(_OuterSide((x, y, t), (tx, ty, tt), o, points, normal, (b - a) / np.linalg.norm(b - a)))
-    return tuple(sides)
-
-
-_OUTER_SIDES = _outer_sides()
-
-
 class BridgeSim:
     """One episode of two robots building a bridge of hexagons across a gap.
 
@@ -94,64 +63,41 @@ class BridgeSim:
 
     Args:
         gap: horizontal distance between the supports' top faces, in edges (1..grid_size−2).
-        grid_size: the lattice is ``grid_size × grid_size`` cells of each orientation.
-        friction: friction coefficient μ of every block placed (≥ 0).
-        max_blocks: the action that would place the ``max_blocks``-th hexagon fails (so at most
-            ``max_blocks − 1`` hexagons and ``max_blocks`` actions).
-        gap_position: ``"right"`` (the report's layout: right support in the last column) or ``"random"``
-            (right support anywhere it fits; needs ``rng``).
-        rng: random generator, used only for ``gap_position="random"``.
-        backend: stability solver path, ``"clarabel"`` (fast) or ``"cvxpy"`` (reference).
-        solver: the cvxpy solver when ``backend="cvxpy"`` (e.g. ``"CLARABEL"``, ``"HIGHS"``).
+        settings: the task (grid, μ, block cap, gap position, solver path); the report's by default.
+        rng: random generator, used only for ``settings.gap_position="random"``.
         cache: a :class:`StabilityCache` shared by many episodes, or ``None`` to solve every check.
         right_support_x: put the right support at ▼(right_support_x, 0) (gap+1..grid_size−1) instead of
-            choosing by ``gap_position``; replays of random-position episodes use it.
+            choosing by ``settings.gap_position``; replays of random-position episodes use it.
 
     Raises:
-        ValueError: for any argument outside its allowed values.
+        ValueError: for a gap or support position that does not fit, or a random position without ``rng``.
     """
 
     def __init__(
         self,
         gap: int,
-        grid_size: int = 15,
-        friction: float = 0.7,
-        max_blocks: int = 15,
-        gap_position: str = "right",
+        settings: TaskSettings | None = None,
         rng: np.random.Generator | None = None,
-        backend: str = "clarabel",
-        solver: str = "CLARABEL",
-        cache: "StabilityCache | None" = None,
+        cache: StabilityCache | None = None,
         right_support_x: int | None = None,
     ):
-        if not isinstance(grid_size, (int, np.integer)) or grid_size < 3:
-            raise ValueError(f"grid_size must be an integer ≥ 3 (a hexagon needs 3 rows), got {grid_size!r}")
-        if not isinstance(gap, (int, np.integer)) or not 1 <= gap <= grid_size - 2:
+        settings = TaskSettings() if settings is None else settings
+        if not isinstance(settings, TaskSettings):
+            raise ValueError(f"settings must be a TaskSettings, got {type(settings).__name__}")
+        self.gap = settings.check_gap(gap)
+        if right_support_x is not None and not self.gap + 1 <= right_support_x <= settings.grid_size - 1:
             raise ValueError(
-                f"gap must be an integer in 1..{grid_size - 2} for grid_size={grid_size} "
-                f"(both supports must fit in the grid), got {gap!r}"
-            )
-        if not math.isfinite(friction) or friction < 0:
-            raise ValueError(f"friction must be a finite number ≥ 0, got {friction!r}")
-        if not isinstance(max_blocks, (int, np.integer)) or max_blocks < 2:
-            raise ValueError(f"max_blocks must be an integer ≥ 2, got {max_blocks!r}")
-        if gap_position not in GAP_POSITIONS:
-            raise ValueError(f"gap_position must be one of {', '.join(GAP_POSITIONS)}; got {gap_position!r}")
-        if right_support_x is not None and not gap + 1 <= right_support_x <= grid_size - 1:
-            raise ValueError(
-                f"right_support_x must be in {gap + 1}..{grid_size - 1} for gap={gap}, got {right_support_x}")
-        if gap_position == "random" and rng is None and right_support_x is None:
+                f"right_support_x must be in {self.gap + 1}..{settings.grid_size - 1} for gap={gap}, got {right_support_x}")
+        if settings.gap_position == "random" and rng is None and right_support_x is None:
             raise ValueError("gap_position='random' needs a numpy Generator as rng")
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown stability backend {backend!r}; allowed: {', '.join(BACKENDS)}")
-        self.gap, self.grid_size, self.friction, self.max_blocks = int(gap), int(grid_size), float(friction), int(max_blocks)
-        self.backend, self.solver, self.cache = backend, solver, cache
+        self.settings, self.cache = settings, cache
+        self.grid_size, self.friction, self.max_blocks = settings.grid_size, settings.friction, settings.max_blocks
         n = self.grid_size
         # The right support is ▼(p, 0); the left support is ▼(i, 0) for i = 0 .. p − 1 − gap.
         if right_support_x is not None:
             self.right_support_x = int(right_support_x)
         else:
-            self.right_support_x = n - 1 if gap_position == "right" else int(rng.integers(self.gap + 1, n))
+            self.right_support_x = n - 1 if settings.gap_position == "right" else int(rng.integers(self.gap + 1, n))
         self.left_support_cells = [(i, 0, L.DOWN) for i in range(self.right_support_x - self.gap)]
         self.right_support_cells = [(self.right_support_x, 0, L.DOWN)]
 
@@ -162,8 +108,8 @@ class BridgeSim:
             self._owner[x, y, t] = RIGHT_SUPPORT
         self._body_region = [0, 1]
         self._region_vertices = [
-            _support_vertices(0, self.right_support_x - self.gap),
-            _support_vertices(self.right_support_x, self.right_support_x + 1),
+            L.support_vertices(0, self.right_support_x - self.gap),
+            L.support_vertices(self.right_support_x, self.right_support_x + 1),
         ]
         self.offsets: list[tuple[int, int]] = []  # lattice offset of each hexagon, in placement order
         self._centres = np.zeros((self.max_blocks, 2))
@@ -187,6 +133,8 @@ class BridgeSim:
         self.history: list[StepResult] = []
         self.holding_history: list[tuple[int | None, int | None]] = []  # holding after each action
         self.stats = {"solves": 0, "solve_seconds": 0.0, "trouble": 0}
+        # Everything but the blocks and the holding that a stability problem is built from.
+        self._verdict_prefix = (settings.friction, settings.backend, settings.solver, self.right_support_x, self.gap)
         self._mask = self._compute_mask()
 
     # ------------------------------------------------------------------ queries
@@ -261,13 +209,13 @@ class BridgeSim:
         holding = tuple(self.holding if holding is None else holding)
         key = None
         if self.cache is not None:
-            key = (self.right_support_x, self.gap, self.friction, self.backend, self.solver, tuple(self.offsets), holding)
+            key = self.verdict_key(holding)
             cached = self.cache.get(key)
             if cached is not None:
                 return cached
         start = time.perf_counter()
         structure = self.structure()
-        result = solve_stability(structure, holding, backend=self.backend, solver=self.solver)
+        result = solve_stability(structure, holding, backend=self.settings.backend, solver=self.settings.solver)
         if result.verdict == TROUBLE:
             self.stats["trouble"] += 1
             log.warning(
@@ -285,6 +233,10 @@ class BridgeSim:
         if key is not None:
             self.cache.put(key, result)
         return result
+
+    def verdict_key(self, holding: Sequence[int | None]) -> tuple:
+        """What the stability problem of the current blocks held by ``holding`` is built from (a cache key)."""
+        return (*self._verdict_prefix, tuple(self.offsets), tuple(holding))
 
     # ------------------------------------------------------------------ dynamics
     def step(self, d: int) -> StepResult:
@@ -314,12 +266,12 @@ class BridgeSim:
         self.holding[robot] = self.num_blocks - 1
         # 3. Connected: does it stand with no robot at all?
         if self.connected and self.check_stability((None, None)).stable:
-            features[2] = 1.0
+            features[Feature.SUCCESS] = 1.0
             self.holding = [None, None]  # it stands on its own: both robots let go
             return self._end(features, success=True)
         self._mask = self._compute_mask()
         if not self._mask.any():
-            features[3] = 1.0
+            features[Feature.FAILURE] = 1.0
             return self._end(features, success=False, reason=BOXED_IN)
         return self._record(StepResult(features, False, False, False, tuple(self._centres[self.num_blocks - 1])))
 
@@ -331,7 +283,7 @@ class BridgeSim:
         body = FIRST_BLOCK + block
         shift = np.array(L.lattice_point(a, b))
         touched, faces_per_orientation = set(), np.zeros(6, dtype=np.int64)
-        for side in _OUTER_SIDES:
+        for side in L.HEXAGON_CONTACT_FACES:
             tx, ty, tt = side.twin_cell[0] + a, side.twin_cell[1] + b, side.twin_cell[2]
             if not (0 <= tx <= self.grid_size and 0 <= ty <= self.grid_size):
                 continue
@@ -366,10 +318,7 @@ class BridgeSim:
             closer = 0.0
         else:
             closer = -1.0
-
-        n = faces_per_orientation > 0
-        opposing = 1.0 - float(np.prod(n[:3] ^ n[3:]))
-        return np.array([1.0, closer, 0.0, 0.0, float(faces_per_orientation.sum()), opposing])
+        return placement_features(closer, faces_per_orientation)
 
     def _compute_mask(self) -> np.ndarray:
         mask = np.zeros(NUM_DIRECTIONS, dtype=bool)
@@ -387,7 +336,7 @@ class BridgeSim:
         return mask
 
     def _fail(self, reason: str) -> StepResult:
-        return self._end(np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0]), success=False, reason=reason, placed=False)
+        return self._end(failed_action_features(), success=False, reason=reason, placed=False)
 
     def _end(self, features: np.ndarray, success: bool, reason: str | None = None, placed: bool = True) -> StepResult:
         self.done, self.success, self.failure, self.failure_reason = True, success, not success, reason
@@ -401,61 +350,14 @@ class BridgeSim:
         return result
 
 
-class StabilityCache:
-    """Verdicts of stability checks, keyed by everything the problem is built from.
-
-    The problem is a deterministic function of the supports, μ, the hexagons in placement order and who
-    holds what, so an identical configuration gets the identical result without a new solve. Learning
-    agents revisit the same early structures constantly, which makes this the largest single speed-up.
-    Bounded: when full, it is emptied (cheaper than LRU bookkeeping on this hot path).
-
-    Args:
-        max_entries: the most results kept.
-    """
-
-    def __init__(self, max_entries: int = 200_000):
-        if max_entries < 1:
-            raise ValueError(f"max_entries must be ≥ 1, got {max_entries}")
-        self.max_entries = max_entries
-        self._results: dict = {}
-        self.hits = self.misses = 0
-
-    def get(self, key) -> StabilityResult | None:
-        """The stored result for ``key``, or ``None``."""
-        result = self._results.get(key)
-        if result is None:
-            self.misses += 1
-        else:
-            self.hits += 1
-        return result
-
-    def put(self, key, result: StabilityResult) -> None:
-        """Store ``result`` under ``key``."""
-        if len(self._results) >= self.max_entries:
-            self._results.clear()
-        self._results[key] = result
-
-    def __len__(self) -> int:
-        return len(self._results)
-
-
-def _support_vertices(first: int, end: int) -> np.ndarray:
-    """The distinct vertices of the support row ▼(i, 0), ``first <= i < end``.
-
-    Top corners ``P(i, 0)`` for ``first <= i <= end``, bottom corners ``P(i + 1, −1)``.
-    """
-    top = np.stack([np.arange(first, end + 1, dtype=float), np.zeros(end + 1 - first)], axis=1)
-    bottom = np.stack([np.arange(first, end, dtype=float) + 0.5, np.full(end - first, -L.SQRT3 / 2)], axis=1)
-    return np.concatenate([top, bottom])
-
-
-def replay(gap: int, directions: Sequence[int], **sim_kwargs) -> BridgeSim:
-    """Rebuild an episode from its gap and actions (the simulator is deterministic).
+def replay(gap: int, directions: Sequence[int], settings: TaskSettings | None = None,
+           right_support_x: int | None = None) -> BridgeSim:
+    """Rebuild an episode from its gap, layout and actions (the simulator is deterministic).
 
     Raises:
         ValueError: if a direction is masked or the episode ends before the last direction.
     """
-    sim = BridgeSim(gap=gap, **sim_kwargs)
+    sim = BridgeSim(gap, settings, right_support_x=right_support_x)
     for d in directions:
         sim.step(d)
     return sim
