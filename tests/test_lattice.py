@@ -1,4 +1,4 @@
-"""Geometry of the triangular lattice and the hexagon (task.md §1–§3)."""
+"""Geometry of the triangular lattice and the hexagon (docs/task-and-physics.md#lattice)."""
 
 import itertools
 import math

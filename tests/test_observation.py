@@ -1,4 +1,4 @@
-"""The observation planes (task.md §7) on hand-built states and against a cell-by-cell reference."""
+"""The observation planes (docs/task-and-physics.md#observation) on hand-built states and against a cell-by-cell reference."""
 
 import subprocess
 import sys

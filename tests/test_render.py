@@ -13,7 +13,7 @@ SIZE = (round(6.4 * DPI), round(3.6 * DPI))  # (width, height)
 
 @pytest.fixture(scope="module")
 def arch():
-    """The three-block arch over gap 1 (task.md §4): a success in three actions."""
+    """The three-block arch over gap 1 (docs/task-and-physics.md#regression-values): a success in three actions."""
     sim = BridgeSim(gap=1)
     for d in (1, 2, 3):
         sim.step(d)

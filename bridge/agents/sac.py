@@ -21,7 +21,7 @@ from torchrl.objectives import DiscreteSACLoss, SoftUpdate
 from bridge.agents.networks import NetworkSpec, PolicyNet, QNet
 from bridge.sim import NUM_DIRECTIONS
 
-# Masked logits are −1e8, not −inf: with −inf the first actor loss is NaN (0·(−inf)), stack-notes.md.
+# Masked logits are −1e8, not −inf: with −inf the first actor loss is NaN (0·(−inf)); docs/contributing.md#torchrl-traps.
 MASKED_LOGIT = -1e8
 OBSERVATION_KEYS = ("observation", ("next", "observation"))
 
@@ -121,7 +121,7 @@ def make_loss(actor: ProbabilisticActor, qnet: TensorDictModule, cfg: SACConfig,
 
 
 def make_replay_buffer(capacity: int, batch_size: int, device: str = "cpu") -> TensorDictReplayBuffer:
-    """Uniform replay (prioritised replay does not load with torch 2.13, stack-notes.md)."""
+    """Uniform replay (prioritised replay does not load with torch 2.13; docs/contributing.md#torchrl-traps)."""
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(capacity, device=device), sampler=RandomSampler(), batch_size=batch_size
     )
@@ -225,7 +225,7 @@ class SACAgent:
         """Recompute every stored ``("next", "reward")`` with ``reward(features, next_observation)``.
 
         This keeps the replay buffer across RLHF rounds: each transition is rewarded by the current reward
-        model, not the one of its collection time (rlhf.md §6).
+        model, not the one of its collection time (docs/algorithm.md#relabelling).
         """
         n = len(self.buffer)
         if n == 0:

@@ -1,7 +1,7 @@
 """Rewards of a transition, pluggable into :class:`~bridge.envs.bridge_env.BridgeEnv`.
 
 The contract (:class:`RewardFn`): ``reward(features, next_observation) -> Tensor`` with ``features`` of shape
-``(..., 6)`` (``φ = (action, closer, success, failure, sides, opposing)``, docs/the-task.md#features) and ``next_observation``
+``(..., 6)`` (``φ = (action, closer, success, failure, sides, opposing)``, docs/task-and-physics.md#features) and ``next_observation``
 of shape ``(..., 15, N+1, N+1)``; it returns one reward per transition, shape ``(...)``. The handcrafted rewards
 here read only the features; a learned reward model (RLHF) may read the observation too.
 """
@@ -53,7 +53,7 @@ class LinearFeatureReward(nn.Module):
 
 
 class ModularReward(nn.Module):
-    """The variant Vallat's own agent was trained with (docs/the-task.md#features).
+    """The variant Vallat's own agent was trained with (docs/task-and-physics.md#features).
 
     −2 on failure alone; otherwise −0.2 + 5·success + 0.4·[closer = +1] + 0.05·sides.
     """

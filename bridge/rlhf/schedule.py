@@ -1,4 +1,4 @@
-"""How many queries each RLHF round asks (rlhf.md §1)."""
+"""How many queries each RLHF round asks (docs/algorithm.md#schedule)."""
 
 from __future__ import annotations
 

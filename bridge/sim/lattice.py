@@ -1,6 +1,6 @@
 """The triangular lattice, the hexagon block and the directions of the bridge task.
 
-Everything here follows ``shared/spec/task.md`` §1–§3. A *cell* is a triangle ``(x, y, t)`` with
+Everything here follows docs/task-and-physics.md#lattice. A *cell* is a triangle ``(x, y, t)`` with
 ``t = 0`` for an up-pointing ▲ and ``t = 1`` for a down-pointing ▼; a *side* is ``(x, y, t, s)``.
 Units: triangle edge 1.
 """
@@ -16,10 +16,10 @@ SQRT3 = math.sqrt(3.0)
 
 UP, DOWN = 0, 1
 
-# Outward normal of each side orientation o = 3t + s, in degrees (task.md §1, "Sides").
+# Outward normal of each side orientation o = 3t + s, in degrees (docs/task-and-physics.md#sides-and-orientations).
 OUTWARD_NORMAL_DEG = (270.0, 30.0, 150.0, 90.0, 210.0, 330.0)
 
-# The hexagon's six triangles relative to its reference position (task.md §2).
+# The hexagon's six triangles relative to its reference position (docs/task-and-physics.md#hexagon).
 HEXAGON_CELLS = ((1, 0, UP), (1, 1, DOWN), (1, 1, UP), (0, 2, DOWN), (0, 1, UP), (0, 1, DOWN))
 HEXAGON_MASS = 6.0
 HEXAGON_REFERENCE_CENTRE = (1.5, SQRT3 / 2.0)
@@ -49,7 +49,7 @@ def triangle_centroid(x: int, y: int, t: int) -> tuple[float, float]:
 
 
 def side_vertices(x: int, y: int, t: int, s: int) -> tuple[tuple[float, float], tuple[float, float]]:
-    """End points ``(A, B)`` of side ``(x, y, t, s)`` as in task.md's table of sides."""
+    """End points ``(A, B)`` of side ``(x, y, t, s)`` as in the table of sides in docs/task-and-physics.md."""
     if t == UP:
         ends = (((x, y), (x + 1, y)), ((x + 1, y), (x, y + 1)), ((x, y + 1), (x, y)))[s]
     else:

@@ -1,4 +1,4 @@
-"""The policy's and reward model's view of a state: 15 planes on the (N+1) × (N+1) index lattice (task.md §7).
+"""The policy's and reward model's view of a state: 15 planes on the (N+1) × (N+1) index lattice (docs/task-and-physics.md#observation).
 
 Plane ``p`` is indexed ``[p, x, y]``; a plane "of orientation t" describes the cells ``(x, y, t)``.
 
@@ -11,7 +11,7 @@ Plane ``p`` is indexed ``[p, x, y]``; a plane "of orientation t" describes the c
 | 12–13 | region: −½ empty, 0 region 0 (incl. the left support), +½ region 1 | −½ / 0 / ½ |
 | 14    | the acting robot (``sim.robot_to_act``), constant over the plane | 0 / 1 |
 
-The original Q-networks divided the hold plane by 30 (a defect, task.md §7); it is ±½ here. The acting robot,
+The original Q-networks divided the hold plane by 30 (a defect of the original code); it is ±½ here. The acting robot,
 implicit in the original, is plane 14.
 
 Built in a few vectorised numpy operations from the simulator's body-id grid: it runs at every environment step.

@@ -1,4 +1,4 @@
-"""Stability of a structure: the contact-force feasibility problem of task.md §4.
+"""Stability of a structure: the contact-force feasibility problem (docs/task-and-physics.md#stability).
 
 One formulation, two solver paths:
 
@@ -275,7 +275,7 @@ def solve_highs(structure: Structure, holding: Sequence[int | None] = (None, Non
 def solve_cvxpy(
     structure: Structure, holding: Sequence[int | None] = (None, None), solver: str = "CLARABEL"
 ) -> StabilityResult:
-    """State the contact-force problem in cvxpy, as in task.md §4, and solve it with ``solver``."""
+    """State the contact-force problem in cvxpy, as in docs/task-and-physics.md#stability, and solve it with ``solver``."""
     import cvxpy as cp
 
     holding = _check_holding(structure, holding)

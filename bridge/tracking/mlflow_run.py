@@ -1,6 +1,6 @@
 """An MLflow run that a killed job continues, and that logs metrics in batches.
 
-MLflow's per-call ``log_metric`` costs 4–13 ms on sqlite (stack-notes.md), so metrics are buffered and written
+MLflow's per-call ``log_metric`` costs 4–13 ms on sqlite (docs/contributing.md#mlflow-traps), so metrics are buffered and written
 with ``log_batch``. The run id is kept in the job's output folder: rerunning the same command continues the
 same MLflow run. The client API is used throughout, never the fluent "active run", so that processes reused
 by a launcher (joblib) cannot leak a run from one job into the next.

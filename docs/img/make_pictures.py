@@ -1,4 +1,4 @@
-"""Redraw the pictures of docs/the-task.md with the project's own renderer.
+"""Redraw the pictures of docs/task-and-physics.md with the project's own renderer.
 
     .venv/bin/python docs/img/make_pictures.py        # from the repository root
 
