@@ -32,15 +32,16 @@ from bridge.feedback.store import QueryStore
 
 
 class Client:
-    """A kept-alive HTTP connection to the page's server, carrying its token."""
+    """A kept-alive HTTP connection to the page's server, carrying its token and, like the page, its origin."""
 
     def __init__(self, url: str):
         parts = urlsplit(url)
         self.token = parts.query.removeprefix("token=")
+        self.origin = f"{parts.scheme}://{parts.netloc}"  # the server refuses a POST without the page's Origin
         self.http = http.client.HTTPConnection(parts.hostname, parts.port, timeout=60)
 
     def request(self, method: str, path: str, body: dict | None = None) -> tuple[int, bytes]:
-        headers = {"X-Token": self.token}
+        headers = {"X-Token": self.token, "Origin": self.origin}
         data = None if body is None else json.dumps(body).encode()
         if data is not None:
             headers["Content-Type"] = "application/json"

@@ -1,4 +1,8 @@
-"""The labelling app (bridge.feedback.app, .server, .access, .media): its JSON API, token, media, concurrency, restarts and launchers."""
+"""The labelling app (bridge.feedback.app, .server, .media): its JSON API, token, media, concurrency, restarts and launchers.
+
+Cross-site requests and the Host check are in test_feedback_access.py, the drawing process in
+test_feedback_drawing.py, the page in a browser in test_feedback_e2e.py.
+"""
 
 import json
 import os
@@ -14,15 +18,19 @@ import pytest
 from PIL import Image
 from starlette.testclient import TestClient
 
+from bridge.feedback import media
 from bridge.feedback.access import access_token, is_loopback
 from bridge.feedback.app import make_app
-from bridge.feedback.server import serve_in_background
 from bridge.feedback.examples import example_pairs
+from bridge.feedback.server import serve_in_background
 from bridge.feedback.store import ANSWERS, QueryStore
 from bridge.sim.render import BANNER_COLOURS
 
 ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "a-test-token-of-some-length"
+PORT = 8000
+BASE = f"http://127.0.0.1:{PORT}"  # the test client's address: the one its app is told it listens on
+_apps = []  # every app a test made, so that their drawing processes end with the test
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +50,19 @@ def store(tmp_path, pairs):
 
 
 def client_for(store, tmp_path, **settings):
-    settings = {"token": None, "show_outcome": False, "media_dir": tmp_path / "media", "prefetch": False, **settings}
-    return TestClient(make_app(store, **settings), raise_server_exceptions=False)
+    """A test client of an app on ``BASE`` that sends the page's own ``Origin``, as the page's fetch calls do."""
+    settings = {"token": None, "show_outcome": False, "media_dir": tmp_path / "media", "prefetch": False,
+                "host": "127.0.0.1", "port": PORT, **settings}
+    app = make_app(store, **settings)
+    _apps.append(app)
+    return TestClient(app, base_url=BASE, headers={"Origin": BASE}, raise_server_exceptions=False)
+
+
+@pytest.fixture(autouse=True)
+def _close_apps():
+    yield
+    while _apps:
+        _apps.pop().state.gifs.close()
 
 
 @pytest.fixture
@@ -129,6 +148,16 @@ def test_a_different_answer_to_an_answered_query_is_a_409_that_keeps_the_first(c
     assert store.get(1).answer == "top"
 
 
+def test_another_labeller_repeating_an_answer_is_told_it_was_given_not_whose_it_is(client, store):
+    assert answer(client, 1, "top", labeller="ada").status_code == 200
+    repeat = answer(client, 1, "top", labeller="bob")
+    assert repeat.status_code == 409
+    assert repeat.json()["answer"] == "top" and "already answered 'top' by another labeller" in repeat.json()["error"]
+    assert "ada" not in repeat.text
+    assert answer(client, 1, "top", labeller="ada").status_code == 200  # ada's own retry is still acknowledged
+    assert (store.get(1).answer, store.get(1).labeller) == ("top", "ada")
+
+
 @pytest.mark.parametrize("query_id", [99, 0, -3, 2**63, 10**30])
 def test_an_unknown_query_is_a_404(client, query_id):
     response = answer(client, query_id, "top")
@@ -144,11 +173,13 @@ def test_unknown_media_and_paths_are_404s(client, path):
 
 
 @pytest.mark.parametrize("body, status, message", [
-    (b"", 400, "not valid JSON"),
-    (b"{query_id: 1}", 400, "not valid JSON"),
-    (b"\xff\xfe\x00garbage", 400, "not valid JSON"),
-    (b"[" * 5000, 400, "not valid JSON"),
-    (b'{"query_id": ' + b"9" * 5000 + b', "answer": "top"}', 400, "not valid JSON"),
+    (b"", 400, "not valid JSON: it is empty"),
+    (b"{query_id: 1}", 400, "not valid JSON: Expecting property name enclosed in double quotes at line 1, column 2"),
+    (b"\xff\xfe\x00garbage", 400, "not valid JSON: it is not UTF-8 text (byte 0 is 0xff)"),
+    ('{"query_id": 1, "answer": "top"}'.encode("utf-16-le"), 400, "not UTF-8 text (byte 1 is 0x00)"),
+    ('{"query_id": 1, "answer": "top"}'.encode("utf-32"), 400, "not UTF-8 text (byte 0 is 0xff)"),
+    (b"[" * 5000, 400, "not valid JSON: it is nested too deeply"),
+    (b'{"query_id": ' + b"9" * 5000 + b', "answer": "top"}', 400, "not valid JSON: a number in it has too many digits"),
     (b'["top"]', 400, "must be a JSON object"),
     (b'"top"', 400, "must be a JSON object"),
     (b'{"answer": "top"}', 422, "query_id must be an integer"),
@@ -168,6 +199,24 @@ def test_malformed_answers_get_a_clear_4xx_and_change_nothing(client, store, bod
     response = client.post("/api/answer", content=body, headers={"Content-Type": "application/json"})
     assert response.status_code == status
     assert message in response.json()["error"]
+    for internal in ("codec", "sys.", "int_max_str_digits", "Traceback", "recursion"):  # Python's words, not ours
+        assert internal not in response.json()["error"]
+    assert store.counts()["answered"] == 0
+
+
+def test_a_body_with_a_byte_order_mark_is_accepted(client, store):
+    body = b"\xef\xbb\xbf" + json.dumps({"query_id": 1, "answer": "top"}).encode()
+    assert client.post("/api/answer", content=body, headers={"Content-Type": "application/json"}).status_code == 200
+    assert store.get(1).answer == "top"
+
+
+def test_next_and_answer_treat_a_long_labeller_name_alike(client, store):
+    long_name = "x" * 101
+    for response in (client.get("/api/next", params={"labeller": long_name}),
+                     answer(client, 1, "top", labeller=long_name)):
+        assert response.status_code == 422
+        assert response.json()["error"] == "labeller must be a UTF-8 string of at most 100 characters"
+    assert client.get("/api/next", params={"labeller": "é" * 100}).json()["query"]["id"] == 1
     assert store.counts()["answered"] == 0
 
 
@@ -178,8 +227,8 @@ def test_garbage_requests_never_get_a_500(client, store):
                 ("GET", "/media/1/top.gif/..", None), ("GET", "/media/%00/top.gif", None),
                 ("POST", "/api/answer", json.dumps({"query_id": [1], "answer": {"a": 1}}).encode())]
     requests += [("POST", "/api/answer", rng.bytes(int(rng.integers(1, 400)))) for _ in range(40)]
-    for method, path, body in requests:
-        response = client.request(method, path, content=body)
+    for method, path, body in requests:  # JSON, so that the bodies get past the cross-site check to the parser
+        response = client.request(method, path, content=body, headers={"Content-Type": "application/json"})
         assert response.status_code < 500, (method, path, body, response.status_code)
         assert "Traceback" not in response.text
         if response.status_code >= 400:
@@ -227,6 +276,8 @@ def test_the_page_carries_its_token_and_refuses_outside_resources(store, tmp_pat
     assert page.headers["content-type"].startswith("text/html")
     assert page.headers["referrer-policy"] == "no-referrer"
     assert "default-src 'none'" in page.headers["content-security-policy"]
+    assert "frame-ancestors 'none'" in page.headers["content-security-policy"]  # no other page may frame it
+    assert page.headers["x-frame-options"] == "DENY"
     assert 'headers["X-Token"] = token' in page.text and "ArrowDown" in page.text
 
 
@@ -261,9 +312,16 @@ def test_media_are_drawn_once_cached_and_hide_the_outcome_unless_configured(stor
 def test_showing_a_pair_prefetches_its_animations_and_the_next_pairs(store, tmp_path):
     client = client_for(store, tmp_path, prefetch=True)
     client.get("/api/next")
-    client.app.state.gifs.close()  # waits for the background drawing
+    assert client.app.state.gifs.wait_idle(timeout=60)  # the drawing process works on in the background
     names = {p.name for p in (tmp_path / "media").iterdir()}
     assert names == {f"{q}-{side}-o0g1.gif" for q in (1, 2) for side in ("top", "bottom")}
+
+
+def test_a_picture_still_being_drawn_is_a_503_to_come_back_later(store, tmp_path, monkeypatch):
+    monkeypatch.setattr(media, "WAIT_SECONDS", 0.01)  # shorter than any drawing
+    response = client_for(store, tmp_path).get("/media/1/top.gif")
+    assert response.status_code == 503 and response.headers["retry-after"] == "5"
+    assert response.json()["error"] == "the animation of query 1 is still being drawn; try again in a few seconds"
 
 
 # ---------------------------------------------------------------------------------------------- durability
@@ -301,7 +359,8 @@ def test_eight_clients_answering_two_hundred_queries_at_once_lose_and_double_not
         order = np.random.default_rng(worker).permutation(ids)
         mine = outcomes.setdefault(worker, [])
         try:
-            with httpx.Client(base_url=url.split("?")[0], headers={"X-Token": TOKEN}, timeout=30) as http:
+            base = url.split("?")[0]  # a script sends the page's Origin, as a browser would
+            with httpx.Client(base_url=base, headers={"X-Token": TOKEN, "Origin": base.rstrip("/")}, timeout=30) as http:
                 for query_id in order:
                     choice = choices[(worker + int(query_id)) % len(choices)]  # clients disagree, by design
                     response = http.post("/api/answer", json={"query_id": int(query_id), "answer": choice,
@@ -329,11 +388,11 @@ def test_eight_clients_answering_two_hundred_queries_at_once_lose_and_double_not
         replies = [(choice, status, worker) for worker, rows in outcomes.items()
                    for q, choice, status in rows if q == query_id]
         assert {status for _, status, _ in replies} <= {200, 409}
-        acknowledged = {choice for choice, status, _ in replies if status == 200}
-        assert acknowledged == {stored[query_id][0]}  # none doubled: one answer acknowledged, the stored one
-        assert all(choice != stored[query_id][0] for choice, status, _ in replies if status == 409)
         winner = int(stored[query_id][1].removeprefix("client"))
-        assert (stored[query_id][0], 200, winner) in replies
+        # none doubled: one answer acknowledged, the stored one, to the client that gave it; the others,
+        # agreeing or not, are told that it was answered already
+        assert [(choice, worker) for choice, status, worker in replies if status == 200] == [
+            (stored[query_id][0], winner)]
     counts = store.counts()
     assert (counts["answered"], counts["pending"], counts["total"]) == (200, 0, 200)
     store.close()

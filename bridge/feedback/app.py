@@ -10,10 +10,13 @@ answer is in the store, committed before the 200, so the server and the loop may
     POST /api/answer                {"query_id": 3, "answer": "top"|"same"|"bottom"|"not_sure", "labeller": "..."}
     GET  /media/{id}/{top|bottom}.gif   an episode's animation, drawn on first request and cached on disk
 
-When a token is set, every request must carry it, as ``?token=...`` or an ``X-Token`` header.
+Every request must name the address the server was started on, and every request but ``GET /`` must come from
+the page itself (a POST as ``application/json``, with the page's ``Origin``); when a token is set, every
+request carries it too, as ``?token=...`` or an ``X-Token`` header (:mod:`~bridge.feedback.access`).
 
 This module holds the routes; the neighbouring modules hold the rest: :mod:`~bridge.feedback.server` (serving),
-:mod:`~bridge.feedback.access` (tokens, loopback), :mod:`~bridge.feedback.media` (the GIF cache),
+:mod:`~bridge.feedback.access` (address, origin, token), :mod:`~bridge.feedback.media` (the GIF cache;
+:mod:`~bridge.feedback.drawing` draws it in another process),
 :mod:`~bridge.feedback.parsing` (request bodies), :mod:`~bridge.feedback.claims` (who sees which pair).
 """
 
@@ -29,11 +32,11 @@ from starlette.requests import Request
 from starlette.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from starlette.routing import Route
 
-from bridge.feedback.access import TokenGate, access_token, is_loopback
+from bridge.feedback.access import AccessGate, access_token, is_loopback, server_address
 from bridge.feedback.claims import Claims
 from bridge.feedback.errors import NO_STORE, error_response, http_error, server_error
-from bridge.feedback.media import SIDES, GifCache
-from bridge.feedback.parsing import MAX_LABELLER_CHARS, SQLITE_MAX_ID, parse_answer, read_body
+from bridge.feedback.media import SIDES, GifCache, StillDrawing
+from bridge.feedback.parsing import SQLITE_MAX_ID, parse_answer, parse_labeller, read_body
 from bridge.feedback.store import AlreadyAnswered, Query, QueryStore
 from bridge.sim.episode import Episode
 
@@ -41,10 +44,13 @@ __all__ = ["make_app", "serve", "serve_in_background", "access_token", "is_loopb
 
 PAGE = Path(__file__).with_name("static") / "index.html"
 PAGE_HEADERS = {
-    # The page needs nothing from elsewhere; no Referer, so the token in its URL never leaks.
-    "Content-Security-Policy": "default-src 'none'; img-src 'self'; style-src 'unsafe-inline'; "
-                               "script-src 'unsafe-inline'; connect-src 'self'; base-uri 'none'; form-action 'none'",
+    # The page needs nothing from elsewhere (its pictures are fetched, then shown as blob: URLs); no Referer,
+    # so the token in its URL never leaks; no other page may frame it, and so trick a labeller into clicking.
+    "Content-Security-Policy": "default-src 'none'; img-src 'self' blob:; style-src 'unsafe-inline'; "
+                               "script-src 'unsafe-inline'; connect-src 'self'; base-uri 'none'; "
+                               "form-action 'none'; frame-ancestors 'none'",
     "Referrer-Policy": "no-referrer",
+    "X-Frame-Options": "DENY",
     "X-Content-Type-Options": "nosniff",
 }
 
@@ -55,6 +61,8 @@ def make_app(
     token: str | None,
     show_outcome: bool,
     media_dir: Path,
+    host: str,
+    port: int,
     show_gap: bool = True,
     prefetch: bool = True,
 ) -> Starlette:
@@ -65,6 +73,7 @@ def make_app(
         token: the access token every request must carry; ``None`` for none (loopback use only).
         show_outcome: tell the labeller whether each construction succeeded (banner and caption).
         media_dir: where the animations are cached.
+        host, port: the address the server listens on; requests that name another are refused (DNS rebinding).
         show_gap: tell the labeller the gap's size (caption and the picture's dimension label).
         prefetch: draw the next pending pair's animations in the background while the current one is shown.
 
@@ -82,12 +91,12 @@ def make_app(
         return HTMLResponse(page, headers={**NO_STORE, **PAGE_HEADERS})
 
     async def api_next(request: Request) -> Response:
-        labeller = request.query_params.get("labeller", "")[:MAX_LABELLER_CHARS]
+        labeller = parse_labeller(request.query_params.get("labeller", ""))
         query = await run_in_threadpool(claims.next_for, store, labeller)
         if query is None:
             return Response(status_code=204, headers=NO_STORE)
         if prefetch:
-            gifs.prefetch(store, query)
+            await run_in_threadpool(gifs.prefetch, store, query)
         body = {"query": _describe(query, show_outcome, show_gap), "progress": await run_in_threadpool(progress)}
         return JSONResponse(body, headers=NO_STORE)
 
@@ -105,6 +114,10 @@ def make_app(
             return error_response(409, f"query {query_id} was already answered {existing.answer!r} (by someone "
                                        f"else or an earlier tap); it keeps that answer. Move on to the next pair.",
                                   answer=existing.answer)
+        if query.labeller != labeller:  # the same answer, given earlier by someone else: theirs, not this one
+            return error_response(409, f"query {query_id} was already answered {query.answer!r} by another "
+                                       "labeller; yours agrees and is not recorded twice. Move on to the next pair.",
+                                  answer=query.answer)
         body = {"query_id": query.id, "answer": query.answer, "labeller": query.labeller,
                 "progress": await run_in_threadpool(progress)}
         return JSONResponse(body, headers=NO_STORE)
@@ -117,7 +130,10 @@ def make_app(
         query = await run_in_threadpool(store.get, query_id) if query_id <= SQLITE_MAX_ID else None
         if query is None:
             raise HTTPException(404, f"no query {query_id} in this run")
-        path = await run_in_threadpool(gifs.path, query, side)
+        try:
+            path = await gifs.ready(query, side)
+        except StillDrawing as err:
+            return error_response(503, f"{err}; try again in a few seconds", headers={"Retry-After": "5"})
         # The animation of a stored episode never changes: let the browser keep it.
         return FileResponse(path, media_type="image/gif", headers={"Cache-Control": "private, max-age=86400"})
 
@@ -136,7 +152,7 @@ def make_app(
 
     app = Starlette(routes=routes, exception_handlers={HTTPException: http_error, Exception: server_error},
                     lifespan=lifespan)
-    app.add_middleware(TokenGate, token=token)
+    app.add_middleware(AccessGate, address=server_address(host, port), token=token)
     app.state.gifs = gifs
     return app
 

@@ -13,15 +13,17 @@ log = logging.getLogger(__name__)
 NO_STORE = {"Cache-Control": "no-store"}
 
 
-def error_response(status: int, message: str, **extra) -> JSONResponse:
+def error_response(status: int, message: str, *, headers: dict | None = None, **extra) -> JSONResponse:
     """A JSON error reply that no cache keeps.
 
     Args:
         status: the HTTP status.
         message: what was wrong, in words a labeller or a script's author can act on.
+        headers: more response headers (e.g. ``Retry-After``).
         **extra: more fields for the body (e.g. the answer a query already has).
     """
-    return JSONResponse({"error": message, "status": status, **extra}, status_code=status, headers=NO_STORE)
+    return JSONResponse({"error": message, "status": status, **extra}, status_code=status,
+                        headers={**NO_STORE, **(headers or {})})
 
 
 async def http_error(request: Request, exc: HTTPException) -> Response:

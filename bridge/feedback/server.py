@@ -38,8 +38,8 @@ def _prepare(store_path, host, port, token, show_outcome, show_gap, media_dir, p
         raise
     store = QueryStore(Path(store_path))
     media_dir = Path(media_dir) if media_dir is not None else Path(store_path).parent / "media"
-    app = make_app(store, token=token, show_outcome=show_outcome, media_dir=media_dir, show_gap=show_gap,
-                   prefetch=prefetch)
+    app = make_app(store, token=token, show_outcome=show_outcome, media_dir=media_dir, host=host,
+                   port=sock.getsockname()[1], show_gap=show_gap, prefetch=prefetch)
     # No access log: it would write the token of every URL into the terminal.
     config = uvicorn.Config(app, log_level="warning", access_log=False, timeout_graceful_shutdown=3)
     shown_host = socket.gethostname() if host in ("0.0.0.0", "::") else host
