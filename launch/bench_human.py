@@ -2,7 +2,9 @@
 against `feedback=synthetic`, in one run.
 
 The labeller is a thread that asks the labelling page for the next pair (GET /api/next), decides as the
-perfect θ* teacher would, and answers (POST /api/answer), the way a person's phone would.
+perfect θ* teacher would, and answers (POST /api/answer, with the page's Origin), the way a person's phone
+would. The server draws the animations of the pairs it hands out (prefetch), as for a person, in its separate
+drawing process; the table counts them. The loop's own time is what is compared: the ratio should stay near 1.
 
     python launch/bench_human.py [--rounds 4] [--queries 40] [--max-pending 0]
 """
@@ -39,7 +41,7 @@ def make_loop(run_dir: Path, feedback, rounds: int, queries: int) -> RLHFLoop:
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=32, batch_norm=False),
                      SACConfig(batch_size=128, lr=3e-4, weight_decay=0.0, tau=5e-3, updates_per_step=0.25, warmup=500))
     cfg = RLHFConfig(policy_episodes=100, reward_epochs=100, final_episodes=0, final_stop_at_success=None,
-                     eval_episodes=2, final_eval_episodes=1, heldout_pairs=20)
+                     eval_episodes=2, heldout_pairs=20)
     return RLHFLoop(agent, RewardEnsemble([LinearRewardModel(seed=0, lr=1e-2)]), RandomQuery(), feedback,
                     query_schedule(queries, rounds), lambda seed, reward: BridgeEnv(batch_size=(16,), reward=reward,
                                                                                     seed=seed),
@@ -50,6 +52,7 @@ def scripted_labeller(url: str, store_path: Path, stop: threading.Event, latenci
     """Answer every pair the page offers as the θ* teacher would, over HTTP."""
     store, teacher, rng = QueryStore(store_path), SyntheticTeacher(), np.random.default_rng(0)
     base = url.split("?")[0].rstrip("/")
+    headers = {"Content-Type": "application/json", "Origin": base}  # the server refuses a POST from elsewhere
     while not stop.is_set():
         with urllib.request.urlopen(f"{base}/api/next?labeller=script") as response:
             if response.status == 204:
@@ -60,7 +63,7 @@ def scripted_labeller(url: str, store_path: Path, stop: threading.Event, latenci
         mu = teacher.preference(query.first, query.second, rng)
         answer = {1.0: "top", 0.5: "same", 0.0: "bottom"}[mu]
         body = json.dumps({"query_id": query_id, "answer": answer, "labeller": "script"}).encode()
-        request = urllib.request.Request(f"{base}/api/answer", body, {"Content-Type": "application/json"})
+        request = urllib.request.Request(f"{base}/api/answer", body, headers)
         start = time.perf_counter()
         try:
             urllib.request.urlopen(request).read()
@@ -99,13 +102,15 @@ def main() -> None:
         labeller.join()
         answered = len(loop.preferences)
         human.close()
+        drawn = len(list((store_path.parent / "media").glob("*.gif")))
     print(f"RLHF loop, {args.rounds} rounds, {args.queries} queries, 100 SAC episodes per round, "
           f"max_pending={args.max_pending}")
     print(f"{'feedback':<26} {'seconds':>8} {'s/round':>8} {'comparisons':>11}")
     print(f"{'synthetic':<26} {synthetic:>8.1f} {synthetic / args.rounds:>8.1f} {args.queries:>11}")
     print(f"{'human (scripted, HTTP)':<26} {human_seconds:>8.1f} {human_seconds / args.rounds:>8.1f} {answered:>11}")
     print(f"ratio human/synthetic: {human_seconds / synthetic:.2f}; answer round trip median "
-          f"{1e3 * np.median(latencies):.1f} ms over {len(latencies)} answers")
+          f"{1e3 * np.median(latencies):.1f} ms over {len(latencies)} answers; {drawn} GIFs drawn meanwhile "
+          "by the server's drawing process")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ Set ``FEEDBACK_SCREENSHOTS=docs`` to write the README's screenshots (``feedback_
 
 import os
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
@@ -111,6 +112,74 @@ def test_the_page_waits_for_new_pairs_and_shows_them_when_they_come(browser, tmp
         store.close()
     finally:
         stop()
+
+
+def test_no_answer_can_be_given_before_both_pictures_are_shown_and_both_start_together(browser, served):
+    url, path, ids = served
+    page = browser.new_context(**DESKTOP).new_page()
+    page.set_default_timeout(15_000)
+    page.add_init_script("""
+        window.revealed = {};  // side → when its picture was shown (performance.now())
+        new MutationObserver((changes) => changes.forEach((c) => {
+            if (c.target.className === "frame") window.revealed[c.target.id] = performance.now();
+        })).observe(document, { subtree: true, attributeFilter: ["class"] });
+    """)
+    held = []  # the bottom picture's request, answered only when the test says so: a slow drawing
+    page.route("**/media/*/bottom.gif", held.append)
+    page.goto(url)
+    sync_api.expect(page.locator("#frame-top")).to_have_class("frame held")  # drawn, but waits for the other
+    sync_api.expect(page.locator("#frame-bottom")).to_have_class("frame loading")
+    assert not page.locator("#img-top").is_visible()  # not shown alone: both start together
+    for key in ("ArrowUp", "ArrowDown", "=", "?"):
+        page.keyboard.press(key)
+    for button in page.locator(".answer").all():
+        assert button.is_disabled()
+        button.click(force=True)  # a tap on a disabled button does nothing either
+    page.wait_for_timeout(500)
+    store = QueryStore(path)
+    assert store.counts()["answered"] == 0
+
+    held[0].continue_()
+    wait_for_pair(page, 1)
+    revealed = page.evaluate("window.revealed")
+    assert set(revealed) == {"frame-top", "frame-bottom"}
+    assert abs(revealed["frame-top"] - revealed["frame-bottom"]) < 1  # in the same task, so the same frame
+    page.keyboard.press("r")  # a replay restarts both, again together, and answers stay open after it
+    sync_api.expect(page.locator('.answer[data-answer="top"]')).to_be_enabled()
+    page.keyboard.press("ArrowUp")
+    sync_api.expect(page.locator("#pair-title")).to_contain_text("pair 2,")
+    assert [(q.id, q.answer) for q in store.unconsumed_answers()] == [(ids[0], "top")]
+    store.close()
+    page.context.close()
+
+
+def test_the_status_clears_as_soon_as_the_server_is_back(browser, tmp_path):
+    path = tmp_path / "queries.sqlite"
+    url, stop = serve_in_background(path, token=TOKEN)
+    port = urlsplit(url).port
+    page = browser.new_context(**PHONE).new_page()
+    page.set_default_timeout(20_000)
+    try:
+        page.goto(url)
+        sync_api.expect(page.locator("#empty")).to_be_visible()
+        stop()  # the server goes away while the page polls for pairs
+        sync_api.expect(page.locator("#status")).to_have_text("Cannot reach the server; trying again…")
+        queue(path, 1)
+        url, stop = serve_in_background(path, port=port, token=TOKEN)  # back, on the same address
+        wait_for_pair(page, 1)
+        sync_api.expect(page.locator("#status")).to_have_text("")  # no stale warning beside a working pair
+
+        stop()  # and away again while an answer is on its way: it is retried until saved
+        page.keyboard.press("ArrowDown")
+        sync_api.expect(page.locator("#status")).to_contain_text("Not saved yet (no connection); retrying…")
+        url, stop = serve_in_background(path, port=port, token=TOKEN)
+        sync_api.expect(page.locator("#status")).to_have_text("Saved “Bottom” for pair 1.")
+        store = QueryStore(path)
+        assert store.get(1).answer == "bottom"
+        store.close()
+    finally:
+        stop()
+        page.context.close()
 
 
 def test_screenshots_at_phone_and_desktop_size(browser, tmp_path):

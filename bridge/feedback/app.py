@@ -84,33 +84,24 @@ def make_app(
     claims = Claims()
     page = PAGE.read_text(encoding="utf-8")
 
-    def progress() -> dict:
-        return _progress(store)
-
-    async def index(request: Request) -> Response:
-        return HTMLResponse(page, headers={**NO_STORE, **PAGE_HEADERS})
-
-    async def api_next(request: Request) -> Response:
-        labeller = parse_labeller(request.query_params.get("labeller", ""))
-        query = await run_in_threadpool(claims.next_for, store, labeller)
+    # Each route makes one trip to a worker thread (SQLite blocks; an answer waits for its fsync): when the
+    # server runs inside the training process, every trip and every thread switch is CPU taken from it.
+    def next_pair(labeller: str) -> Response:
+        query = claims.next_for(store, labeller)
         if query is None:
             return Response(status_code=204, headers=NO_STORE)
         if prefetch:
-            await run_in_threadpool(gifs.prefetch, store, query)
-        body = {"query": _describe(query, show_outcome, show_gap), "progress": await run_in_threadpool(progress)}
+            gifs.prefetch(store, query)
+        body = {"query": _describe(query, show_outcome, show_gap), "progress": _progress(store)}
         return JSONResponse(body, headers=NO_STORE)
 
-    async def api_progress(request: Request) -> Response:
-        return JSONResponse(await run_in_threadpool(progress), headers=NO_STORE)
-
-    async def api_answer(request: Request) -> Response:
-        query_id, answer, labeller = parse_answer(await read_body(request))
+    def record(query_id: int, answer: str, labeller: str) -> Response:
         try:
-            query = await run_in_threadpool(store.answer, query_id, answer, labeller)
+            query = store.answer(query_id, answer, labeller)
         except KeyError:
             raise HTTPException(404, f"no query {query_id} in this run") from None
         except AlreadyAnswered:
-            existing = await run_in_threadpool(store.get, query_id)
+            existing = store.get(query_id)
             return error_response(409, f"query {query_id} was already answered {existing.answer!r} (by someone "
                                        f"else or an earlier tap); it keeps that answer. Move on to the next pair.",
                                   answer=existing.answer)
@@ -119,8 +110,20 @@ def make_app(
                                        "labeller; yours agrees and is not recorded twice. Move on to the next pair.",
                                   answer=query.answer)
         body = {"query_id": query.id, "answer": query.answer, "labeller": query.labeller,
-                "progress": await run_in_threadpool(progress)}
+                "progress": _progress(store)}
         return JSONResponse(body, headers=NO_STORE)
+
+    async def index(request: Request) -> Response:
+        return HTMLResponse(page, headers={**NO_STORE, **PAGE_HEADERS})
+
+    async def api_next(request: Request) -> Response:
+        return await run_in_threadpool(next_pair, parse_labeller(request.query_params.get("labeller", "")))
+
+    async def api_progress(request: Request) -> Response:
+        return JSONResponse(await run_in_threadpool(_progress, store), headers=NO_STORE)
+
+    async def api_answer(request: Request) -> Response:
+        return await run_in_threadpool(record, *parse_answer(await read_body(request)))
 
     async def media(request: Request) -> Response:
         side = request.path_params["side"]

@@ -189,22 +189,30 @@ class DrawingProcess:
 
 
 # ---------------------------------------------------------------------------------------------- the child
+_partial: Path | None = None  # the file being written, removed if the process must end in the middle
+
+
 def draw(episode: Episode, path: Path, settings: dict) -> None:
     """Write ``episode``'s GIF to ``path`` atomically: a reader sees the whole file or none."""
+    global _partial
     from bridge.sim.render import render_episode  # matplotlib: only in the drawing process
 
-    partial = path.with_name(f".{path.stem}.{os.getpid()}.gif")
+    _partial = path.with_name(f".{path.stem}.{os.getpid()}.gif")
     try:
-        render_episode(episode.replay(), partial, **settings)
-        os.replace(partial, path)
+        render_episode(episode.replay(), _partial, **settings)
+        os.replace(_partial, path)
     finally:
-        partial.unlink(missing_ok=True)
+        _partial.unlink(missing_ok=True)
+        _partial = None
 
 
 def _exit_with_parent(parent: int) -> None:
     # stdin's end of file covers a parent that dies; this covers one whose pipe a forked grandchild still holds.
     while os.getppid() == parent:
         time.sleep(1.0)
+    partial = _partial
+    if partial is not None:
+        partial.unlink(missing_ok=True)
     os._exit(0)
 
 
@@ -222,7 +230,11 @@ def main() -> None:
             reply = {"path": job["path"]}
         except Exception as err:  # one bad episode must not end the process that draws the others
             reply = {"path": job["path"], "error": f"{type(err).__name__}: {err}"}
-        replies.write(json.dumps(reply) + "\n")
+        try:
+            replies.write(json.dumps(reply) + "\n")
+        except BrokenPipeError:  # the parent has gone: nobody to tell, nothing more to draw
+            break
+    os._exit(0)  # not sys.exit: closing the dead pipe at shutdown would raise again
 
 
 if __name__ == "__main__":
