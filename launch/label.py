@@ -47,7 +47,8 @@ def main(cfg: DictConfig) -> None:
     def announce(url: str) -> None:
         print(f"Labelling page for {cfg.run_dir}:\n\n    {url}\n", flush=True)
         if not is_loopback(cfg.host):
-            print("If a phone cannot resolve that host name, use this machine's address on your network instead.")
+            print("If a phone cannot resolve that host name, try <that name>.local or this machine's address on "
+                  "your network: the server answers to those, and refuses any other name.")
         print("Ctrl-C stops the server; every answer is already saved.", flush=True)
 
     try:

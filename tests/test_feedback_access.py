@@ -92,7 +92,7 @@ def test_reads_for_another_page_are_refused(store, tmp_path, path, headers, mess
     client.headers.pop("origin")
     response = client.get(path, headers=headers)
     assert response.status_code == 403 and message in response.json()["error"]
-    assert not (tmp_path / "media").exists() or not any((tmp_path / "media").iterdir())  # nothing drawn for it
+    assert not any((tmp_path / "media").iterdir())  # nothing drawn for it
 
 
 @pytest.mark.parametrize("headers", [{}, {"Sec-Fetch-Site": "same-origin"}, {"Sec-Fetch-Site": "none"},
@@ -136,7 +136,7 @@ def test_the_loopback_names_are_accepted(store, tmp_path, host):
     assert response.status_code == 200
 
 
-def test_a_server_on_every_interface_answers_to_its_host_name_and_the_address_a_phone_used(store, tmp_path, monkeypatch):
+def test_a_server_on_every_interface_answers_to_its_name_and_the_address_a_phone_used(store, tmp_path, monkeypatch):
     monkeypatch.setattr("socket.gethostname", lambda: "Labbox")
     address = server_address("0.0.0.0", 8000)
     assert address.names == {"localhost", "labbox", "labbox.local"}

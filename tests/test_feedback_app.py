@@ -1,4 +1,4 @@
-"""The labelling app (bridge.feedback.app, .server, .media): its JSON API, token, media, concurrency, restarts and launchers.
+"""The labelling app (bridge.feedback.app, .server, .media): its API, token, media, concurrency, restarts, launchers.
 
 Cross-site requests and the Host check are in test_feedback_access.py, the drawing process in
 test_feedback_drawing.py, the page in a browser in test_feedback_e2e.py.
@@ -360,7 +360,8 @@ def test_eight_clients_answering_two_hundred_queries_at_once_lose_and_double_not
         mine = outcomes.setdefault(worker, [])
         try:
             base = url.split("?")[0]  # a script sends the page's Origin, as a browser would
-            with httpx.Client(base_url=base, headers={"X-Token": TOKEN, "Origin": base.rstrip("/")}, timeout=30) as http:
+            headers = {"X-Token": TOKEN, "Origin": base.rstrip("/")}
+            with httpx.Client(base_url=base, headers=headers, timeout=30) as http:
                 for query_id in order:
                     choice = choices[(worker + int(query_id)) % len(choices)]  # clients disagree, by design
                     response = http.post("/api/answer", json={"query_id": int(query_id), "answer": choice,

@@ -70,7 +70,7 @@ def wait_until(condition, seconds: float = 10.0) -> bool:
 
 def test_gifs_are_drawn_by_a_child_process_and_cost_this_one_no_cpu(drawer, episodes, tmp_path):
     cpu, wall = time.process_time(), time.perf_counter()
-    futures = [drawer.submit(tmp_path / f"{i}.gif", episode, SETTINGS, urgent=False) for i, episode in enumerate(episodes)]
+    futures = [drawer.submit(tmp_path / f"{i}.gif", e, SETTINGS, urgent=False) for i, e in enumerate(episodes)]
     paths = [future.result(timeout=60) for future in futures]
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     assert paths == [tmp_path / f"{i}.gif" for i in range(len(episodes))]

@@ -4,7 +4,9 @@ Set ``FEEDBACK_SCREENSHOTS=docs`` to write the README's screenshots (``feedback_
 ``feedback_desktop.png``, 1280 × 800) there as well as into the test's temporary folder.
 """
 
+import http.server
 import os
+import threading
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -151,6 +153,62 @@ def test_no_answer_can_be_given_before_both_pictures_are_shown_and_both_start_to
     assert [(q.id, q.answer) for q in store.unconsumed_answers()] == [(ids[0], "top")]
     store.close()
     page.context.close()
+
+
+HOSTILE_PAGE = """<!doctype html><title>cat pictures</title><script>
+(async () => {
+  const target = new URLSearchParams(location.search).get("target");
+  const answer = JSON.stringify({ query_id: 1, answer: "bottom", labeller: "x" });
+  for (const [type, body] of [["text/plain", answer], ["application/x-www-form-urlencoded", "query_id=1&answer=bottom"]]) {
+    try {  // no-cors: the browser sends these without asking the server first
+      await fetch(target + "api/answer", { method: "POST", mode: "no-cors", headers: { "Content-Type": type }, body });
+    } catch (e) { /* the reply is withheld from this page: fine, it was sent */ }
+  }
+  const img = new Image();
+  img.onload = () => { document.title = "picture shown"; };
+  img.onerror = () => { document.title = "picture refused"; };
+  img.src = target + "media/1/top.gif";
+})();
+</script>"""
+
+
+def test_a_page_on_another_local_port_can_neither_answer_nor_show_a_pair(browser, tmp_path):
+    """The report's attack from inside Chromium: another page on 127.0.0.1 posts answers and embeds a GIF."""
+    path = tmp_path / "queries.sqlite"
+    queue(path, 1)
+
+    class Hostile(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):
+            body = HOSTILE_PAGE.encode()
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html; charset=utf-8")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    hostile = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Hostile)
+    threading.Thread(target=hostile.serve_forever, daemon=True).start()
+    url, stop = serve_in_background(path)  # the default: loopback and no token
+    page = browser.new_context(**DESKTOP).new_page()
+    failures = []
+    page.on("requestfailed", lambda request: failures.append((urlsplit(request.url).path, request.failure)))
+    try:
+        page.goto(f"http://127.0.0.1:{hostile.server_port}/?target={url}")
+        sync_api.expect(page).to_have_title("picture refused")
+        # Both answers reached the server, whose reply (a 403, marked same-origin only) the browser withheld
+        withheld = ("/api/answer", "net::ERR_BLOCKED_BY_RESPONSE.NotSameOrigin")
+        assert failures.count(withheld) == 2, failures
+        store = QueryStore(path)
+        assert store.counts()["answered"] == 0 and not any((tmp_path / "media").iterdir())  # nothing stored, drawn
+        store.close()
+    finally:
+        page.context.close()
+        stop()
+        hostile.shutdown()
+        hostile.server_close()
 
 
 def test_the_status_clears_as_soon_as_the_server_is_back(browser, tmp_path):

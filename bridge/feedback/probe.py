@@ -55,7 +55,8 @@ def probes(netloc: str, query_id: int) -> list[Probe]:
               {**json_type, "Origin": f"http://127.0.0.1:{int(port) + 1}", "Sec-Fetch-Site": "same-site"}, answer),
         Probe("JSON POST under a rebound name (DNS rebinding)", "POST", "/api/answer",
               {**json_type, "Host": f"evil.example:{port}", "Origin": f"http://evil.example:{port}"}, answer),
-        Probe("a picture for another page's <img>", "GET", f"/media/{query_id}/top.gif", {"Sec-Fetch-Site": "cross-site"}),
+        Probe("a picture for another page's <img>", "GET", f"/media/{query_id}/top.gif",
+              {"Sec-Fetch-Site": "cross-site"}),
         Probe("the next pair for another page's script", "GET", "/api/next?labeller=x", {"Origin": EVIL}),
     ]
 
