@@ -21,8 +21,8 @@ if TYPE_CHECKING:
     from bridge.envs import BridgeEnv
     from bridge.rlhf.reward_models import RewardEnsemble
 
-__all__ = ["task_settings", "make_agent", "make_env_factory", "make_ensemble", "make_tracker", "log_pictures",
-           "log_run_artifacts", "check_resumed_config", "config_tags"]
+__all__ = ["task_settings", "make_agent", "make_env_factory", "make_ensemble", "make_tracker", "make_protocols",
+           "final_evaluation", "summary_line", "log_pictures", "log_run_artifacts", "check_resumed_config", "config_tags"]
 
 
 def make_agent(cfg: DictConfig) -> SACAgent:
@@ -48,12 +48,14 @@ def make_env_factory(cfg: DictConfig) -> Callable[[int, object], BridgeEnv]:
 
 
 def make_ensemble(cfg: DictConfig, size: int) -> RewardEnsemble:
-    """``size`` reward models of the chosen ``reward_model``, each initialised from its own seed."""
+    """``size`` reward models of the chosen ``reward_model``, each initialised from its own seed and, unless
+    ``reward_model.bootstrap`` is false, fitted on its own bootstrap resample of the comparisons."""
     from hydra.utils import instantiate
 
     from bridge.rlhf.reward_models import RewardEnsemble
 
-    return RewardEnsemble([instantiate(cfg.reward_model.model, seed=cfg.seed * 100 + i) for i in range(size)])
+    return RewardEnsemble([instantiate(cfg.reward_model.model, seed=cfg.seed * 100 + i) for i in range(size)],
+                          bootstrap=cfg.reward_model.get("bootstrap"))
 
 
 # Overrides that change where or how visibly a run goes, not what it computes: left out of the ``overrides`` tag.
@@ -68,14 +70,16 @@ def config_tags(cfg: DictConfig, entry_point: str) -> dict[str, str]:
     have the same tags but the seed, which is how ``launch/report.py`` groups them.
     """
     runtime = HydraConfig.get().runtime
-    choices = {f"choice.{k}": str(v) for k, v in runtime.choices.items() if not k.startswith("hydra")}
+    # A group selected into another package ("eval@final_eval.report") is tagged by that package.
+    choices = {f"choice.{k.split('@', 1)[-1]}": str(v) for k, v in runtime.choices.items() if not k.startswith("hydra")}
     overrides = sorted(o for o in HydraConfig.get().overrides.task if not _is_group_or_cosmetic(o, runtime.choices))
     return {**choices, "seed": str(cfg.seed), "entry_point": entry_point, "overrides": " ".join(overrides)}
 
 
 def _is_group_or_cosmetic(override: str, choices) -> bool:
-    key = override.split("=", 1)[0].lstrip("+~").split("@", 1)[0]
-    return key in choices or key.split(".", 1)[0] in COSMETIC_KEYS
+    selection = override.split("=", 1)[0].lstrip("+~")
+    key = selection.split("@", 1)[0]
+    return selection in choices or key in choices or key.split(".", 1)[0] in COSMETIC_KEYS
 
 
 def check_preset(cfg: DictConfig, entry_point: str) -> None:
@@ -99,16 +103,67 @@ def make_tracker(cfg: DictConfig, run_dir: Path, entry_point: str) -> MlflowRun:
                      parent_run_id=parent)
 
 
-def log_pictures(results: dict, tracker: MlflowRun, folder: Path, prefix: str = "greedy") -> None:
-    """A PNG and a GIF of one construction per gap (``results``: gap → GapEvaluation), as artifacts."""
+def log_pictures(results: dict, tracker: MlflowRun | None, folder: Path, prefix: str = "greedy",
+                 failures: bool = False, artifact_path: str = "constructions") -> None:
+    """A PNG and a GIF of one construction per gap (``results``: gap → GapEvaluation) in ``folder``, and as
+    artifacts under ``artifact_path`` (unless ``tracker`` is ``None``).
+
+    With ``failures``, also a PNG and a GIF of one failed episode per gap (a person wants to see how it fails).
+    """
     from bridge.sim.render import render_episode, render_structure
 
     folder.mkdir(parents=True, exist_ok=True)
     for gap, result in results.items():
-        if result.example is not None:
-            render_structure(result.example, folder / f"{prefix}_gap{gap}.png", title=f"{prefix}, gap {gap}")
-            render_episode(result.example, folder / f"{prefix}_gap{gap}.gif")
-    tracker.log_artifact(folder, "constructions")
+        shown = [("", result.example)] + ([("_failure", result.failure)] if failures else [])
+        for suffix, sim in shown:
+            if sim is None:
+                continue
+            name = f"{prefix}{suffix}_gap{gap}"
+            render_structure(sim, folder / f"{name}.png", title=f"{prefix}{suffix.replace('_', ' ')}, gap {gap}, "
+                                                                 f"μ = {sim.friction:g}")
+            render_episode(sim, folder / f"{name}.gif")
+    if tracker is not None:
+        tracker.log_artifact(folder, artifact_path)
+
+
+def make_protocols(cfg: DictConfig) -> dict:
+    """The evaluation protocols of ``cfg.final_eval`` (name → protocol), in the order configured."""
+    from hydra.utils import instantiate
+
+    return {name: instantiate(spec) for name, spec in (cfg.get("final_eval") or {}).items()}
+
+
+def final_evaluation(actor, protocols: Mapping, settings, seed: int, gamma: float, tracker: MlflowRun,
+                     folder: Path, step: int) -> dict:
+    """Run every protocol on the finished policy: metrics, a table in the terminal, pictures of each gap.
+
+    Returns:
+        protocol name → its results (condition → gap → GapEvaluation).
+    """
+    from bridge.agents.evaluate import policy_logits
+    from bridge.agents.protocols import format_results, protocol_metrics
+
+    everything = {}
+    for name, protocol in protocols.items():
+        results = protocol.run(policy_logits(actor), settings, seed, gamma)
+        tracker.log_metrics(protocol_metrics(name, results), step=step)
+        print(format_results(name, results))
+        for condition, per_gap in results.items():
+            log_pictures(per_gap, tracker, folder, prefix="_".join(filter(None, (name, condition))), failures=True)
+        everything[name] = results
+    return everything
+
+
+def summary_line(results: Mapping) -> str:
+    """One line of a run's final figures: success per gap and mean return under θ* for each protocol."""
+    parts = []
+    for name, by_condition in results.items():
+        for condition, per_gap in by_condition.items():
+            label = " ".join(filter(None, (name, condition)))
+            mean = sum(r.mean_return for r in per_gap.values()) / max(len(per_gap), 1)
+            parts.append(f"{label}: success per gap {' '.join(f'{g}:{r.success_rate:.2f}' for g, r in per_gap.items())}"
+                         f", mean return under θ* {mean:.2f}")
+    return "; ".join(parts) or "no evaluation protocol (final_eval is empty)"
 
 
 def log_run_artifacts(tracker: MlflowRun, run_dir: Path, files: Mapping[str, str] | None = None) -> None:

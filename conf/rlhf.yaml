@@ -8,6 +8,8 @@ defaults:
   - query: random
   - feedback: synthetic
   - schedule: hyperbolic
+  - eval@final_eval.report: report          # the evaluation protocols run on the finished policy (conf/eval/):
+  - eval@final_eval.sampled: sampled        #   add one with +eval@final_eval.heldout=heldout, drop one with ~eval@final_eval.sampled
   - override hydra/callbacks: mlflow_sweep   # a parent MLflow run per -m sweep
   - _self_
 
@@ -25,7 +27,6 @@ rlhf:
   final_stop_at_success: 0.95 # ... stopping once every gap's greedy success reaches this (null: never)
   final_eval_every: 10000
   eval_episodes: 20           # sampled episodes per gap in each round's evaluation
-  final_eval_episodes: 100    # greedy, per gap (Table 2)
   heldout_pairs: 200          # random-play pairs labelled by θ*, for preference accuracy
   gamma: ${agent.sac.gamma}
 

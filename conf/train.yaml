@@ -2,6 +2,8 @@
 defaults:
   - sim: default
   - agent: fast          # fast (default, measured) | small | paper (the report's annex A.2)
+  - eval@final_eval.report: report          # the evaluation protocols run on the finished policy (conf/eval/):
+  - eval@final_eval.sampled: sampled        #   add one with +eval@final_eval.heldout=heldout, drop one with ~eval@final_eval.sampled
   - override hydra/callbacks: mlflow_sweep   # a parent MLflow run per -m sweep
   - _self_
 

@@ -22,12 +22,14 @@ from omegaconf import DictConfig, OmegaConf
 
 from bridge.experiment import (
     check_resumed_config,
-    log_pictures,
+    final_evaluation,
     log_run_artifacts,
     make_agent,
     make_ensemble,
     make_env_factory,
+    make_protocols,
     make_tracker,
+    summary_line,
     task_settings,
 )
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
@@ -97,20 +99,20 @@ def main(cfg: DictConfig) -> None:
             bar.update(loop.state.next_round)
     try:
         with tracker.marking_failures():
-            results = loop.run()
+            loop.run()
+            results = final_evaluation(agent.actor, make_protocols(cfg), settings, cfg.seed, loop_cfg.gamma, tracker,
+                                       run_dir / "constructions", step=len(counts))
     finally:
         if bar is not None:
             bar.close()
         feedback.close()
-    log_pictures(results, tracker, run_dir / "constructions")
     torch.save(ensemble.state_dict(), run_dir / "reward_model.pt")
     log_run_artifacts(tracker, run_dir, {"reward_model.pt": "reward_model", "preferences.jsonl": "preferences"})
     tracker.finish()
     w = ensemble.coefficients
     coefficients = "" if w is None else " w = (" + ", ".join(f"{v:.2f}" for v in w) + ");"
     print(f"\n{cfg.name}: {len(loop.preferences)} comparisons, {loop.state.frames} transitions;{coefficients} "
-          f"greedy success per gap {' '.join(f'{g}:{r.success_rate:.2f}' for g, r in results.items())}; "
-          f"mean return under θ* {np.mean([r.mean_return for r in results.values()]):.2f}\nMLflow: {tracker.url_hint}")
+          f"{summary_line(results)}\nMLflow: {tracker.url_hint}")
 
 
 if __name__ == "__main__":

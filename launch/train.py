@@ -17,16 +17,18 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from bridge.agents.evaluate import GapEvaluation, gap_metrics
+from bridge.agents.evaluate import GapEvaluation
 from bridge.agents.training import ForwardTrainer, Progress, TrainConfig
 from bridge.envs import make_reward
 from bridge.experiment import (
     check_resumed_config,
-    log_pictures,
+    final_evaluation,
     log_run_artifacts,
     make_agent,
     make_env_factory,
+    make_protocols,
     make_tracker,
+    summary_line,
     task_settings,
 )
 from bridge.tracking import flatten_config
@@ -58,14 +60,12 @@ def main(cfg: DictConfig) -> None:
         print(f"{run_dir} is complete ({trainer.progress.frames} transitions, {why}); nothing to do.")
         tracker.finish()
         return
-    final: dict[int, GapEvaluation] = {}
+    protocols = make_protocols(cfg)
     bar = _progress_bar(cfg, trainer.progress, train_cfg.total_frames)
 
     def on_evaluation(results: dict[int, GapEvaluation], progress: Progress) -> None:
-        final.clear()
-        final.update(results)
         if bar is not None:
-            bar.set_postfix_str("greedy " + " ".join(f"{g}:{r.success_rate:.2f}" for g, r in results.items()))
+            bar.set_postfix_str("probe " + " ".join(f"{g}:{r.success_rate:.2f}" for g, r in results.items()))
         else:
             log.info("frames %d greedy %s", progress.frames, progress.greedy_success)
 
@@ -80,18 +80,15 @@ def main(cfg: DictConfig) -> None:
     finally:
         if bar is not None:
             bar.close()
-    summary = gap_metrics(final, "final/")
-    summary.update({"final/frames": progress.frames, "final/updates": agent.num_updates,
-                    "final/episodes": progress.episodes, "final/seconds": progress.seconds})
-    tracker.log_metrics(summary, step=progress.frames)
-    log_pictures(final, tracker, run_dir / "constructions")
+    tracker.log_metrics({"final/frames": progress.frames, "final/updates": agent.num_updates,
+                         "final/episodes": progress.episodes, "final/seconds": progress.seconds}, step=progress.frames)
+    with tracker.marking_failures():
+        results = final_evaluation(agent.actor, protocols, settings, cfg.seed, agent.cfg.gamma, tracker,
+                                   run_dir / "constructions", step=progress.frames)
     log_run_artifacts(tracker, run_dir)
     tracker.finish()
-    print(
-        f"\n{cfg.name}: {progress.frames} transitions, {agent.num_updates} updates, {progress.seconds / 60:.1f} min; "
-        f"greedy success per gap {' '.join(f'{g}:{r.success_rate:.2f}' for g, r in final.items())}; "
-        f"mean return under θ* {summary['final/return_mean']:.2f}\nMLflow: {tracker.url_hint}"
-    )
+    print(f"\n{cfg.name}: {progress.frames} transitions, {agent.num_updates} updates, {progress.seconds / 60:.1f} min; "
+          f"{summary_line(results)}\nMLflow: {tracker.url_hint}")
 
 
 def _progress_bar(cfg: DictConfig, progress: Progress, total: int):

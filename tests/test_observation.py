@@ -35,6 +35,7 @@ def reference_planes(sim: BridgeSim) -> np.ndarray:
                 out[10 + t, x, y] = held.get(body, -0.5)
                 out[12 + t, x, y] = -0.5 if body == -1 else 0.5 * regions[body]
     out[14] = sim.robot_to_act
+    out[15] = sim.friction
     return out
 
 
@@ -52,7 +53,7 @@ def sim():
 
 def test_shape_dtype_and_names(sim):
     planes = observation_planes(sim)
-    assert planes.shape == (NUM_PLANES, N + 1, N + 1) == (15, 16, 16)
+    assert planes.shape == (NUM_PLANES, N + 1, N + 1) == (16, 16, 16)
     assert planes.dtype == np.float32
     assert len(PLANE_NAMES) == NUM_PLANES and len(set(PLANE_NAMES)) == NUM_PLANES
 

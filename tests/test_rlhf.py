@@ -247,7 +247,7 @@ def tiny_loop(run_dir, rounds=3):
                      SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
     ensemble = RewardEnsemble([LinearRewardModel(seed=i, lr=1e-2) for i in range(2)])
     cfg = RLHFConfig(policy_episodes=12, reward_epochs=10, reward_batch_size=4, final_episodes=12,
-                     final_stop_at_success=None, final_eval_every=0, eval_episodes=2, final_eval_episodes=2,
+                     final_stop_at_success=None, final_eval_every=0, eval_episodes=2,
                      heldout_pairs=10)
     return RLHFLoop(agent, ensemble, RandomQuery(), SyntheticTeacher(), [4] * rounds,
                     lambda seed, reward: BridgeEnv(batch_size=(4,), settings=GAPS_1_2, reward=reward, seed=seed),

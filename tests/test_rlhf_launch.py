@@ -9,7 +9,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "envs=4", "sim.gaps=[1,2]", "progress=false", "schedule.total_queries=12", "schedule.rounds=3",
     "rlhf.policy_episodes=12", "rlhf.reward_epochs=10", "rlhf.reward_batch_size=4", "rlhf.final_episodes=12",
-    "rlhf.final_stop_at_success=null", "rlhf.eval_episodes=2", "rlhf.final_eval_episodes=2", "rlhf.heldout_pairs=10",
+    "rlhf.final_stop_at_success=null", "rlhf.eval_episodes=2", "final_eval.report.episodes_per_gap=2", "final_eval.sampled.episodes_per_gap=2", "rlhf.heldout_pairs=10",
     "agent.network.conv_layers=1", "agent.network.channels=4", "agent.network.fc_layers=1",
     "agent.network.fc_width=16", "agent.sac.warmup=32", "agent.sac.batch_size=16", "agent.sac.buffer_capacity=5000",
 ]

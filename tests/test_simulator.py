@@ -1,4 +1,4 @@
-"""Episode dynamics, features, regions and error paths of BridgeSim (docs/the-task.md)."""
+"""Episode dynamics, features, regions and error paths of BridgeSim (docs/task-and-physics.md)."""
 
 import dataclasses
 import sys

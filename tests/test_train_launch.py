@@ -45,22 +45,49 @@ def test_train_logs_metrics_params_tags_and_artifacts(tmp_path, mlflow_env):
         env=mlflow_env, capture_output=True, text=True, timeout=600, cwd=ROOT,
     )
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "greedy success per gap" in out.stdout
+    assert "report: success per gap" in out.stdout and "sampled: success per gap" in out.stdout
     client, runs = runs_of(mlflow_env)
     run = next(r for r in runs if r.info.run_name == "logged")
     assert run.info.status == "FINISHED"
     assert run.data.params["agent.sac.gamma"] == "0.9" and run.data.params["envs"] == "4"
     assert run.data.tags["choice.agent"] == "fast" and run.data.tags["seed"] == "3"
     metrics = run.data.metrics
-    for key in ("eval/success_gap1", "eval/success_gap2", "final/success_mean", "final/return_mean",
+    for key in ("probe/success_gap1", "probe/success_gap2", "final/success_mean", "final/return_mean",
+                "final/distinct_gap1", "final/success_low_gap1", "final/sampled/success_gap1",
                 "train/frames_per_second", "train/loss_qvalue", "train/alpha", "train/entropy"):
         assert key in metrics, key
     assert metrics["final/frames"] == 256
-    assert len(client.get_metric_history(run.info.run_id, "eval/success_gap1")) == 2  # at 128 and 256
+    assert len(client.get_metric_history(run.info.run_id, "probe/success_gap1")) == 2  # at 128 and 256
+    # The report protocol on the gap at the right, greedy: one construction per gap, however often replayed.
+    assert metrics["final/distinct_gap1"] == 1 and metrics["final/independent_gap1"] == 1
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert {"constructions", "checkpoint", "config"} <= artifacts
     pictures = {Path(a.path).name for a in client.list_artifacts(run.info.run_id, "constructions")}
-    assert {"greedy_gap1.png", "greedy_gap1.gif", "greedy_gap2.png"} <= pictures
+    assert {"report_gap1.png", "report_gap1.gif", "report_gap2.png", "sampled_gap1.png"} <= pictures
+
+    # launch/evaluate.py judges the checkpointed policy with another protocol and logs into the same run.
+    evaluated = evaluate_command(run_dir, mlflow_env, "eval=sampled", "eval.episodes_per_gap=5")
+    assert evaluated.returncode == 0, evaluated.stderr[-3000:]
+    assert "sampled: gap  success [95 % interval]" in evaluated.stdout
+    run = client.get_run(run.info.run_id)
+    assert run.info.status == "FINISHED" and run.data.metrics["final/sampled/independent_gap1"] == 5
+    assert (run_dir / "evaluation" / "sampled" / "sampled_gap1.png").exists()
+    assert any(a.path.startswith("evaluation") for a in client.list_artifacts(run.info.run_id))
+    nothing_held_out = evaluate_command(run_dir, mlflow_env, "eval=heldout")
+    assert nothing_held_out.returncode != 0 and "needs a task with a held-out part" in nothing_held_out.stderr
+    unknown = evaluate_command(run_dir, mlflow_env, "eval=bogus")
+    assert unknown.returncode != 0 and "eval/bogus" in unknown.stderr and "heldout" in unknown.stderr
+    missing = evaluate_command(tmp_path / "nowhere", mlflow_env)
+    assert missing.returncode != 0 and "no run folder" in missing.stderr
+    (tmp_path / "fresh" / ".hydra").mkdir(parents=True)
+    (tmp_path / "fresh" / ".hydra" / "config.yaml").write_text((run_dir / ".hydra" / "config.yaml").read_text())
+    untrained = evaluate_command(tmp_path / "fresh", mlflow_env)
+    assert untrained.returncode != 0 and "has no checkpoint" in untrained.stderr
+
+
+def evaluate_command(run_dir, env, *overrides):
+    return subprocess.run([sys.executable, str(ROOT / "launch" / "evaluate.py"), f"run_dir={run_dir}", *overrides],
+                          env=env, capture_output=True, text=True, timeout=600, cwd=ROOT)
 
 
 def test_a_killed_run_resumes_with_the_same_command_and_mlflow_run(tmp_path, mlflow_env):

@@ -1,22 +1,32 @@
-"""Evaluation as in the report's Table 2: success rate and return under θ* per gap.
+"""Playing a policy on tasks and summarising it per gap: success, its interval, distinct constructions, return.
 
-Runs plain :class:`~bridge.sim.BridgeSim` episodes, all gaps at once, one batched forward pass of the policy
-per step; no environment wrapper is needed to look at a policy.
+Runs plain :class:`~bridge.sim.BridgeSim` episodes, all at once, one batched forward pass of the policy per
+step; no environment wrapper is needed to look at a policy. Which tasks to play is an evaluation protocol's
+business (:mod:`bridge.agents.protocols`); :func:`evaluate` is the simplest one, episodes drawn from the
+training part of the task.
+
+A greedy policy on one task always builds the same construction, so its figures rest on as many independent
+episodes as there are distinct tasks, not on how often they were replayed: every :class:`GapEvaluation` says
+how many distinct constructions it saw, and its interval counts independent episodes only.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import math
 from typing import Callable, Sequence
 
 import numpy as np
 import torch
 
 from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, TaskSettings
+from bridge.sim.distribution import TaskDraw
 from bridge.sim.observation import observation_planes
 from bridge.sim.stability_cache import new_cache
 
 _THETA_STAR = np.array(THETA_STAR)
+WILSON_Z = 1.959964  # 95 %
 
 # (observation (B, C, H, W) float32, action_mask (B, 6) bool) -> logits (B, 6)
 LogitsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -32,7 +42,12 @@ class GapEvaluation:
         mean_return: mean undiscounted return under θ* (Table 2's "average return").
         mean_discounted_return: mean return under θ* discounted by γ.
         mean_actions: mean episode length.
-        example: one finished episode (the first), for pictures.
+        example: one finished episode (the first success if any, else the first), for pictures.
+        distinct: distinct constructions among the episodes (task and actions).
+        independent: independent episodes the rate rests on (distinct tasks when greedy, episodes when sampled).
+        interval: 95 % Wilson interval of the success rate over the independent episodes.
+        mean_blocks: hexagons per successful construction (NaN without a success).
+        failure: one failed episode (``None`` without a failure), to see how it fails.
     """
 
     gap: int
@@ -42,6 +57,11 @@ class GapEvaluation:
     mean_discounted_return: float
     mean_actions: float
     example: BridgeSim | None = None
+    distinct: int = 1
+    independent: int = 1
+    interval: tuple[float, float] = (0.0, 1.0)
+    mean_blocks: float = math.nan
+    failure: BridgeSim | None = None
 
 
 def policy_logits(actor) -> LogitsFn:
@@ -54,22 +74,27 @@ def policy_logits(actor) -> LogitsFn:
     return logits
 
 
+def stream_seed(seed: int, stream: str) -> int:
+    """A seed for the named stream of run ``seed`` (probe, protocol, …), independent of the other streams."""
+    return int.from_bytes(hashlib.sha256(f"{seed}:{stream}".encode()).digest()[:4], "little")
+
+
 @torch.no_grad()
 def play_episodes(
     logits_fn: LogitsFn,
-    gaps: Sequence[int],
+    tasks: Sequence[int | TaskDraw],
     greedy: bool,
     seed: int = 0,
     settings: TaskSettings | None = None,
     cache: StabilityCache | None = None,
 ) -> list[BridgeSim]:
-    """Play one episode per entry of ``gaps`` with the policy, all at once; return the finished simulators.
+    """Play one episode per entry of ``tasks`` with the policy, all at once; return the finished simulators.
 
     Args:
         logits_fn: the policy's logits given observations and masks.
-        gaps: the gap of each episode.
+        tasks: each episode's task, or just its gap (the rest drawn from the training part of the task).
         greedy: take the most probable valid direction (the report's evaluation) or sample.
-        seed: seed of the sampling (and of random gap positions).
+        seed: seed of the sampling (and of what a bare gap leaves to draw).
         settings: the task (the report's by default).
         cache: stability cache to share (by default a new one, if ``settings.cache`` is on).
     """
@@ -77,7 +102,8 @@ def play_episodes(
     rng = np.random.default_rng(seed)
     generator = torch.Generator().manual_seed(seed)
     cache = cache if cache is not None else new_cache(settings)
-    sims = [BridgeSim(int(g), settings, rng=rng, cache=cache) for g in gaps]
+    sims = [BridgeSim(t.gap, settings, cache=cache, right_support_x=t.right_support_x, friction=t.friction)
+            if isinstance(t, TaskDraw) else BridgeSim(int(t), settings, rng=rng, cache=cache) for t in tasks]
     while True:
         active = [i for i, sim in enumerate(sims) if not sim.done]
         if not active:
@@ -93,6 +119,50 @@ def play_episodes(
             sims[i].step(int(d))
 
 
+def summarize(sims: Sequence[BridgeSim], greedy: bool, gamma: float = 0.9) -> dict[int, GapEvaluation]:
+    """Per-gap figures of finished episodes, gaps in the order they first appear."""
+    by_gap: dict[int, list[BridgeSim]] = {}
+    for sim in sims:
+        by_gap.setdefault(sim.gap, []).append(sim)
+    return {g: _summarize_gap(g, group, greedy, gamma) for g, group in by_gap.items()}
+
+
+def _summarize_gap(gap: int, group: list[BridgeSim], greedy: bool, gamma: float) -> GapEvaluation:
+    rewards = [np.array([s.features for s in sim.history]) @ _THETA_STAR for sim in group]
+    successes = [sim for sim in group if sim.success]
+    tasks = {_task_of(sim) for sim in group}
+    independent = len(tasks) if greedy else len(group)
+    rate = len(successes) / len(group)
+    return GapEvaluation(
+        gap=gap,
+        episodes=len(group),
+        success_rate=rate,
+        mean_return=float(np.mean([r.sum() for r in rewards])),
+        mean_discounted_return=float(np.mean([r @ gamma ** np.arange(len(r)) for r in rewards])),
+        mean_actions=float(np.mean([s.num_actions for s in group])),
+        example=successes[0] if successes else group[0],
+        distinct=len({(_task_of(sim), tuple(sim.directions)) for sim in group}),
+        independent=independent,
+        interval=wilson_interval(rate * independent, independent),
+        mean_blocks=float(np.mean([s.num_blocks for s in successes])) if successes else math.nan,
+        failure=next((sim for sim in group if not sim.success), None),
+    )
+
+
+def _task_of(sim: BridgeSim) -> tuple:
+    return sim.gap, sim.right_support_x, round(sim.friction, 9)
+
+
+def wilson_interval(successes: float, n: int, z: float = WILSON_Z) -> tuple[float, float]:
+    """The Wilson score interval of a success rate of ``successes`` out of ``n`` (``(0, 1)`` for ``n = 0``)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def evaluate(
     logits_fn: LogitsFn,
     settings: TaskSettings | None = None,
@@ -103,10 +173,10 @@ def evaluate(
     cache: StabilityCache | None = None,
     gaps: Sequence[int] | None = None,
 ) -> dict[int, GapEvaluation]:
-    """Play ``episodes_per_gap`` episodes on every gap with the policy (arguments as :func:`play_episodes`).
+    """Play ``episodes_per_gap`` episodes on every gap, tasks drawn from the training part of ``settings``.
 
     Args:
-        gaps: the gaps to evaluate (default: ``settings.gaps``).
+        gaps: the gaps to evaluate (default: ``settings.gaps``). The others as :func:`play_episodes`.
 
     Returns:
         One :class:`GapEvaluation` per gap, returns under θ* (undiscounted, and discounted by ``gamma``).
@@ -114,34 +184,29 @@ def evaluate(
     settings = TaskSettings() if settings is None else settings
     gaps = settings.gaps if gaps is None else tuple(gaps)
     all_gaps = [g for g in gaps for _ in range(episodes_per_gap)]
-    sims = play_episodes(logits_fn, all_gaps, greedy, seed, settings, cache)
-    results = {}
-    for k, g in enumerate(gaps):
-        group = sims[k * episodes_per_gap : (k + 1) * episodes_per_gap]
-        rewards = [np.array([s.features for s in sim.history]) @ _THETA_STAR for sim in group]
-        results[g] = GapEvaluation(
-            gap=g,
-            episodes=episodes_per_gap,
-            success_rate=float(np.mean([s.success for s in group])),
-            mean_return=float(np.mean([r.sum() for r in rewards])),
-            mean_discounted_return=float(np.mean([r @ gamma ** np.arange(len(r)) for r in rewards])),
-            mean_actions=float(np.mean([s.num_actions for s in group])),
-            example=group[0],
-        )
-    return results
+    return summarize(play_episodes(logits_fn, all_gaps, greedy, seed, settings, cache), greedy, gamma)
 
 
-def gap_metrics(results: dict[int, GapEvaluation], prefix: str, mean_suffix: str = "_mean") -> dict[str, float]:
+def gap_metrics(results: dict[int, GapEvaluation], prefix: str, mean_suffix: str = "_mean",
+                detail: bool = False) -> dict[str, float]:
     """An evaluation's success and return per gap and their means over gaps, as metrics named ``prefix…``.
 
     The one place that names these metrics: ``{prefix}success_gap<g>``, ``{prefix}return_gap<g>``, and the
     means ``{prefix}success{mean_suffix}``, ``{prefix}return{mean_suffix}``,
     ``{prefix}discounted_return{mean_suffix}``. A greedy evaluation with ``prefix="final/"`` is the report's
-    Table 2 (``final/success_mean``, ``final/return_mean``).
+    Table 2 (``final/success_mean``, ``final/return_mean``). With ``detail``, also what each rate rests on:
+    ``{prefix}distinct_gap<g>``, ``{prefix}independent_gap<g>``, the interval ``{prefix}success_low_gap<g>`` /
+    ``{prefix}success_high_gap<g>``, and ``{prefix}blocks_gap<g>`` (hexagons per success).
     """
     metrics = {f"{prefix}success_gap{g}": r.success_rate for g, r in results.items()}
     metrics.update({f"{prefix}return_gap{g}": r.mean_return for g, r in results.items()})
     for name, attribute in (("success", "success_rate"), ("return", "mean_return"),
                             ("discounted_return", "mean_discounted_return")):
         metrics[f"{prefix}{name}{mean_suffix}"] = float(np.mean([getattr(r, attribute) for r in results.values()]))
+    if detail:
+        for g, r in results.items():
+            metrics.update({f"{prefix}distinct_gap{g}": r.distinct, f"{prefix}independent_gap{g}": r.independent,
+                            f"{prefix}success_low_gap{g}": r.interval[0], f"{prefix}success_high_gap{g}": r.interval[1]})
+            if not math.isnan(r.mean_blocks):
+                metrics[f"{prefix}blocks_gap{g}"] = r.mean_blocks
     return metrics

@@ -13,7 +13,7 @@ import torch
 from torchrl.collectors import Collector
 
 from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
-from bridge.agents.evaluate import GapEvaluation, evaluate, gap_metrics, policy_logits
+from bridge.agents.evaluate import GapEvaluation, evaluate, gap_metrics, policy_logits, stream_seed
 from bridge.agents.sac import SACAgent
 from bridge.sim import Feature, TaskSettings
 
@@ -28,10 +28,10 @@ class TrainConfig:
         total_frames: environment transitions to collect (the budget).
         total_episodes: also stop after this many finished episodes (``None``: no limit).
         frames_per_batch: transitions per collector batch (a multiple of the number of environments).
-        eval_every: evaluate greedily every this many transitions (0: only at the end).
-        eval_episodes: episodes per gap in each evaluation (the report: 100, greedy).
+        eval_every: probe greedily every this many transitions (0: only at the end).
+        eval_episodes: episodes per gap in each probe.
         checkpoint_every: write a checkpoint every this many transitions.
-        stop_at_success: stop once the greedy success of every gap reaches this (``None``: never).
+        stop_at_success: stop once the probe's greedy success of every gap reaches this (``None``: never).
         success_window: episodes in the moving average of the training success per gap.
     """
 
@@ -84,7 +84,7 @@ class ForwardTrainer:
         cfg: the schedule. settings: the task (its gaps are the ones evaluated).
         tracker: metrics sink. checkpoint_path: where checkpoints go (``None``: none).
         seed: base seed of environments and evaluation.
-        on_evaluation: called with each evaluation (pictures, progress bars).
+        on_evaluation: called with each probe (progress bars).
     """
 
     def __init__(
@@ -165,13 +165,17 @@ class ForwardTrainer:
         return metrics
 
     def evaluate_now(self) -> dict[int, GapEvaluation]:
-        """Greedy evaluation on every gap; logs it and decides whether the task is solved."""
+        """The probe: greedy on training tasks of every gap; logs it and decides whether to stop.
+
+        It decides when training stops, so it is never the figure reported: that comes from the evaluation
+        protocols run afterwards (:mod:`bridge.agents.protocols`), on their own episodes.
+        """
         p = self.progress
         results = evaluate(policy_logits(self.agent.actor), self.settings, self.cfg.eval_episodes, greedy=True,
-                           seed=self.seed, gamma=self.agent.cfg.gamma)
+                           seed=stream_seed(self.seed, "probe"), gamma=self.agent.cfg.gamma)
         p.last_eval = p.frames
         p.greedy_success = {g: r.success_rate for g, r in results.items()}
-        self.tracker.log_metrics(gap_metrics(results, "eval/"), step=p.frames)
+        self.tracker.log_metrics(gap_metrics(results, "probe/"), step=p.frames)
         threshold = self.cfg.stop_at_success
         p.solved = threshold is not None and min(p.greedy_success.values()) >= threshold
         if self.on_evaluation:

@@ -8,7 +8,7 @@ Keys (``B`` = ``batch_size``, ``H = W = grid_size + 1``):
 
 | key | spec | shape | meaning |
 |---|---|---|---|
-| ``"observation"`` | float32 in [−½, 1] | ``(*B, 15, H, W)`` | :func:`bridge.sim.observation.observation_planes` |
+| ``"observation"`` | float32 in [−½, max(1, μ)] | ``(*B, 16, H, W)`` | :func:`bridge.sim.observation.observation_planes` |
 | ``"action_mask"`` | bool | ``(*B, 6)`` | valid directions (all True at a terminal state, see below) |
 | ``"features"`` | float32 | ``(*B, 6)`` | φ of the transition that led here (zeros after a reset) |
 | ``"gap"`` | int64 | ``B`` | this episode's gap |
@@ -43,6 +43,7 @@ from torchrl.envs import EnvBase
 
 from bridge.envs.rewards import THETA_STAR, LinearFeatureReward, RewardFn, make_reward
 from bridge.sim import NUM_DIRECTIONS, NUM_FEATURES, BridgeSim, StabilityCache, TaskSettings
+from bridge.sim.distribution import TRAIN, task_distribution
 from bridge.sim.stability_cache import new_cache
 from bridge.sim.observation import NUM_PLANES, observation_planes
 
@@ -52,8 +53,8 @@ class BridgeEnv(EnvBase):
 
     Args:
         batch_size: ``()`` for one episode, ``(B,)`` (or any shape) for that many independent episodes.
-        settings: the task; an episode's gap is drawn uniformly from ``settings.gaps`` at every (partial)
-            reset. The report's task by default.
+        settings: the task; at every (partial) reset an episode's task (gap, layout, μ) is drawn from the
+            training part of its distribution (:mod:`bridge.sim.distribution`). The report's task by default.
         reward: ``reward(features, next_observation) -> Tensor[...]``, a name for
             :func:`~bridge.envs.rewards.make_reward` (``"linear"``, ``"modular"``), or ``None`` for θ*·φ.
         seed: seed of the generator that draws gaps (and gap positions); ``None`` for fresh entropy.
@@ -81,7 +82,7 @@ class BridgeEnv(EnvBase):
         if not isinstance(settings, TaskSettings):
             raise ValueError(f"settings must be a TaskSettings, got {type(settings).__name__}")
         super().__init__(device=device, batch_size=batch_size)
-        self.settings = settings
+        self.settings, self.distribution = settings, task_distribution(settings)
         self.reward_fn = self._make_reward_fn(reward)
         self.cache = new_cache(settings) if cache is None else cache
         self._num_envs = math.prod(batch_size)
@@ -107,7 +108,8 @@ class BridgeEnv(EnvBase):
 
     def _make_specs(self, batch: torch.Size, size: int) -> None:
         self.observation_spec = Composite(
-            observation=Bounded(-0.5, 1.0, shape=(*batch, NUM_PLANES, size, size), dtype=torch.float32, device=self.device),
+            observation=Bounded(-0.5, max(1.0, self.settings.highest_friction), shape=(*batch, NUM_PLANES, size, size),
+                                dtype=torch.float32, device=self.device),
             action_mask=Binary(n=NUM_DIRECTIONS, shape=(*batch, NUM_DIRECTIONS), dtype=torch.bool, device=self.device),
             features=Unbounded(shape=(*batch, NUM_FEATURES), dtype=torch.float32, device=self.device),
             gap=Bounded(min(self.settings.gaps), max(self.settings.gaps), shape=batch, dtype=torch.int64, device=self.device),
@@ -158,8 +160,9 @@ class BridgeEnv(EnvBase):
 
     # ------------------------------------------------------------------ internals
     def _new_episode(self, i: int) -> None:
-        gap = int(self._rng.choice(self.settings.gaps))
-        self._sims[i] = BridgeSim(gap, self.settings, rng=self._rng, cache=self.cache)
+        task = self.distribution.draw(self._rng, TRAIN)  # training never sees the held-out part
+        self._sims[i] = BridgeSim(task.gap, self.settings, cache=self.cache, right_support_x=task.right_support_x,
+                                  friction=task.friction)
         self._features[i] = 0.0
         self._observe(i)
 

@@ -3,7 +3,7 @@
 Per round: generate episodes with the sampled policy → pair them (query strategy) → label them (feedback
 source) → fit the reward models on the last N comparisons → relabel the replay buffer → improve the policy
 with SAC on the current reward. After the last round: train on the final reward and evaluate greedily
-(Table 2). Every round is seeded from ``(seed, round)`` and checkpointed at its end, so a killed run resumes
+(the evaluation protocols, run by the caller). Every round is seeded from ``(seed, round)`` and checkpointed at its end, so a killed run resumes
 at the start of the round it was in and ends as an uninterrupted run would.
 """
 
@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
-from bridge.agents.evaluate import GapEvaluation, evaluate, gap_metrics, play_episodes, policy_logits
+from bridge.agents.evaluate import evaluate, gap_metrics, play_episodes, policy_logits
 from bridge.agents.sac import SACAgent
 from bridge.agents.training import ForwardTrainer, NullTracker, TrainConfig, Tracker
 from bridge.rlhf.feedback import FeedbackSource, SyntheticTeacher
@@ -52,7 +52,6 @@ class RLHFConfig:
         final_stop_at_success: stop that training once greedy success reaches this on every gap.
         final_eval_every: transitions between greedy evaluations in the final training.
         eval_episodes: sampled episodes per gap in each round's evaluation.
-        final_eval_episodes: greedy episodes per gap in the final evaluation (Table 2: 100).
         heldout_pairs: random-play pairs labelled by θ* on which preference accuracy is measured.
         gamma: discount of returns in preferences (the agent's γ).
     """
@@ -66,7 +65,6 @@ class RLHFConfig:
     final_stop_at_success: float | None = 0.95
     final_eval_every: int = 10_000
     eval_episodes: int = 20
-    final_eval_episodes: int = 100
     heldout_pairs: int = 200
     gamma: float = 0.9
 
@@ -125,16 +123,18 @@ class RLHFLoop:
         self.heldout = self._heldout_pairs()
 
     # ------------------------------------------------------------------ the loop
-    def run(self) -> dict[int, GapEvaluation]:
-        """All remaining rounds, then the final training and evaluation."""
+    def run(self) -> None:
+        """All remaining rounds, then the final training (the evaluation protocols run afterwards, apart)."""
         while self.state.next_round < len(self.counts):
             self.run_round(self.state.next_round)
-        return self.finish()
+        self.finish()
 
     def run_round(self, k: int) -> dict[str, float]:
         """One round: generate, pair, label, fit, relabel, improve the policy; then checkpoint."""
         rng = np.random.default_rng([self.seed, k])
         torch.manual_seed(round_seed(self.seed, k))
+        if k == 0 and (initial := self.ensemble.coefficient_metrics()):  # Table 3's initial coefficients
+            self.tracker.log_metrics({f"initial/{name}": v for name, v in initial.items()}, step=0)
         n = self.counts[k]
         episodes = self.generate(self.query.episodes_needed(n), seed=round_seed(self.seed, k))
         pairs = self.query.select(episodes, n, self.ensemble, self.cfg.gamma, rng)
@@ -177,44 +177,35 @@ class RLHFLoop:
         self.state.episodes += trainer.progress.episodes
         return trainer
 
-    def finish(self) -> dict[int, GapEvaluation]:
-        """Train on the final reward, then the greedy Table-2 evaluation."""
+    def finish(self) -> None:
+        """Train on the final reward (stopped by its own probe); log the final reward and the counts."""
         if not self.state.finished:
             self.improve_policy(self.cfg.final_episodes, seed=round_seed(self.seed, len(self.counts)),
                                 stop_at_success=self.cfg.final_stop_at_success,
                                 eval_every=self.cfg.final_eval_every, eval_episodes=1)
             self.state.finished = True
             self.save_checkpoint()
-        results = evaluate(policy_logits(self.agent.actor), self.settings, self.cfg.final_eval_episodes, greedy=True,
-                           seed=self.seed, gamma=self.cfg.gamma, cache=self.cache)
-        metrics = gap_metrics(results, "final/")
-        metrics.update({f"final/{k}": v for k, v in self.reward_metrics().items()})
+        metrics = {f"final/{k}": v for k, v in self.reward_metrics().items()}
         metrics.update({"final/frames": self.state.frames, "final/episodes": self.state.episodes,
                         "final/queries": len(self.preferences)})
         self.tracker.log_metrics(metrics, step=len(self.counts))
         self.tracker.flush()
-        return results
 
     # ------------------------------------------------------------------ measurements
     def reward_metrics(self) -> dict[str, float]:
-        """Coefficients, cosine with θ* (plain and demeaned), held-out preference accuracy."""
-        metrics = {}
-        w = self.ensemble.coefficients
-        if w is not None:
-            theta = np.array(THETA_STAR)
-            metrics.update({f"w_{name}": float(v) for name, v in zip(FEATURE_NAMES, w)})
-            metrics["cosine_theta"] = cosine(w, theta)
-            metrics["cosine_theta_demeaned"] = cosine(w - w.mean(), theta - theta.mean())
+        """Coefficients and their spread over members, cosine with θ* (plain and demeaned), held-out preference
+        accuracy and, for an ensemble, the members' mean variance of P(σ¹ ≻ σ²) on the held-out pairs."""
+        metrics = self.ensemble.coefficient_metrics()
         if self.heldout:
-            first, second, labels = self.heldout
-            p = self.ensemble.preference_probabilities(first, second).mean(0)
-            metrics["heldout_accuracy"] = float(((p > 0.5).float() == labels).float().mean())
+            metrics.update({f"heldout_{k}": v for k, v in self.ensemble.preference_metrics(*self.heldout).items()})
         return metrics
 
     def round_metrics(self, k: int, loss: float, n_answered: int) -> dict[str, float]:
-        """What MLflow shows per round: the reward's coefficients and accuracy, queries, the policy per gap."""
+        """What MLflow shows per round: the reward's coefficients, spread and accuracy, queries (with what the
+        query strategy measured on its candidates), the policy per gap."""
         metrics = {f"reward/{name}": v for name, v in self.reward_metrics().items()}
         metrics["reward/loss"] = loss
+        metrics.update({f"queries/{name}": v for name, v in self.query.statistics.items()})
         metrics.update({"queries/total": len(self.preferences), "queries/round": n_answered,
                         "queries/pending": self.feedback.pending(), "policy/frames": self.state.frames})
         logits = policy_logits(self.agent.actor)

@@ -1,4 +1,4 @@
-"""The bridge task (docs/the-task.md): lattice, hexagons, contact-force stability and features.
+"""The bridge task (docs/task-and-physics.md): lattice, hexagons, contact-force stability and features.
 
 Pure numpy (plus cvxpy/Clarabel for the stability problem); importing it does not import torch.
 """

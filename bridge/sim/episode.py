@@ -28,6 +28,7 @@ class Episode:
         failure_reason: why it failed, if it did.
         settings: the task it was played in.
         right_support_x: where its right support stood (``None``: where ``settings`` puts it).
+        friction: its blocks' μ (``None``: ``settings.friction``).
     """
 
     gap: int
@@ -37,13 +38,14 @@ class Episode:
     failure_reason: str | None = None
     settings: TaskSettings = dataclasses.field(default_factory=TaskSettings)
     right_support_x: int | None = None
+    friction: float | None = None
 
     @classmethod
     def from_sim(cls, sim: BridgeSim) -> "Episode":
         """The record of ``sim``'s episode so far."""
         features = np.array([s.features for s in sim.history]).reshape(-1, NUM_FEATURES)
         return cls(sim.gap, tuple(sim.directions), features, sim.success, sim.failure_reason, sim.settings,
-                   sim.right_support_x)
+                   sim.right_support_x, sim.friction)
 
     def __len__(self) -> int:
         return len(self.directions)
@@ -55,18 +57,18 @@ class Episode:
 
     def replay(self) -> BridgeSim:
         """The episode rebuilt in a simulator (for pictures and observations)."""
-        return replay(self.gap, self.directions, self.settings, self.right_support_x)
+        return replay(self.gap, self.directions, self.settings, self.right_support_x, self.friction)
 
     def start(self) -> BridgeSim:
         """A simulator at the episode's first state (before any action)."""
-        return replay(self.gap, (), self.settings, self.right_support_x)
+        return replay(self.gap, (), self.settings, self.right_support_x, self.friction)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
         return {
             "gap": self.gap, "directions": list(self.directions), "features": self.features.tolist(),
             "success": self.success, "failure_reason": self.failure_reason, "settings": self.settings.to_dict(),
-            "right_support_x": self.right_support_x,
+            "right_support_x": self.right_support_x, "friction": self.friction,
         }
 
     @classmethod
@@ -82,4 +84,5 @@ class Episode:
             np.array(data["features"], dtype=float).reshape(-1, NUM_FEATURES), bool(data["success"]),
             data.get("failure_reason"), TaskSettings.from_dict(settings),
             None if right_support_x is None else int(right_support_x),
+            None if data.get("friction") is None else float(data["friction"]),
         )

@@ -1,6 +1,6 @@
 """The six features of a transition, the linear rewards' basis, and the handcrafted reward θ*.
 
-``φ = (action, closer, success, failure, sides, opposing)`` (docs/the-task.md#features). Index a feature
+``φ = (action, closer, success, failure, sides, opposing)`` (docs/task-and-physics.md#features). Index a feature
 vector by name, ``phi[Feature.SUCCESS]``, never by a bare number.
 """
 

@@ -1,4 +1,4 @@
-"""The policy's and reward model's view of a state: 15 planes on the (N+1) × (N+1) index lattice (docs/task-and-physics.md#observation).
+"""The policy's and reward model's view of a state: 16 planes on the (N+1) × (N+1) index lattice (docs/task-and-physics.md#observation).
 
 Plane ``p`` is indexed ``[p, x, y]``; a plane "of orientation t" describes the cells ``(x, y, t)``.
 
@@ -10,9 +10,10 @@ Plane ``p`` is indexed ``[p, x, y]``; a plane "of orientation t" describes the c
 | 10–11 | held by robot: −½ empty or not held, 0 held by robot 0, +½ held by robot 1 | −½ / 0 / ½ |
 | 12–13 | region: −½ empty, 0 region 0 (incl. the left support), +½ region 1 | −½ / 0 / ½ |
 | 14    | the acting robot (``sim.robot_to_act``), constant over the plane | 0 / 1 |
+| 15    | the episode's friction μ, constant over the plane (it varies with ``sim.friction_range``) | μ |
 
 The original Q-networks divided the hold plane by 30 (a defect of the original code); it is ±½ here. The acting robot,
-implicit in the original, is plane 14.
+implicit in the original, is plane 14; μ, which the original never varied, is plane 15.
 
 Built in a few vectorised numpy operations from the simulator's body-id grid: it runs at every environment step.
 This reads ``sim.body_grid`` (body id per cell, shape ``(N+1, N+1, 2)``: −1 empty, 0 / 1 the supports, ``k + 2``
@@ -29,7 +30,7 @@ import numpy as np
 from bridge.sim import lattice as L
 from bridge.sim.simulator import EMPTY, FIRST_BLOCK, LEFT_SUPPORT, RIGHT_SUPPORT, BridgeSim
 
-NUM_PLANES = 15
+NUM_PLANES = 16
 PLANE_NAMES = (
     *(f"outer side o={o}" for o in range(6)),
     "last block t=0", "last block t=1",
@@ -37,6 +38,7 @@ PLANE_NAMES = (
     "held t=0", "held t=1",
     "region t=0", "region t=1",
     "robot to act",
+    "friction",
 )
 assert len(PLANE_NAMES) == NUM_PLANES
 
@@ -48,6 +50,7 @@ REGION_PLANES = slice(12, 14)
 # The last-block, support, held and region planes come from one lookup table over body ids, in this order.
 BODY_TABLE_PLANES = slice(LAST_BLOCK_PLANES.start, REGION_PLANES.stop)
 ROBOT_PLANE = 14
+FRICTION_PLANE = 15
 
 # Per-body plane values (last block, support, held, region) for an empty cell and for an unheld body.
 _EMPTY_VALUE, _NOT_HELD = -0.5, -0.5
@@ -115,4 +118,5 @@ def observation_planes(sim: BridgeSim, out: np.ndarray | None = None) -> np.ndar
     out[BODY_TABLE_PLANES] = table.T[:, grid + 1].reshape(8, size, size)
 
     out[ROBOT_PLANE] = sim.robot_to_act
+    out[FRICTION_PLANE] = sim.friction
     return out

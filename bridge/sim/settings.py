@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from typing import Any, Mapping
+from typing import Any, Mapping, Optional, Tuple
 
 from bridge.sim.physics import BACKENDS
 
@@ -26,7 +26,10 @@ class TaskSettings:
     Attributes:
         grid_size: the lattice is ``grid_size × grid_size`` cells of each orientation (observation planes are
             ``(grid_size + 1)²``).
-        friction: friction coefficient μ of every block placed (0.7 ≈ blocks set in mortar).
+        friction: friction coefficient μ of every block placed (0.7 ≈ blocks set in mortar), when
+            ``friction_range`` is not set.
+        friction_range: ``[low, high]``: each episode draws its μ uniformly from the training part of this
+            range instead (``None``: always ``friction``).
         max_blocks: the action that would place the ``max_blocks``-th hexagon fails (so at most
             ``max_blocks − 1`` hexagons and ``max_blocks`` actions).
         gaps: the gaps an episode's gap is drawn from, uniformly; also the gaps evaluated.
@@ -35,6 +38,9 @@ class TaskSettings:
         backend: stability solver path, ``"clarabel"`` (fast, direct) or ``"cvxpy"`` (the reference).
         solver: the cvxpy solver when ``backend="cvxpy"`` (e.g. ``"CLARABEL"``, ``"HIGHS"``).
         cache: reuse the verdicts of identical configurations (exact; a large speed-up).
+        heldout_fraction: the share of each gap's layouts and of the friction range that training never sees
+            (0: nothing is held out, the report's setting). See :mod:`bridge.sim.distribution`.
+        split_seed: seed of that split.
 
     Raises:
         ValueError: for any value outside its allowed range, naming the key and what it allows.
@@ -48,6 +54,9 @@ class TaskSettings:
     backend: str = "clarabel"
     solver: str = "CLARABEL"
     cache: bool = True
+    friction_range: Optional[Tuple[float, ...]] = None
+    heldout_fraction: float = 0.0
+    split_seed: int = 0
 
     def __post_init__(self):
         if not _is_int(self.grid_size) or self.grid_size < 3:
@@ -63,6 +72,13 @@ class TaskSettings:
             raise ValueError(f"sim.gap_position must be one of {', '.join(GAP_POSITIONS)}; got {self.gap_position!r}")
         if self.backend not in BACKENDS:
             raise ValueError(f"sim.backend must be one of {', '.join(BACKENDS)}; got {self.backend!r}")
+        if self.friction_range is not None:
+            object.__setattr__(self, "friction_range", _friction_range(self.friction_range))
+        if isinstance(self.heldout_fraction, bool) or not isinstance(self.heldout_fraction, (int, float)) or \
+                not 0.0 <= self.heldout_fraction < 1.0:
+            raise ValueError(f"sim.heldout_fraction must be in [0, 1), got {self.heldout_fraction!r}")
+        if not _is_int(self.split_seed):
+            raise ValueError(f"sim.split_seed must be an integer, got {self.split_seed!r}")
         object.__setattr__(self, "grid_size", int(self.grid_size))
         object.__setattr__(self, "friction", float(self.friction))
         object.__setattr__(self, "max_blocks", int(self.max_blocks))
@@ -80,13 +96,31 @@ class TaskSettings:
             )
         return int(gap)
 
+    def stability_key(self) -> tuple:
+        """The settings that a stability problem depends on besides the episode's μ (with the episode's μ, its
+        blocks and the holding: a cache key)."""
+        return self.backend, self.solver
+
+    @property
+    def lowest_friction(self) -> float:
+        """The least μ an episode can have (what a layout must be solvable at)."""
+        return self.friction if self.friction_range is None else self.friction_range[0]
+
+    @property
+    def highest_friction(self) -> float:
+        """The greatest μ an episode can have."""
+        return self.friction if self.friction_range is None else self.friction_range[1]
+
     def replace(self, **changes: Any) -> "TaskSettings":
         """A copy with some settings changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (``gaps`` as a list)."""
-        return {**dataclasses.asdict(self), "gaps": list(self.gaps)}
+        """JSON-ready form (tuples as lists)."""
+        out = {**dataclasses.asdict(self), "gaps": list(self.gaps)}
+        if self.friction_range is not None:
+            out["friction_range"] = list(self.friction_range)
+        return out
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "TaskSettings":
@@ -119,3 +153,13 @@ def _gap_tuple(gaps, grid_size) -> tuple[int, ...]:
             + (f" (bad entries: {bad})" if bad else "")
         )
     return tuple(int(g) for g in gaps)
+
+
+def _friction_range(values) -> tuple[float, float]:
+    try:
+        low, high = (float(v) for v in values)
+    except (TypeError, ValueError):
+        raise ValueError(f"sim.friction_range must be [low, high], two numbers, got {values!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high)) or low <= 0 or low > high:
+        raise ValueError(f"sim.friction_range must be [low, high] with 0 < low ≤ high, got {[low, high]}")
+    return low, high

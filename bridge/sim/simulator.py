@@ -1,9 +1,10 @@
-"""One episode of the bridge task: release, place, hold; regions, distance, features (docs/the-task.md)."""
+"""One episode of the bridge task: release, place, hold; regions, distance, features (docs/task-and-physics.md)."""
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from typing import Sequence
 
@@ -64,10 +65,13 @@ class BridgeSim:
     Args:
         gap: horizontal distance between the supports' top faces, in edges (1..grid_size−2).
         settings: the task (grid, μ, block cap, gap position, solver path); the report's by default.
-        rng: random generator, used only for ``settings.gap_position="random"``.
+        rng: random generator, used only to draw what the settings leave open and the arguments do not fix:
+            the layout for ``gap_position="random"``, μ for a ``friction_range`` (from the training part of
+            :func:`bridge.sim.distribution.task_distribution`).
         cache: a :class:`StabilityCache` shared by many episodes, or ``None`` to solve every check.
         right_support_x: put the right support at ▼(right_support_x, 0) (gap+1..grid_size−1) instead of
             choosing by ``settings.gap_position``; replays of random-position episodes use it.
+        friction: μ of this episode's blocks instead of ``settings.friction`` (drawn tasks, replays).
 
     Raises:
         ValueError: for a gap or support position that does not fit, or a random position without ``rng``.
@@ -80,6 +84,7 @@ class BridgeSim:
         rng: np.random.Generator | None = None,
         cache: StabilityCache | None = None,
         right_support_x: int | None = None,
+        friction: float | None = None,
     ):
         settings = TaskSettings() if settings is None else settings
         if not isinstance(settings, TaskSettings):
@@ -88,16 +93,28 @@ class BridgeSim:
         if right_support_x is not None and not self.gap + 1 <= right_support_x <= settings.grid_size - 1:
             raise ValueError(
                 f"right_support_x must be in {self.gap + 1}..{settings.grid_size - 1} for gap={gap}, got {right_support_x}")
-        if settings.gap_position == "random" and rng is None and right_support_x is None:
-            raise ValueError("gap_position='random' needs a numpy Generator as rng")
+        open_layout = right_support_x is None and settings.gap_position == "random"
+        if open_layout or (friction is None and settings.friction_range is not None):
+            if rng is None:
+                raise ValueError(f"gap_position={settings.gap_position!r} with friction_range="
+                                 f"{settings.friction_range} needs a numpy Generator as rng")
+            from bridge.sim.distribution import task_distribution
+
+            draw = task_distribution(settings).draw(rng, gap=self.gap)
+            right_support_x = draw.right_support_x if right_support_x is None else right_support_x
+            friction = draw.friction if friction is None else friction
+        friction = settings.friction if friction is None else friction
+        if isinstance(friction, bool) or not isinstance(friction, (int, float)) or not math.isfinite(friction) \
+                or friction < 0:
+            raise ValueError(f"friction must be a finite number ≥ 0, got {friction!r}")
         self.settings, self.cache = settings, cache
-        self.grid_size, self.friction, self.max_blocks = settings.grid_size, settings.friction, settings.max_blocks
+        self.grid_size, self.friction, self.max_blocks = settings.grid_size, float(friction), settings.max_blocks
         n = self.grid_size
         # The right support is ▼(p, 0); the left support is ▼(i, 0) for i = 0 .. p − 1 − gap.
         if right_support_x is not None:
             self.right_support_x = int(right_support_x)
         else:
-            self.right_support_x = n - 1 if settings.gap_position == "right" else int(rng.integers(self.gap + 1, n))
+            self.right_support_x = n - 1
         self.left_support_cells = [(i, 0, L.DOWN) for i in range(self.right_support_x - self.gap)]
         self.right_support_cells = [(self.right_support_x, 0, L.DOWN)]
 
@@ -134,7 +151,7 @@ class BridgeSim:
         self.holding_history: list[tuple[int | None, int | None]] = []  # holding after each action
         self.stats = {"solves": 0, "solve_seconds": 0.0, "trouble": 0}
         # Everything but the blocks and the holding that a stability problem is built from.
-        self._verdict_prefix = (settings.friction, settings.backend, settings.solver, self.right_support_x, self.gap)
+        self._verdict_prefix = (*settings.stability_key(), self.friction, self.right_support_x, self.gap)
         self._mask = self._compute_mask()
 
     # ------------------------------------------------------------------ queries
@@ -349,15 +366,35 @@ class BridgeSim:
         self.holding_history.append(tuple(self.holding))
         return result
 
+    # ------------------------------------------------------------------ copies
+    def copy(self) -> "BridgeSim":
+        """An independent copy of the episode so far, for searches that branch at every state.
+
+        Arrays, lists and dicts are copied one level deep, which is enough: the simulator replaces the
+        elements it keeps in them (offsets, history records, region corners) and never changes one in
+        place. The settings and the verdict cache are shared on purpose, so that every branch reuses the
+        same verdicts; ``copy.deepcopy`` would copy the cache too and cost several times more.
+        """
+        state = dict(self.__dict__)
+        for name, value in state.items():
+            if isinstance(value, (np.ndarray, list, dict)):
+                state[name] = value.copy()
+        new = object.__new__(type(self))
+        new.__dict__.update(state)
+        return new
+
 
 def replay(gap: int, directions: Sequence[int], settings: TaskSettings | None = None,
-           right_support_x: int | None = None) -> BridgeSim:
-    """Rebuild an episode from its gap, layout and actions (the simulator is deterministic).
+           right_support_x: int | None = None, friction: float | None = None) -> BridgeSim:
+    """Rebuild an episode from its task (gap, layout, μ) and actions (the simulator is deterministic).
 
     Raises:
         ValueError: if a direction is masked or the episode ends before the last direction.
     """
-    sim = BridgeSim(gap, settings, right_support_x=right_support_x)
+    settings = TaskSettings() if settings is None else settings
+    right_support_x = settings.grid_size - 1 if right_support_x is None else right_support_x
+    sim = BridgeSim(gap, settings, right_support_x=right_support_x,
+                    friction=settings.friction if friction is None else friction)
     for d in directions:
         sim.step(d)
     return sim

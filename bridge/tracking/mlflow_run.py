@@ -76,8 +76,10 @@ class MlflowRun:
         self.experiment_id = self._experiment(experiment, tracking_uri)
         id_file = self.run_dir / RUN_ID_FILE
         self.resumed = id_file.exists()
+        self.previous_status: str | None = None  # a continued run's status before this process opened it
         if self.resumed:
             self.run_id = id_file.read_text().strip()
+            self.previous_status = self.client.get_run(self.run_id).info.status
             self.client.update_run(self.run_id, status="RUNNING")
             log.info("continuing MLflow run %s", self.run_id)
         else:

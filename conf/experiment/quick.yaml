@@ -9,6 +9,10 @@ rlhf:
   final_episodes: 3000
   final_eval_every: 2500
   eval_episodes: 3
-  final_eval_episodes: 10
   heldout_pairs: 100
+final_eval:
+  report:
+    episodes_per_gap: 10
+  sampled:
+    episodes_per_gap: 10
 name: quick-${hydra:runtime.choices.reward_model}-${hydra:runtime.choices.query}-${hydra:runtime.choices.feedback}-seed${seed}

@@ -1,4 +1,4 @@
-# The bridge task as the report ran it (docs/the-task.md; the report's annex A.2, Table 4).
+# The bridge task as the report ran it (docs/task-and-physics.md; the report's annex A.2, Table 4).
 # Checked against bridge.sim.TaskSettings: an unknown key or a value of the wrong type fails at composition.
 defaults:
   - task_settings_schema

@@ -1,0 +1,93 @@
+"""Evaluate a finished or checkpointed run's policy with one protocol, on the task the run was trained on.
+
+    python launch/evaluate.py run_dir=outputs/train/<name>                 # eval=heldout (the default)
+    python launch/evaluate.py run_dir=outputs/rlhf/<name> eval=layouts
+    python launch/evaluate.py run_dir=... eval=friction eval.frictions=[0.3,0.4,0.5]
+
+Prints a per-gap table (success with its 95 % interval, distinct constructions, blocks, return), logs the same
+figures into the run's MLflow run (``final/<protocol>/...``) and pictures of one success and one failure per
+gap into its artifacts (``evaluation/<protocol>/``), under ``<run_dir>/evaluation/<protocol>/`` too.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from bridge.agents.checkpoint import load_checkpoint
+from bridge.experiment import log_pictures, make_agent, task_settings
+from bridge.tracking import MlflowRun, resolve_tracking_uri
+
+
+def run_config(run_dir: Path) -> DictConfig:
+    """The composed config a run was started with.
+
+    Raises:
+        FileNotFoundError: naming what is missing, when ``run_dir`` is not a run folder with a checkpoint.
+    """
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"no run folder {run_dir}")
+    config = run_dir / ".hydra" / "config.yaml"
+    if not config.is_file():
+        raise FileNotFoundError(f"{run_dir} has no .hydra/config.yaml: run_dir must be a folder that "
+                                f"launch/train.py or launch/rlhf.py wrote (e.g. outputs/train/<name>)")
+    if not any((run_dir / name / "checkpoint.pt").is_file() for name in ("checkpoint", "checkpoint.old")):
+        raise FileNotFoundError(f"{run_dir} has no checkpoint (checkpoint/checkpoint.pt) yet: nothing to evaluate")
+    return OmegaConf.load(config)
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
+def main(cfg: DictConfig) -> None:
+    """Load the run's policy, play the protocol's episodes, print and log the figures."""
+    if OmegaConf.is_missing(cfg, "run_dir"):
+        sys.exit("error: name the run to evaluate: python launch/evaluate.py run_dir=outputs/train/<name>")
+    run_dir = Path(cfg.run_dir).resolve()
+    try:
+        run_cfg = run_config(run_dir)
+    except FileNotFoundError as err:
+        sys.exit(f"error: {err}")
+    from bridge.agents.evaluate import policy_logits
+    from bridge.agents.protocols import format_results, protocol_metrics
+
+    torch.set_num_threads(cfg.threads)
+    settings = task_settings(run_cfg.sim)
+    agent = make_agent(run_cfg)
+    state = load_checkpoint(run_dir / "checkpoint", agent)
+    # Log at the run's last step so that these figures are what the run shows now (forward RL, RLHF).
+    step = int((state.get("progress") or state.get("loop") or {}).get("frames", 0))
+    name = HydraConfig.get().runtime.choices["eval"]
+    protocol = instantiate(cfg.eval)
+    seed = run_cfg.seed if cfg.seed is None else cfg.seed
+    try:
+        results = protocol.run(policy_logits(agent.actor), settings, seed, agent.cfg.gamma)
+    except ValueError as err:  # e.g. eval=heldout on a task that holds nothing out
+        sys.exit(f"error: {err}")
+    print(f"{run_dir.name}, {agent.num_updates} updates:\n{format_results(name, results)}")
+    folder = run_dir / "evaluation" / name
+    if not cfg.mlflow:
+        for condition, per_gap in results.items():
+            _pictures(per_gap, None, folder, name, condition)
+        return
+    tracker = MlflowRun(run_cfg.mlflow.experiment, run_dir, resolve_tracking_uri(run_cfg.mlflow.tracking_uri))
+    status = tracker.previous_status
+    tracker.log_metrics(protocol_metrics(name, results), step=step)
+    for condition, per_gap in results.items():
+        _pictures(per_gap, tracker, folder, name, condition)
+    # Put the run back as it was: a finished run stays finished, one still training stays running.
+    tracker.finish(status) if status in ("FINISHED", "FAILED", "KILLED") else tracker.flush()
+    print(f"MLflow: {tracker.url_hint}, metrics final/{name}/...")
+
+
+def _pictures(per_gap, tracker, folder: Path, name: str, condition: str) -> None:
+    prefix = "_".join(filter(None, (name, condition)))
+    log_pictures(per_gap, tracker, folder, prefix=prefix, failures=True, artifact_path=f"evaluation/{name}")
+
+
+if __name__ == "__main__":
+    main()
