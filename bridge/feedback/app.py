@@ -8,7 +8,8 @@ answer is in the store, committed before the 200, so the server and the loop may
     GET  /api/next[?labeller=...]   the oldest pending pair (204 when nothing is pending)
     GET  /api/progress              answered / pending / this round
     POST /api/answer                {"query_id": 3, "answer": "top"|"same"|"bottom"|"not_sure", "labeller": "..."}
-    GET  /media/{id}/{top|bottom}.gif   an episode's animation, drawn on first request and cached on disk
+    GET  /media/{id}/{top|bottom}.gif   an episode's animation, drawn on first request (by a separate process)
+                                        and cached on disk; a 503 with Retry-After if not drawn within a minute
 
 Every request must name the address the server was started on, and every request but ``GET /`` must come from
 the page itself (a POST as ``application/json``, with the page's ``Origin``); when a token is set, every
