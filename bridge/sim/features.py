@@ -26,6 +26,7 @@ FEATURE_NAMES = tuple(f.name.lower() for f in Feature)
 NUM_FEATURES = len(Feature)
 # Vallat et al.'s handcrafted reward r = θ*·φ: the synthetic teacher's truth (the report's Table 1).
 THETA_STAR = (-0.2, 0.4, 5.0, -2.0, 0.05, 0.0)
+_ACTION, _CLOSER, _SIDES, _OPPOSING = (int(f) for f in (Feature.ACTION, Feature.CLOSER, Feature.SIDES, Feature.OPPOSING))
 
 
 def feature_vector(**values: float) -> np.ndarray:
@@ -53,7 +54,9 @@ def placement_features(closer: float, faces_per_orientation: np.ndarray) -> np.n
     # Orientations o and o + 3 face each other; "opposing" as the original code computed it, kept so that
     # learned coefficients compare with the report's Table 3.
     opposing = 1.0 - float(np.prod(touching[:3] ^ touching[3:]))
-    return feature_vector(action=1.0, closer=closer, sides=float(np.sum(faces_per_orientation)), opposing=opposing)
+    phi = np.zeros(NUM_FEATURES)  # filled by plain int indices: this runs at every placement
+    phi[_ACTION], phi[_CLOSER], phi[_SIDES], phi[_OPPOSING] = 1.0, closer, float(np.sum(faces_per_orientation)), opposing
+    return phi
 
 
 def failed_action_features() -> np.ndarray:
