@@ -53,6 +53,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from bridge.sim import lattice as L
 from bridge.sim.features import NUM_FEATURES, THETA_STAR, failed_action_features, feature_vector
 from bridge.sim.settings import TaskSettings
 from bridge.sim.simulator import BridgeSim, replay
@@ -262,7 +263,7 @@ class _Walk:
                 self._record(child, value)
             else:
                 open_states.append((child, value))
-        open_states.sort(key=lambda state: state[0].min_dist)  # stable: ties keep direction order
+        open_states.sort(key=lambda state: _closeness(state[0]))  # stable: ties keep direction order
         return open_states
 
     def _record(self, sim: BridgeSim, value: float) -> None:
@@ -287,17 +288,18 @@ class _Walk:
 
         Returns the open states left (heap entries), which the depth-first phase finishes.
         """
-        heap = [(self.root.min_dist, 0, next(self._ticket), self.root, 0.0)]
+        heap = [(_closeness(self.root), 0, next(self._ticket), self.root, 0.0)]
         while heap and self.fewest is None and self.nodes < step_limit:
             _, _, _, sim, value = heapq.heappop(heap)
             if not self.worth_expanding(sim, value):
                 continue
             for child, child_value in self.children(sim, value):
                 # Closest first; among equals the deepest, so that the search dives towards a success.
-                heapq.heappush(heap, (child.min_dist, -child.num_blocks, next(self._ticket), child, child_value))
+                heapq.heappush(heap, (_closeness(child), -child.num_blocks, next(self._ticket), child, child_value))
         return heap
 
     def _depth_first(self, start: BridgeSim, start_value: float) -> None:
+        """Walk the subtree of ``start`` to its end, except the states not worth expanding."""
         stack = [(start, start_value)]
         while stack:
             sim, value = stack.pop()
@@ -438,6 +440,15 @@ def _solvable_layouts_of_gap(grid_size: int, friction: float, max_blocks: int, b
         if walk.fewest is not None:
             solvable.append(x)
     return tuple(solvable)
+
+
+def _closeness(sim: BridgeSim) -> tuple[float, float]:
+    """How near a state is to bridging: the regions' distance, then the last block's centre to the left
+    support's inner corner (the distance alone ties for long stretches, e.g. along the top of a small gap)."""
+    if not sim.offsets:
+        return sim.min_dist, math.inf
+    x, y = L.hexagon_centre(*sim.offsets[-1])
+    return sim.min_dist, math.hypot(x - (sim.right_support_x - sim.gap), y)
 
 
 # ---------------------------------------------------------------------------------------------- pictures
