@@ -27,7 +27,7 @@ GAP1_LAYOUTS = {1: tuple(range(4, 15))}  # layouts of gap 1 given to the distrib
 @pytest.fixture
 def given_layouts(monkeypatch):
     """The distribution takes GAP1_LAYOUTS as the solvable layouts, without running the search."""
-    monkeypatch.setattr(distribution, "_solvable_layouts", lambda *args: dict(GAP1_LAYOUTS))
+    monkeypatch.setattr(distribution, "_solvable_layouts", lambda grid, friction, blocks, gap: GAP1_LAYOUTS[gap])
     task_distribution.cache_clear()
     yield
     task_distribution.cache_clear()
@@ -163,6 +163,34 @@ def test_bad_distributions_and_protocols_are_clear_errors(make, match):
         make()
 
 
+def test_a_gap_without_a_bridgeable_layout_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr(distribution, "_solvable_layouts", lambda grid, friction, blocks, gap: ())
+    dist = TaskDistribution(TaskSettings(gaps=(3,), gap_position="random", friction=0.1))
+    with pytest.raises(ValueError, match=r"no layout of gap 3 can be bridged at μ = 0.1 with at most 14 blocks"):
+        dist.draw(np.random.default_rng(0))
+
+
+def test_certified_layouts_are_kept_on_disk_between_processes(monkeypatch, tmp_path):
+    monkeypatch.setenv("BRIDGE_CACHE_DIR", str(tmp_path))
+    calls = []
+
+    def fake_search(settings):
+        calls.append(settings.gaps)
+        return {g: (5, 6) for g in settings.gaps}
+
+    import bridge.sim.search
+
+    monkeypatch.setattr(bridge.sim.search, "solvable_layouts", fake_search)
+    distribution._solvable_layouts.cache_clear()
+    try:
+        assert distribution._solvable_layouts(9, 0.33, 15, 2) == (5, 6)
+        distribution._solvable_layouts.cache_clear()  # a new process: only the file remains
+        assert distribution._solvable_layouts(9, 0.33, 15, 2) == (5, 6) and calls == [(2,)]
+        assert "grid 9, friction 0.33, max_blocks 15, gap 2" in (tmp_path / "solvable_layouts.json").read_text()
+    finally:
+        distribution._solvable_layouts.cache_clear()
+
+
 def test_evaluate_draws_from_the_training_part_only(given_layouts):
     settings = TaskSettings(gaps=(1,), gap_position="random", heldout_fraction=0.25)
     held = set(task_distribution(settings).layouts(1, HELDOUT))
@@ -172,3 +200,25 @@ def test_evaluate_draws_from_the_training_part_only(given_layouts):
 
     sims = play_episodes(uniform_logits, [1] * 40, greedy=True, seed=3, settings=settings)
     assert not {s.right_support_x for s in sims} & held
+
+
+def shipped(friction, gap):
+    import json
+
+    return tuple(json.loads(distribution.SHIPPED_LAYOUTS.read_text())[
+        f"grid 15, friction {friction!r}, max_blocks 15, gap {gap}"])
+
+
+def test_the_shipped_layouts_agree_with_the_search():
+    from bridge.sim.search import solvable_layouts
+
+    assert solvable_layouts(TaskSettings(gaps=(2,)))[2] == shipped(0.7, 2) == tuple(range(4, 15))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("friction", [0.7, 0.5])
+def test_every_shipped_layout_agrees_with_the_search(friction):
+    from bridge.sim.search import solvable_layouts
+
+    found = solvable_layouts(TaskSettings(friction=friction))
+    assert all(found[g] == shipped(friction, g) for g in found)

@@ -19,6 +19,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
+import os
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -52,33 +55,45 @@ class TaskDistribution:
             docstring); given explicitly in tests and by callers that computed them already.
 
     Raises:
-        ValueError: if a gap of ``settings.gaps`` has no layout to draw from.
+        ValueError: on first use of a gap of ``settings.gaps`` that has no layout to draw from.
     """
 
     def __init__(self, settings: TaskSettings, layouts: Mapping[int, Sequence[int]] | None = None):
         self.settings = settings
-        layouts = candidate_layouts(settings) if layouts is None else layouts
-        self._layouts = {g: tuple(sorted(int(x) for x in layouts.get(g, ()))) for g in settings.gaps}
-        empty = [g for g, xs in self._layouts.items() if not xs]
-        if empty:
-            raise ValueError(
-                f"no layout of gap(s) {empty} can be bridged at μ = {settings.lowest_friction} with at most "
-                f"{settings.max_blocks - 1} blocks; remove them from sim.gaps or allow more friction or blocks")
-        self._heldout_layouts = {g: _held_out(xs, settings.heldout_fraction, [settings.split_seed, g])
-                                 for g, xs in self._layouts.items()}
+        self._given = None if layouts is None else {g: tuple(sorted(int(x) for x in layouts.get(g, ())))
+                                                    for g in settings.gaps}
+        self._layouts: dict[int, tuple[int, ...]] = {}
+        self._heldout_layouts: dict[int, tuple[int, ...]] = {}
         self._bands = _friction_bands(settings)
+
+    def _layouts_of(self, gap: int) -> tuple[int, ...]:
+        """``gap``'s layouts, certified on first use (the search takes seconds per gap, so only when asked)."""
+        if gap not in self.settings.gaps:
+            raise ValueError(f"gap {gap} is not one of the task's gaps {list(self.settings.gaps)}")
+        if gap not in self._layouts:
+            layouts = self._given[gap] if self._given is not None else candidate_layouts(
+                self.settings.replace(gaps=(gap,)))[gap]
+            if not layouts:
+                raise ValueError(
+                    f"no layout of gap {gap} can be bridged at μ = {self.settings.lowest_friction} with at most "
+                    f"{self.settings.max_blocks - 1} blocks; remove it from sim.gaps or allow more friction or blocks")
+            self._layouts[gap] = tuple(sorted(layouts))
+            self._heldout_layouts[gap] = _held_out(self._layouts[gap], self.settings.heldout_fraction,
+                                                   [self.settings.split_seed, gap])
+        return self._layouts[gap]
 
     # ------------------------------------------------------------------ the parts
     def layouts(self, gap: int, part: str = TRAIN) -> tuple[int, ...]:
         """The layouts of ``gap`` in ``part`` (``"train"`` or ``"heldout"``)."""
-        held = self._heldout_layouts[self._check_gap(gap)]
+        layouts = self._layouts_of(gap)
+        held = self._heldout_layouts[gap]
         if _check_part(part) == HELDOUT:
             return held
-        return tuple(x for x in self._layouts[gap] if x not in held)
+        return tuple(x for x in layouts if x not in held)
 
     def all_layouts(self, gap: int) -> tuple[int, ...]:
         """Every layout of ``gap`` that episodes may use, training and held out."""
-        return self._layouts[self._check_gap(gap)]
+        return self._layouts_of(gap)
 
     def friction_bands(self, part: str = TRAIN) -> tuple[tuple[float, float], ...]:
         """The μ intervals of ``part`` (one degenerate interval for a fixed μ; none held out then)."""
@@ -86,13 +101,13 @@ class TaskDistribution:
 
     def holds_out_anything(self) -> bool:
         """True when some layout or friction is kept from training."""
-        return bool(self._bands[HELDOUT]) or any(self._heldout_layouts.values())
+        return bool(self._bands[HELDOUT]) or any(self.layouts(g, HELDOUT) for g in self.settings.gaps)
 
     def excluded_layouts(self, gap: int) -> int:
         """How many layouts of ``gap`` exist but cannot be bridged (so are never drawn)."""
         if self.settings.gap_position == "right":
             return 0
-        return len(range(gap + 1, self.settings.grid_size)) - len(self._layouts[self._check_gap(gap)])
+        return len(range(gap + 1, self.settings.grid_size)) - len(self._layouts_of(gap))
 
     # ------------------------------------------------------------------ draws
     def draw(self, rng: np.random.Generator, part: str = TRAIN, gap: int | None = None) -> TaskDraw:
@@ -104,7 +119,7 @@ class TaskDistribution:
         Raises:
             ValueError: for a held-out draw where nothing of that gap is held out.
         """
-        gap = int(rng.choice(self.settings.gaps)) if gap is None else self._check_gap(gap)
+        gap = int(rng.choice(self.settings.gaps)) if gap is None else int(gap)
         layouts, bands = self.layouts(gap, TRAIN), self.friction_bands(TRAIN)
         if _check_part(part) == HELDOUT:
             held_layouts, held_bands = self.layouts(gap, HELDOUT), self.friction_bands(HELDOUT)
@@ -116,11 +131,6 @@ class TaskDistribution:
             else:
                 layouts, bands = self.all_layouts(gap), held_bands
         return TaskDraw(gap, int(_pick(layouts, rng)), _uniform_over(bands, rng))
-
-    def _check_gap(self, gap: int) -> int:
-        if gap not in self._layouts:
-            raise ValueError(f"gap {gap} is not one of the task's gaps {list(self.settings.gaps)}")
-        return int(gap)
 
 
 def _pick(options: Sequence, rng: np.random.Generator):
@@ -150,19 +160,54 @@ def candidate_layouts(settings: TaskSettings) -> dict[int, tuple[int, ...]]:
     """The layouts each gap's episodes may use: the report's one, or every layout that can be bridged."""
     if settings.gap_position == "right":
         return {g: (settings.grid_size - 1,) for g in settings.gaps}
-    return _solvable_layouts(settings.grid_size, settings.lowest_friction, settings.max_blocks, settings.backend,
-                             settings.solver, settings.gaps)
+    return {g: _solvable_layouts(settings.grid_size, settings.lowest_friction, settings.max_blocks, g)
+            for g in settings.gaps}
 
 
-@functools.lru_cache(maxsize=32)
-def _solvable_layouts(grid_size: int, friction: float, max_blocks: int, backend: str, solver: str,
-                      gaps: tuple[int, ...]) -> dict[int, tuple[int, ...]]:
-    # The search depends on these settings only; computed once per task in a process.
-    from bridge.sim.search import solvable_layouts
+# Certified by `python launch/solve.py` for the tasks the presets use (grid 15, 15 blocks, μ 0.7 and 0.5);
+# tests/test_search.py checks entries of it against the search.
+SHIPPED_LAYOUTS = Path(__file__).with_name("solvable_layouts.json")
 
-    base = TaskSettings(grid_size=grid_size, friction=friction, max_blocks=max_blocks, gaps=gaps,
-                        gap_position="random", backend=backend, solver=solver)
-    return {g: tuple(xs) for g, xs in solvable_layouts(base).items()}
+
+def layout_cache_path() -> Path:
+    """Where certified layouts are kept between processes: ``$BRIDGE_CACHE_DIR`` or the user's cache folder."""
+    root = os.environ.get("BRIDGE_CACHE_DIR") or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return Path(root) / ("" if os.environ.get("BRIDGE_CACHE_DIR") else "bridge-rlhf") / "solvable_layouts.json"
+
+
+@functools.lru_cache(maxsize=256)
+def _solvable_layouts(grid_size: int, friction: float, max_blocks: int, gap: int) -> tuple[int, ...]:
+    """The layouts of ``gap`` that the exact search bridges (a verdict depends on these settings only).
+
+    Certifying a layout without a bridge walks its whole tree (seconds), so answers are kept on disk, keyed
+    by the settings, and computed once per machine rather than once per process.
+    """
+    key = f"grid {grid_size}, friction {friction!r}, max_blocks {max_blocks}, gap {gap}"
+    path = layout_cache_path()
+    for source in (SHIPPED_LAYOUTS, path):  # the tasks the project ships certified, then this machine's
+        try:
+            known = json.loads(source.read_text())
+        except (OSError, ValueError):
+            continue
+        if key in known:
+            return tuple(int(x) for x in known[key])
+    from bridge.sim.search import solvable_layouts  # the search imports the simulator: only when needed
+
+    task = TaskSettings(grid_size=grid_size, friction=friction, max_blocks=max_blocks, gaps=(gap,))
+    layouts = tuple(solvable_layouts(task)[gap])
+    try:  # best effort: a read-only home only costs the search again next time
+        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            known = json.loads(path.read_text())
+        except (OSError, ValueError):
+            known = {}
+        known[key] = list(layouts)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(known, indent=1, sort_keys=True))
+        tmp.replace(path)
+    except OSError:
+        pass
+    return layouts
 
 
 def _held_out(layouts: tuple[int, ...], fraction: float, seed) -> tuple[int, ...]:
