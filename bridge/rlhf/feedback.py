@@ -1,4 +1,4 @@
-"""Feedback sources: who labels a pair (rlhf.md §4).
+"""Feedback sources: who labels a pair (docs/algorithm.md#feedback-sources).
 
 Contract: ``label(round, pairs, rng) -> list[Comparison]``: the answers available now (a skipped or "not sure"
 pair gets none; a human source may return answers to earlier rounds' pairs too); ``acknowledge(comparisons)``
