@@ -222,3 +222,12 @@ def test_every_shipped_layout_agrees_with_the_search(friction):
 
     found = solvable_layouts(TaskSettings(friction=friction))
     assert all(found[g] == shipped(friction, g) for g in found)
+
+
+def test_the_report_protocol_shows_the_exact_optimum_and_fewest_blocks_beside_the_policy():
+    results = ReportProtocol(episodes_per_gap=2).run(uniform_logits, TaskSettings(gaps=(1, 3)), seed=0)[""]
+    assert (results[1].optimum, results[1].fewest_blocks) == (pytest.approx(5.0), 3)
+    assert (results[3].optimum, results[3].fewest_blocks) == (pytest.approx(5.9), 5)
+    metrics = protocol_metrics("report", {"": results})
+    assert metrics["final/optimum_mean"] == pytest.approx((5.0 + 5.9) / 2)
+    assert metrics["final/return_mean"] <= metrics["final/optimum_mean"]

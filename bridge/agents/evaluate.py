@@ -48,6 +48,8 @@ class GapEvaluation:
         interval: 95 % Wilson interval of the success rate over the independent episodes.
         mean_blocks: hexagons per successful construction (NaN without a success).
         failure: one failed episode (``None`` without a failure), to see how it fails.
+        optimum: the best return under θ* of the same tasks (the exact search; NaN where not computed).
+        fewest_blocks: the search's fewest blocks of the same tasks (NaN where not computed or none bridges).
     """
 
     gap: int
@@ -62,6 +64,8 @@ class GapEvaluation:
     interval: tuple[float, float] = (0.0, 1.0)
     mean_blocks: float = math.nan
     failure: BridgeSim | None = None
+    optimum: float = math.nan
+    fewest_blocks: float = math.nan
 
 
 def policy_logits(actor) -> LogitsFn:
@@ -196,7 +200,9 @@ def gap_metrics(results: dict[int, GapEvaluation], prefix: str, mean_suffix: str
     ``{prefix}discounted_return{mean_suffix}``. A greedy evaluation with ``prefix="final/"`` is the report's
     Table 2 (``final/success_mean``, ``final/return_mean``). With ``detail``, also what each rate rests on:
     ``{prefix}distinct_gap<g>``, ``{prefix}independent_gap<g>``, the interval ``{prefix}success_low_gap<g>`` /
-    ``{prefix}success_high_gap<g>``, and ``{prefix}blocks_gap<g>`` (hexagons per success).
+    ``{prefix}success_high_gap<g>``, ``{prefix}blocks_gap<g>`` (hexagons per success), and where the
+    planner baseline was computed ``{prefix}fewest_blocks_gap<g>``, ``{prefix}optimum_gap<g>`` and
+    ``{prefix}optimum{mean_suffix}`` (the best return under θ* the same tasks allow).
     """
     metrics = {f"{prefix}success_gap{g}": r.success_rate for g, r in results.items()}
     metrics.update({f"{prefix}return_gap{g}": r.mean_return for g, r in results.items()})
@@ -207,6 +213,11 @@ def gap_metrics(results: dict[int, GapEvaluation], prefix: str, mean_suffix: str
         for g, r in results.items():
             metrics.update({f"{prefix}distinct_gap{g}": r.distinct, f"{prefix}independent_gap{g}": r.independent,
                             f"{prefix}success_low_gap{g}": r.interval[0], f"{prefix}success_high_gap{g}": r.interval[1]})
-            if not math.isnan(r.mean_blocks):
-                metrics[f"{prefix}blocks_gap{g}"] = r.mean_blocks
+            for name, value in (("blocks", r.mean_blocks), ("fewest_blocks", r.fewest_blocks),
+                                ("optimum", r.optimum)):
+                if not math.isnan(value):
+                    metrics[f"{prefix}{name}_gap{g}"] = value
+        optima = [r.optimum for r in results.values()]
+        if not any(math.isnan(o) for o in optima):
+            metrics[f"{prefix}optimum{mean_suffix}"] = float(np.mean(optima))
     return metrics

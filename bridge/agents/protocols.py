@@ -16,6 +16,8 @@ seed stream, apart from the streams of training episodes and of the probe that s
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import Sequence
 
 import numpy as np
@@ -31,10 +33,13 @@ Results = dict[str, dict[int, GapEvaluation]]  # condition ("" or e.g. "mu0.4") 
 class Protocol:
     """How to judge a policy: the tasks of its episodes and whether it acts greedily.
 
-    Subclasses implement :meth:`tasks`; ``greedy`` says how actions are taken.
+    Subclasses implement :meth:`tasks`; ``greedy`` says how actions are taken; ``planner`` whether each
+    gap's figures get the exact search's baseline beside them (its fewest blocks and the best return under θ*
+    of the same tasks; worth it where the tasks are few).
     """
 
     greedy = True
+    planner = True
 
     def tasks(self, distribution: TaskDistribution, rng: np.random.Generator) -> dict[str, list[TaskDraw]]:
         """The tasks to play, per condition."""
@@ -48,7 +53,26 @@ class Protocol:
         for condition, tasks in self.tasks(task_distribution(settings), rng).items():
             sims = play_episodes(logits_fn, tasks, self.greedy, int(rng.integers(2**31)), settings, cache)
             results[condition] = summarize(sims, self.greedy, gamma)
+            if self.planner:
+                _add_planner_baseline(results[condition], tasks, settings)
         return results
+
+
+def _add_planner_baseline(per_gap: dict[int, GapEvaluation], tasks: Sequence[TaskDraw], settings: TaskSettings):
+    """Each gap's mean, over its distinct tasks, of the search's fewest blocks and of the best return under θ*."""
+    for gap, result in per_gap.items():
+        solutions = [_solution(settings, t) for t in sorted({t for t in tasks if t.gap == gap},
+                                                           key=lambda t: (t.right_support_x, t.friction))]
+        result.optimum = float(np.mean([s.optimum for s in solutions]))
+        solved = [s.fewest_blocks for s in solutions if s.fewest_blocks is not None]
+        result.fewest_blocks = float(np.mean(solved)) if solved else math.nan
+
+
+@functools.lru_cache(maxsize=4096)
+def _solution(settings: TaskSettings, task: TaskDraw):
+    from bridge.sim.search import solve_layout
+
+    return solve_layout(task.gap, settings, task.right_support_x, friction=task.friction)
 
 
 class _EpisodesOfTheTrainingTask(Protocol):
@@ -103,7 +127,12 @@ class HeldoutProtocol(Protocol):
 
 
 class FrictionProtocol(Protocol):
-    """Greedy on every layout of each gap at each μ of ``frictions`` (one condition per μ, ``mu<μ>``)."""
+    """Greedy on every layout of each gap at each μ of ``frictions`` (one condition per μ, ``mu<μ>``).
+
+    No planner baseline: proving that a layout has no bridge at a low μ walks its whole tree.
+    """
+
+    planner = False
 
     def __init__(self, frictions: Sequence[float] = (0.4, 0.5, 0.6, 0.7)):
         frictions = [float(m) for m in frictions]
@@ -132,10 +161,11 @@ def protocol_metrics(name: str, results: Results) -> dict[str, float]:
 
 def format_results(name: str, results: Results) -> str:
     """A per-gap table of a protocol's results, for the terminal."""
-    lines = [f"{name}: gap  success [95 % interval]  distinct / independent / episodes  blocks  return"]
+    lines = [f"{name}: gap  success [95 % interval]  distinct / independent / episodes  blocks (fewest)"
+             f"  return under θ* (optimum)"]
     for condition, per_gap in results.items():
         for g, r in per_gap.items():
             lines.append(f"{condition:>8} {g:>3}  {r.success_rate:5.2f} [{r.interval[0]:.2f}, {r.interval[1]:.2f}]"
-                         f"  {r.distinct:>4} / {r.independent:>4} / {r.episodes:>4}"
-                         f"  {r.mean_blocks:6.1f}  {r.mean_return:6.2f}")
+                         f"  {r.distinct:>8} / {r.independent:>4} / {r.episodes:>4}"
+                         f"  {r.mean_blocks:6.1f} ({r.fewest_blocks:4.1f})  {r.mean_return:6.2f} ({r.optimum:5.2f})")
     return "\n".join(lines)
