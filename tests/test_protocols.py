@@ -231,3 +231,11 @@ def test_the_report_protocol_shows_the_exact_optimum_and_fewest_blocks_beside_th
     metrics = protocol_metrics("report", {"": results})
     assert metrics["final/optimum_mean"] == pytest.approx((5.0 + 5.9) / 2)
     assert metrics["final/return_mean"] <= metrics["final/optimum_mean"]
+
+
+def test_every_protocol_says_how_many_layouts_it_left_out():
+    results = ReportProtocol(episodes_per_gap=3).run(uniform_logits, TaskSettings(gaps=(1, 3), gap_position="random"),
+                                                     seed=0)[""]
+    assert (results[1].excluded_layouts, results[3].excluded_layouts) == (2, 3)  # x = 2, 3; x = 4, 5, 6
+    assert all(sim_x not in (2, 3) for sim_x in [results[1].example.right_support_x])
+    assert protocol_metrics("report", {"": results})["final/excluded_layouts_gap3"] == 3

@@ -50,6 +50,7 @@ class GapEvaluation:
         failure: one failed episode (``None`` without a failure), to see how it fails.
         optimum: the best return under θ* of the same tasks (the exact search; NaN where not computed).
         fewest_blocks: the search's fewest blocks of the same tasks (NaN where not computed or none bridges).
+        excluded_layouts: layouts of this gap that no construction bridges, so never drawn (set by protocols).
     """
 
     gap: int
@@ -66,6 +67,7 @@ class GapEvaluation:
     failure: BridgeSim | None = None
     optimum: float = math.nan
     fewest_blocks: float = math.nan
+    excluded_layouts: int = 0
 
 
 def policy_logits(actor) -> LogitsFn:
@@ -212,6 +214,7 @@ def gap_metrics(results: dict[int, GapEvaluation], prefix: str, mean_suffix: str
     if detail:
         for g, r in results.items():
             metrics.update({f"{prefix}distinct_gap{g}": r.distinct, f"{prefix}independent_gap{g}": r.independent,
+                            f"{prefix}excluded_layouts_gap{g}": r.excluded_layouts,
                             f"{prefix}success_low_gap{g}": r.interval[0], f"{prefix}success_high_gap{g}": r.interval[1]})
             for name, value in (("blocks", r.mean_blocks), ("fewest_blocks", r.fewest_blocks),
                                 ("optimum", r.optimum)):

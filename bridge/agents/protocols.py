@@ -50,9 +50,12 @@ class Protocol:
         """Play every task once and summarise each condition per gap."""
         rng = np.random.default_rng(stream_seed(seed, f"protocol:{type(self).__name__}"))
         results = {}
-        for condition, tasks in self.tasks(task_distribution(settings), rng).items():
+        distribution = task_distribution(settings)
+        for condition, tasks in self.tasks(distribution, rng).items():
             sims = play_episodes(logits_fn, tasks, self.greedy, int(rng.integers(2**31)), settings, cache)
             results[condition] = summarize(sims, self.greedy, gamma)
+            for gap, result in results[condition].items():
+                result.excluded_layouts = distribution.excluded_layouts(gap)
             if self.planner:
                 _add_planner_baseline(results[condition], tasks, settings)
         return results
@@ -162,10 +165,11 @@ def protocol_metrics(name: str, results: Results) -> dict[str, float]:
 def format_results(name: str, results: Results) -> str:
     """A per-gap table of a protocol's results, for the terminal."""
     lines = [f"{name}: gap  success [95 % interval]  distinct / independent / episodes  blocks (fewest)"
-             f"  return under θ* (optimum)"]
+             f"  return under θ* (optimum)  layouts without a bridge, left out"]
     for condition, per_gap in results.items():
         for g, r in per_gap.items():
             lines.append(f"{condition:>8} {g:>3}  {r.success_rate:5.2f} [{r.interval[0]:.2f}, {r.interval[1]:.2f}]"
                          f"  {r.distinct:>8} / {r.independent:>4} / {r.episodes:>4}"
-                         f"  {r.mean_blocks:6.1f} ({r.fewest_blocks:4.1f})  {r.mean_return:6.2f} ({r.optimum:5.2f})")
+                         f"  {r.mean_blocks:6.1f} ({r.fewest_blocks:4.1f})  {r.mean_return:6.2f} ({r.optimum:5.2f})"
+                         f"  {r.excluded_layouts:>3}")
     return "\n".join(lines)
