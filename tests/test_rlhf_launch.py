@@ -71,3 +71,21 @@ def test_a_run_folder_refuses_to_continue_with_other_settings(tmp_path):
     check_resumed_config(OmegaConf.merge(cfg, {"progress": False, "train": {"total_frames": 99}}), tmp_path)
     with pytest.raises(ValueError, match=r"schedule.rounds: 5 → 7\); rerunning continues a run"):
         check_resumed_config(OmegaConf.merge(cfg, {"schedule": {"rounds": 7}}), tmp_path)
+
+
+def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(tmp_path):
+    out, env = run(tmp_path, "feedback=person", "sim.gap_position=random", "sim.heldout_fraction=0.25",
+                   "+eval@final_eval.heldout=heldout", "name=person")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "heldout: success per gap" in out.stdout
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=env["MLFLOW_TRACKING_URI"])
+    (run_,) = client.search_runs([client.get_experiment_by_name("bridge-rlhf").experiment_id])
+    assert run_.data.tags["choice.feedback"] == "person" and run_.data.tags["choice.final_eval.heldout"] == "heldout"
+    for key in ("reward/cosine_theta", "final/heldout/success_gap1", "final/heldout/distinct_gap2",
+                "final/excluded_layouts_gap1"):
+        assert key in run_.data.metrics, key
+    sources = {line.split('"source": "')[1].split('"')[0]
+               for line in (tmp_path / "run" / "preferences.jsonl").read_text().splitlines()}
+    assert sources == {"person-like"}

@@ -99,6 +99,36 @@ class SyntheticTeacher(FeedbackSource):
         return out
 
 
+class PersonLikeTeacher(SyntheticTeacher):
+    """Labels as a person judges two animations, with no access to the six features.
+
+    A construction that stands and spans beats one that does not; among those that do not, the one that got
+    further (the smaller remaining distance between the two sides) wins; among successes, fewer blocks wins;
+    equal is equal. The judgement is a score, so that the noise options mean what they do for the θ* teacher:
+    ``SUCCESS_SCORE − blocks`` for a success, ``−remaining distance`` (in edges) for anything else; ``beta``,
+    ``mistake``, ``skip_threshold`` and ``equal_threshold`` act on it exactly as on a return.
+
+    Args:
+        beta, mistake, skip_threshold, equal_threshold: as :class:`SyntheticTeacher`.
+    """
+
+    SUCCESS_SCORE = 100.0  # above any failure's score (≤ 0) whatever the number of blocks (≤ 14 … 99)
+
+    def __init__(self, beta: float | None = None, mistake: float = 0.0, skip_threshold: float | None = None,
+                 equal_threshold: float = 0.0):
+        super().__init__(beta=beta, mistake=mistake, skip_threshold=skip_threshold, equal_threshold=equal_threshold)
+
+    def value(self, episode: Episode) -> float:
+        """The person's score of ``episode``, from what the animation shows (it is replayed to see it)."""
+        if episode.success:
+            return self.SUCCESS_SCORE - len(episode)  # a success places a block at every action
+        return -float(episode.replay().min_dist)
+
+    def label(self, round, pairs, rng):
+        return [Comparison(c.round, c.index, c.first, c.second, c.label, "person-like", c.time)
+                for c in super().label(round, pairs, rng)]
+
+
 class HumanFeedback(FeedbackSource):
     """A person answers through the web page; queries and answers go through a durable SQLite queue.
 
