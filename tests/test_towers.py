@@ -1,0 +1,34 @@
+"""The tower detector on hand-built constructions."""
+
+import pytest
+
+from bridge.sim import BridgeSim
+from bridge.sim.towers import Tower, starts_with_a_tower, towers
+
+
+def built(gap, directions):
+    sim = BridgeSim(gap)
+    for d in directions:
+        sim.step(d)
+    return sim
+
+
+def test_an_arch_has_no_tower():
+    sim = built(1, [1, 2, 3])
+    assert sim.success and towers(sim) == [] and not starts_with_a_tower(sim)
+
+
+def test_up_up_then_span_starts_with_a_tower_on_the_right_support():
+    sim = built(5, [1, 1, 2, 2, 3])
+    assert towers(sim) == [Tower("right", 0, 2)] and starts_with_a_tower(sim)
+    assert towers(built(5, [1, 1, 1])) == [Tower("right", 0, 3)]
+
+
+def test_blocks_stacked_up_away_from_any_support_are_no_tower():
+    sim = built(6, [1, 2, 1, 1])  # the second block hangs beside the first; the stack on it touches no support
+    assert towers(sim) == [] and not starts_with_a_tower(sim)
+
+
+@pytest.mark.parametrize("directions", [[1], [1, 2], [1, 2, 2]])
+def test_one_block_on_a_support_is_not_a_tower(directions):
+    assert towers(built(4, directions)) == []
