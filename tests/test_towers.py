@@ -32,3 +32,16 @@ def test_blocks_stacked_up_away_from_any_support_are_no_tower():
 @pytest.mark.parametrize("directions", [[1], [1, 2], [1, 2, 2]])
 def test_one_block_on_a_support_is_not_a_tower(directions):
     assert towers(built(4, directions)) == []
+
+
+def test_a_tower_is_needed_exactly_where_friction_is_low():
+    from bridge.sim import TaskSettings
+    from bridge.sim.search import solve_layout
+    from bridge.sim.towers import no_starting_tower, tower_needed
+
+    assert tower_needed(3) is False  # μ 0.7: 5 blocks, no tower
+    low = TaskSettings(friction=0.4)
+    assert tower_needed(3, low) is True  # μ 0.4: up, up, then span (7 blocks)
+    best = solve_layout(3, low, theta=None)
+    assert best.fewest_blocks == 7 and starts_with_a_tower(best.replay())
+    assert solve_layout(3, TaskSettings(), theta=None, allowed=no_starting_tower).fewest_blocks == 5

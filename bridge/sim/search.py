@@ -166,9 +166,9 @@ class _Walk:
     """One search of one task: the incumbents, the counters and the two phases."""
 
     def __init__(self, root: BridgeSim, theta: np.ndarray | None, gamma: float, node_budget: int,
-                 first_success_only: bool = False):
+                 first_success_only: bool = False, allowed: Callable[[BridgeSim, int], bool] | None = None):
         self.root, self.theta, self.gamma, self.node_budget = root, theta, gamma, node_budget
-        self.first_success_only = first_success_only
+        self.first_success_only, self.allowed = first_success_only, allowed
         self.bound = None if theta is None else ReturnBound(theta, gamma, root.max_blocks, root.gap)
         self.nodes = 0
         self.fewest: tuple[int, ...] | None = None
@@ -191,6 +191,8 @@ class _Walk:
         discount = self.gamma ** sim.num_actions
         open_states = []
         for d in np.flatnonzero(sim.valid_directions()):
+            if self.allowed is not None and not self.allowed(sim, int(d)):
+                continue
             if self.nodes >= self.node_budget:
                 raise _OutOfBudget
             self.nodes += 1
@@ -257,6 +259,7 @@ def solve_layout(
     gamma: float = 1.0,
     node_budget: int = DEFAULT_NODE_BUDGET,
     best_first_nodes: int = BEST_FIRST_NODES,
+    allowed: Callable[[BridgeSim, int], bool] | None = None,
 ) -> LayoutSolution:
     """Search one task for its fewest-block construction and, with ``theta``, its optimum return.
 
@@ -271,6 +274,8 @@ def solve_layout(
         gamma: the return's discount, in (0, 1] (1: undiscounted).
         node_budget: the most simulator steps before the answer is ``"undecided"``.
         best_first_nodes: steps of the best-first phase at most (then depth-first).
+        allowed: ``allowed(state, direction)``: a rule the constructions keep to (e.g.
+            :func:`bridge.sim.towers.no_starting_tower`); the answers are then exact among those.
 
     Returns:
         The :class:`LayoutSolution` (see the module docstring for what is exact).
@@ -285,7 +290,7 @@ def solve_layout(
     x = report_layout(task) if right_support_x is None else right_support_x
     start = time.perf_counter()
     root = BridgeSim(gap, task, cache=StabilityCache(), right_support_x=x)
-    walk = _Walk(root, theta, gamma, node_budget)
+    walk = _Walk(root, theta, gamma, node_budget, allowed=allowed)
     finished = walk.run(best_first_nodes)
     if finished:
         status = SOLVED if walk.fewest is not None else NONE

@@ -55,6 +55,27 @@ def starts_with_a_tower(sim: BridgeSim) -> bool:
     return bool(found) and found[0].first_block == 0
 
 
+def no_starting_tower(sim: BridgeSim, direction: int) -> bool:
+    """A search rule (:func:`bridge.sim.search.solve_layout`'s ``allowed``): never stack the second block
+    straight on the first, so no construction starts with a tower."""
+    return not (sim.num_actions == 1 and direction == ABOVE)
+
+
+def tower_needed(gap: int, settings=None, right_support_x: int | None = None) -> bool | None:
+    """Whether every fewest-block construction of the task starts with a tower (``None``: no bridge at all).
+
+    Exact: the fewest blocks without a starting tower (a second search that forbids one) against the
+    fewest blocks of all.
+    """
+    from bridge.sim.search import solve_layout
+
+    fewest = solve_layout(gap, settings, right_support_x, theta=None).fewest_blocks
+    if fewest is None:
+        return None
+    without = solve_layout(gap, settings, right_support_x, theta=None, allowed=no_starting_tower).fewest_blocks
+    return without is None or without > fewest
+
+
 def _support_under(sim: BridgeSim, block: int) -> str | None:
     """The support the block rests on by a face, if any (its own contacts are the ones it made)."""
     structure = sim.structure()
