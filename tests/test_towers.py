@@ -45,3 +45,19 @@ def test_a_tower_is_needed_exactly_where_friction_is_low():
     best = solve_layout(3, low, theta=None)
     assert best.fewest_blocks == 7 and starts_with_a_tower(best.replay())
     assert solve_layout(3, TaskSettings(), theta=None, allowed=no_starting_tower).fewest_blocks == 5
+
+
+def test_the_map_at_low_friction(tmp_path):
+    """launch/towers_map.py at μ 0.4: gaps 1–5 bridge with 3 3 7 7 7 blocks, a tower first on 3–5; 6–7 none."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "launch/towers_map.py", "frictions=[0.4]", "block_caps=[14]",
+                          f"hydra.run.dir={tmp_path}", f"out={tmp_path / 'copy'}"],
+                         cwd=root, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    row = next(line for line in out.stdout.splitlines() if line.strip().startswith("14  0.40"))
+    assert row.split()[2:] == ["3", "3", "7T", "7T", "7T", "-", "-"]
+    assert (tmp_path / "copy" / "towers_map.png").exists() and (tmp_path / "tower_mu0.4_gap3.png").exists()
