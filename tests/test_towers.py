@@ -61,3 +61,12 @@ def test_the_map_at_low_friction(tmp_path):
     row = next(line for line in out.stdout.splitlines() if line.strip().startswith("14  0.40"))
     assert row.split()[2:] == ["3", "3", "7T", "7T", "7T", "-", "-"]
     assert (tmp_path / "copy" / "towers_map.png").exists() and (tmp_path / "tower_mu0.4_gap3.png").exists()
+
+
+def test_towers_on_both_supports():
+    """The fewest-block bridge over gap 3 at μ 0.35 stands on a tower at each support."""
+    from bridge.sim import TaskSettings
+    from bridge.sim.simulator import replay
+
+    sim = replay(3, [1, 1, 1, 3, 4, 2, 3, 3, 1, 1], TaskSettings(friction=0.35))
+    assert sim.success and towers(sim) == [Tower("right", 0, 3), Tower("left", 7, 3)]
