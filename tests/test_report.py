@@ -142,8 +142,9 @@ def test_notes_name_the_runs_left_out_and_why(report):
 
 
 def test_table3_has_the_coefficients_mean_and_se_beside_the_report(report):
-    (label, weights, cosine), = report.table3
-    assert label == "RLHF linear" and cosine.mean == pytest.approx(0.9)
+    (row,) = report.table3
+    label, weights, cosine = row.label, row.weights, row.cosine
+    assert label == "RLHF linear" and cosine.mean == pytest.approx(0.9) and row.initial is None  # none logged
     assert [w.n for w in weights] == [4] * 6
     np.testing.assert_allclose([w.mean for w in weights], LINEAR_W.mean(0))
     np.testing.assert_allclose([w.se for w in weights], LINEAR_W.std(0, ddof=1) / 2)
@@ -256,25 +257,40 @@ def test_a_configuration_off_the_reports_settings_is_flagged(store, tmp_path):
     assert "overrides=train.total_episodes=4000" in text
 
 
-def test_the_row_presets_are_the_conf_experiment_files_that_name_a_row(tmp_path):
+def composed(preset: str, *overrides: str):
+    """``(cfg, tags, params)`` of ``+experiment=preset`` as its entry point composes, tags and logs it."""
     from hydra import compose, initialize_config_dir
     from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
 
     from bridge.experiment import check_preset, config_tags  # as the entry points compose (schemas registered)
+    from bridge.tracking import flatten_config
+
+    entry_point = OmegaConf.load(ROOT / "conf" / "experiment" / f"{preset}.yaml").get("entry_point", "rlhf")
+    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf"), job_name=entry_point):
+        cfg = compose(entry_point, overrides=[f"+experiment={preset}", "seed=1", *overrides], return_hydra_config=True)
+    HydraConfig.instance().set_config(cfg)
+    try:
+        check_preset(cfg, entry_point)
+        tags = config_tags(cfg, entry_point)
+        job = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])  # what the job sees
+        params = flatten_config(OmegaConf.to_container(job, resolve=True))
+    finally:
+        HydraConfig.instance().cfg = None
+    return job, tags, params
+
+
+REPORT_PRESETS = {"report_forward_rl": "forward RL (θ*)", "report": "RLHF linear",
+                  "report_disagreement": "RLHF disagreement", "report_cnn": "RLHF CNN"}
+
+
+def test_the_row_presets_are_the_conf_experiment_files_that_name_a_row(tmp_path):
     from bridge.study.rows import ROW_PRESETS, ROWS, row_presets
 
     assert dict(ROW_PRESETS) == {"forward_rl": "forward RL (θ*)", "rlhf_linear": "RLHF linear",
-                                 "rlhf_disagreement": "RLHF disagreement", "rlhf_cnn": "RLHF CNN"}
+                                 "rlhf_disagreement": "RLHF disagreement", "rlhf_cnn": "RLHF CNN", **REPORT_PRESETS}
     for preset, row in ROW_PRESETS.items():  # the key composes into the entry point's config, which ignores it
-        entry_point = "train" if preset == "forward_rl" else "rlhf"
-        with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf"), job_name=entry_point):
-            cfg = compose(entry_point, overrides=[f"+experiment={preset}", "seed=1"], return_hydra_config=True)
-        HydraConfig.instance().set_config(cfg)
-        try:
-            check_preset(cfg, entry_point)
-            tags = config_tags(cfg, entry_point)
-        finally:
-            HydraConfig.instance().cfg = None
+        cfg, tags, _ = composed(preset)
         assert cfg.report_row == row and tags["choice.experiment"] == preset and tags["overrides"] == ""
     (tmp_path / "longer.yaml").write_text("# @package _global_\nreport_row: RLHF linear\nrlhf:\n  final_episodes: 9\n")
     (tmp_path / "other.yaml").write_text("# @package _global_\nseed: 3\n")
@@ -283,6 +299,83 @@ def test_the_row_presets_are_the_conf_experiment_files_that_name_a_row(tmp_path)
     with pytest.raises(ValueError, match="none of the report's rows"):
         row_presets(tmp_path)
     assert {row for _, row in ROW_PRESETS.items()} <= {name for name, _ in ROWS}
+
+
+@pytest.mark.parametrize("preset, row", REPORT_PRESETS.items())
+def test_the_report_presets_are_the_reports_settings_and_build(preset, row):
+    from hydra.utils import instantiate
+
+    from bridge.rlhf.loop import RLHFConfig
+    from bridge.study.rows import ROWS
+    from bridge.study.settings import differences
+
+    cfg, tags, params = composed(preset)
+    assert next(name for name, matches in ROWS if matches(tags)) == row
+    assert differences(row, [params]) == ([], [])  # every setting the annex gives, and given as the annex does
+    if tags["entry_point"] == "rlhf":
+        loop = RLHFConfig(**cfg.rlhf)  # the keys still exist
+        assert (loop.reward_batch_size, loop.policy_episodes, loop.final_stop_at_success) == (1, 1000, None)
+        model = instantiate(cfg.reward_model.model, seed=0)
+        assert model.make_optimizer().__class__.__name__ == "NAdam"
+
+
+def test_the_project_presets_differ_from_the_report_where_the_readme_says():
+    from bridge.study.settings import differences
+
+    _, _, params = composed("rlhf_linear")
+    found, unlogged = differences("RLHF linear", [params])
+    assert unlogged == []
+    by_key = {d.key: (d.values, d.report) for d in found}
+    assert by_key["agent.sac.batch_size"] == (("128",), "512")
+    assert by_key["agent.sac.updates_per_step"] == (("0.25",), "1.0")
+    assert by_key["reward_model.model.lr"] == (("0.01",), "0.0001")
+    assert by_key["rlhf.reward_batch_size"] == (("32",), "1") and "agent.sac.gamma" not in by_key
+    _, _, cnn = composed("rlhf_cnn")
+    cnn_keys = {d.key for d in differences("RLHF CNN", [cnn])[0]}
+    assert cnn_keys >= {"reward_model.model.network.channels", "reward_model.model.network.conv_layers",
+                        "agent.sac.batch_size", "rlhf.reward_batch_size"}
+    assert "reward_model.model.lr" not in cnn_keys  # cnn_small has the report's optimiser settings
+
+
+def params_run(client, experiment, name, preset, *overrides, seed=0, metrics=None):
+    """A finished run as launch/*.py logs it: tags and parameters of the composed preset, and ``metrics``."""
+    _, tags, params = composed(preset, *overrides)
+    run = client.create_run(experiment, run_name=name, tags={**tags, "seed": str(seed)})
+    client.log_batch(run.info.run_id, params=[__import__("mlflow").entities.Param(k, v[:6000])
+                                              for k, v in params.items()])
+    for key, value in (metrics or {}).items():
+        client.log_metric(run.info.run_id, key, value, step=0)
+    client.set_terminated(run.info.run_id)
+
+
+def test_dagger_comes_from_the_resolved_configuration_and_lists_what_differs(store, tmp_path):
+    client = store["client"]
+    experiment = client.create_experiment("settings")
+    done = {"final/return_mean": 6.0, "final/success_mean": 1.0}
+    # At the report's settings, even with an override that changes none of them: no †.
+    params_run(client, experiment, "exact", "report", "rlhf.eval_episodes=3", metrics=done)
+    # The project's CPU preset, with no override at all: †, and the reasons listed.
+    linear = {**done, **{f"final/w_{f}": 1.0 for f in FEATURES}, "final/cosine_theta": 0.5,
+              **{f"initial/w_{f}": float(i) for i, f in enumerate(FEATURES)}, "initial/cosine_theta": 0.1}
+    for seed in (0, 1):
+        params_run(client, experiment, f"cpu{seed}", "rlhf_linear", seed=seed, metrics=linear)
+    report = write_report(client, select_runs(client, experiments=["settings"]), tmp_path)
+    by_label = {c.label: c for c in report.configurations}
+    exact = next(c for c in report.configurations if c.tags.get("choice.experiment") == "report")
+    cpu = next(c for c in report.configurations if c.tags.get("choice.experiment") == "rlhf_linear")
+    assert exact.tags["overrides"] == "rlhf.eval_episodes=3" and exact.differences == [] and not exact.modified
+    assert cpu.tags["overrides"] == "" and cpu.modified and len(by_label) == 2
+    text = report.files[0].read_text()
+    assert f"| {exact.label} | 1 | 6.00 ± – | 6.17 |" in text and f"| {cpu.label} † | 2 |" in text
+    listed = text.split("## Settings off the report's")[1]
+    assert f"**{exact.label}**: the report's settings." in listed
+    assert "agent.sac.batch_size = 128 (report: 512)" in listed
+    assert "reward_model.model.lr = 0.01 (report: 0.0001)" in listed
+    # Table 3: the coefficients before the first fit, beside the report's (its Table 1).
+    assert f"| {cpu.label}: initial coefficients | 2 | 0.00 ± 0.00 | 1.00 ± 0.00 |" in text
+    assert "| *report: RLHF linear, initial coefficients* | 1 | *-2.80* | *3.46* |" in text
+    (row,) = report.table3
+    assert row.modified and [e.mean for e in row.initial] == [0, 1, 2, 3, 4, 5] and row.initial_cosine.mean == 0.1
 
 
 def test_the_report_names_its_store_relative_to_the_project_or_not_at_all(report, store):

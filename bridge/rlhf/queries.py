@@ -1,7 +1,8 @@
 """Query strategies: which pairs of the round's episodes to ask about (rlhf.md §3).
 
 Contract: ``episodes_needed(n)`` says how many episodes to generate for ``n`` queries; ``select`` returns
-``n`` index pairs into them. Adding a strategy = one class here + one YAML in ``conf/query/``.
+``n`` index pairs into them and leaves in ``statistics`` what it measured of the ensemble on its candidates
+(the loop logs it as ``queries/<name>``). Adding a strategy = one class here + one YAML in ``conf/query/``.
 """
 
 from __future__ import annotations
@@ -12,8 +13,14 @@ import numpy as np
 import torch
 
 from bridge.rlhf.preferences import EpisodeBatch
-from bridge.rlhf.reward_models import RewardEnsemble
+from bridge.rlhf.reward_models import RewardEnsemble, preference_variance
 from bridge.sim.episode import Episode
+
+
+def _ensemble_error(got) -> str:
+    return (f"query.ensemble_size must be ≥ 2 for a query strategy that scores the ensemble's disagreement "
+            f"(disagreement, entropy, info_gain), got {got}; it sets the number of reward models and overrides "
+            f"reward_model.ensemble_size (for one reward model, use query=random)")
 
 
 class QueryStrategy:
@@ -21,10 +28,14 @@ class QueryStrategy:
 
     Attributes:
         ensemble_size: reward models the strategy needs (``None``: whatever the reward model asks).
+        statistics: what the last ``select`` measured: ``candidate_p_variance`` (the mean over the candidate
+            pairs of the members' variance of ``P(σ¹ ≻ σ²)``) and ``chosen_p_variance`` (the same over the
+            pairs chosen), for an ensemble of two or more members; empty otherwise.
     """
 
     ensemble_size: int | None = None
     oversampling: float = 1.0
+    statistics: dict[str, float] = {}  # replaced by each select, never changed in place
 
     def episodes_needed(self, n: int) -> int:
         """Episodes to generate for ``n`` queries."""
@@ -40,22 +51,45 @@ class QueryStrategy:
         """``n`` pairs of indices into ``episodes``."""
         raise NotImplementedError
 
+    @staticmethod
+    def probabilities(episodes: Sequence[Episode], pairs: Sequence[tuple[int, int]], ensemble: RewardEnsemble,
+                      gamma: float) -> torch.Tensor:
+        """The members' ``P_i(first ≻ second)`` on ``pairs``, shape ``(L, P)``."""
+        needs_obs = ensemble.needs_observations
+        first = EpisodeBatch.of([episodes[i] for i, _ in pairs], gamma, needs_obs)
+        second = EpisodeBatch.of([episodes[j] for _, j in pairs], gamma, needs_obs)
+        return ensemble.preference_probabilities(first, second)
+
+    def _measure(self, probabilities: torch.Tensor, chosen: torch.Tensor) -> None:
+        """Record the members' spread on the candidates (all columns) and on the chosen ones."""
+        variance = preference_variance(probabilities)
+        self.statistics = {"candidate_p_variance": float(variance.mean()),
+                           "chosen_p_variance": float(variance[chosen].mean())}
+
 
 class RandomQuery(QueryStrategy):
     """Uniform pairs without replacement (the original drew pairs independently, reusing episodes)."""
 
     def select(self, episodes, n, ensemble, gamma, rng):
-        return self.candidates(len(episodes), rng)[:n]
+        pairs = self.candidates(len(episodes), rng)[:n]
+        self.statistics = {}
+        if pairs and ensemble is not None and len(ensemble.members) > 1:
+            self._measure(self.probabilities(episodes, pairs, ensemble, gamma), torch.arange(len(pairs)))
+        return pairs
 
 
 class _ScoredQuery(QueryStrategy):
-    """Draw ``oversampling·n`` candidate pairs, keep the ``n`` with the highest score."""
+    """Draw ``oversampling·n`` candidate pairs, keep the ``n`` with the highest score.
+
+    Raises:
+        ValueError: for ``oversampling < 1`` or an ensemble of fewer than two members.
+    """
 
     def __init__(self, oversampling: float = 2.0, ensemble_size: int = 3):
         if oversampling < 1:
-            raise ValueError(f"oversampling must be ≥ 1, got {oversampling}")
-        if ensemble_size < 2:
-            raise ValueError(f"ensemble_size must be ≥ 2 to measure disagreement, got {ensemble_size}")
+            raise ValueError(f"query.oversampling must be ≥ 1, got {oversampling}")
+        if ensemble_size is None or ensemble_size < 2:
+            raise ValueError(_ensemble_error(ensemble_size))
         self.oversampling, self.ensemble_size = float(oversampling), int(ensemble_size)
 
     def score(self, probabilities: torch.Tensor) -> torch.Tensor:
@@ -63,12 +97,12 @@ class _ScoredQuery(QueryStrategy):
         raise NotImplementedError
 
     def select(self, episodes, n, ensemble, gamma, rng):
+        if len(ensemble.members) < 2:
+            raise ValueError(_ensemble_error(f"an ensemble of {len(ensemble.members)}"))
         pairs = self.candidates(len(episodes), rng)
-        needs_obs = ensemble.needs_observations
-        first = EpisodeBatch.of([episodes[i] for i, _ in pairs], gamma, needs_obs)
-        second = EpisodeBatch.of([episodes[j] for _, j in pairs], gamma, needs_obs)
-        scores = self.score(ensemble.preference_probabilities(first, second))
-        best = torch.argsort(scores, descending=True, stable=True)[:n]
+        probabilities = self.probabilities(episodes, pairs, ensemble, gamma)
+        best = torch.argsort(self.score(probabilities), descending=True, stable=True)[:n]
+        self._measure(probabilities, best)
         return [pairs[int(k)] for k in best]
 
 
@@ -79,12 +113,30 @@ class DisagreementQuery(_ScoredQuery):
     """
 
     def score(self, probabilities):
-        return probabilities.var(0, unbiased=False)
+        return preference_variance(probabilities)
+
+
+def binary_entropy(p: torch.Tensor) -> torch.Tensor:
+    """``H(p)`` in nats of a yes/no answer given with probability ``p``."""
+    p = p.clamp(1e-6, 1 - 1e-6)
+    return -(p * p.log() + (1 - p) * (1 - p).log())
 
 
 class EntropyQuery(_ScoredQuery):
     """Highest entropy of the ensemble-mean preference probability."""
 
     def score(self, probabilities):
-        p = probabilities.mean(0).clamp(1e-6, 1 - 1e-6)
-        return -(p * p.log() + (1 - p) * (1 - p).log())
+        return binary_entropy(probabilities.mean(0))
+
+
+class InfoGainQuery(_ScoredQuery):
+    """The pairs whose label would tell most about which member is right (BALD, Houlsby et al. 2011).
+
+    The score is the mutual information between the label y and the member m, with the members equally likely:
+    ``I(y; m) = H(mean_m P_m) − mean_m H(P_m)``. It is high where members are each sure and disagree, and low
+    both where they agree and where every member is unsure (where entropy alone is highest: a label there
+    tells the ensemble nothing it can act on).
+    """
+
+    def score(self, probabilities):
+        return binary_entropy(probabilities.mean(0)) - binary_entropy(probabilities).mean(0)

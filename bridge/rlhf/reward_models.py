@@ -3,11 +3,16 @@
 Every model maps a transition to a reward, ``forward(features, next_observation) -> (...)``: the same
 function is fitted to the preferences, relabels the replay buffer and rewards the policy (the original code
 fitted w on unit-normalised features but rewarded the policy with raw ones; docs/algorithm.md).
+
+An ensemble's members differ by their initialisation, their order of the pairs and, by default, their own
+bootstrap resample of the comparisons (Christiano et al. 2017; B-Pref), so that their disagreement measures
+what the comparisons leave open rather than the noise of one optimum reached L times.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -16,11 +21,12 @@ from torch import nn
 
 from bridge.agents.networks import NetworkSpec, make_encoder, make_mlp
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, bradley_terry_loss
-from bridge.sim import NUM_FEATURES, THETA_STAR
+from bridge.sim import FEATURE_NAMES, NUM_FEATURES, THETA_STAR, Feature
 from bridge.sim.observation import NUM_PLANES
 
 THETA_NORM = float(np.linalg.norm(THETA_STAR))  # 5.404: learned rewards keep the scale SAC was tuned for
 NORMALISATIONS = ("report", "ball", "none")
+OPTIMIZERS = {"adam": torch.optim.Adam, "nadam": torch.optim.NAdam}
 
 
 class RewardModel(nn.Module):
@@ -54,18 +60,22 @@ class LinearRewardModel(RewardModel):
         seed: seed of the initialisation.
         normalisation: after each step, ``"report"``: zero mean and norm 5.40 (what the report describes),
             ``"ball"``: projection onto ‖w‖ ≤ 5.40 (what the original code did), ``"none"``.
-        lr: Adam learning rate (the report: 1e-4).
+        lr: learning rate (the report: 1e-4, one step per pair).
         norm: the norm of the normalisation (‖θ*‖ = 5.40).
+        optimizer: ``"adam"`` (the original code) or ``"nadam"`` (the report's annex A.2, Table 6).
 
     Raises:
-        ValueError: for an unknown normalisation.
+        ValueError: for an unknown normalisation or optimiser.
     """
 
-    def __init__(self, seed: int = 0, normalisation: str = "report", lr: float = 1e-4, norm: float = THETA_NORM):
+    def __init__(self, seed: int = 0, normalisation: str = "report", lr: float = 1e-4, norm: float = THETA_NORM,
+                 optimizer: str = "adam"):
         super().__init__()
         if normalisation not in NORMALISATIONS:
             raise ValueError(f"unknown normalisation {normalisation!r}; allowed: {', '.join(NORMALISATIONS)}")
-        self.normalisation, self.lr, self.norm = normalisation, lr, norm
+        if optimizer not in OPTIMIZERS:
+            raise ValueError(f"unknown reward_model.model.optimizer {optimizer!r}; allowed: {', '.join(OPTIMIZERS)}")
+        self.normalisation, self.lr, self.norm, self.optimizer = normalisation, lr, norm, optimizer
         generator = torch.Generator().manual_seed(seed)
         self.w = nn.Parameter(torch.randn(NUM_FEATURES, generator=generator))
         self.after_step()
@@ -74,7 +84,7 @@ class LinearRewardModel(RewardModel):
         return features.to(self.w.dtype) @ self.w
 
     def make_optimizer(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.parameters(), lr=self.lr)
+        return OPTIMIZERS[self.optimizer](self.parameters(), lr=self.lr)
 
     def returns(self, batch: EpisodeBatch) -> torch.Tensor:
         # Linear in φ: the return is w·Σγ^tφ_t, with no pass over the transitions.
@@ -96,53 +106,79 @@ class LinearRewardModel(RewardModel):
 
 
 class CNNRewardModel(RewardModel):
-    """A reward from the state after the transition: an encoder like the policy's, then fully connected layers.
+    """A reward of the step as a person judging it sees it: the state after it, and how it ended the episode.
 
-    The output is bounded, ``bound·tanh(·)`` (the original: 5.40·tanh).
+    A convolutional encoder reads the planes after the transition (planes 6–7 mark the block just placed, so
+    the action shows in them); the transition's ``step_features`` (by default success and failure, which the
+    planes cannot show: a collapse or a finished bridge ends the episode) join the encoder's output before the
+    fully connected layers. The output is bounded, ``bound·tanh(·)`` (the original: 5.40·tanh).
 
     Args:
         seed: seed of the initialisation (torch's global generator is left as it was).
-        network: encoder and layer sizes. lr, weight_decay: NAdam settings.
+        network: encoder and layer sizes (``conf/reward_model/cnn_small.yaml``, ``cnn_report.yaml``).
+        lr, weight_decay: NAdam settings.
         grid_size: the task's grid (the planes are ``grid_size + 1`` wide). bound: the largest reward.
+        step_features: names of the features (``bridge.sim.FEATURE_NAMES``) the head reads beside the planes;
+            empty: the state after the transition only.
+
+    Raises:
+        ValueError: for a name that is not a feature.
     """
 
     needs_observations = True
 
     def __init__(self, seed: int = 0, network: dict | NetworkSpec | None = None, lr: float = 3e-5,
-                 weight_decay: float = 1e-4, grid_size: int = 15, bound: float = THETA_NORM):
+                 weight_decay: float = 1e-4, grid_size: int = 15, bound: float = THETA_NORM,
+                 step_features: Sequence[str] = ("success", "failure")):
         super().__init__()
+        unknown = [name for name in step_features if name not in FEATURE_NAMES]
+        if unknown:
+            raise ValueError(f"reward_model.model.step_features: unknown feature(s) {', '.join(map(repr, unknown))}; "
+                             f"allowed: {', '.join(FEATURE_NAMES)}")
         spec = network if isinstance(network, NetworkSpec) else NetworkSpec(**(network or {}))
+        self.step_index = [int(Feature[name.upper()]) for name in step_features]
         with torch.random.fork_rng(devices=[]):  # seeded layers, without reseeding the caller's generator
             torch.manual_seed(seed)
             self.encoder, size = make_encoder(NUM_PLANES, grid_size + 1, spec)
-            self.head = make_mlp(size, spec, 1)
+            self.head = make_mlp(size + len(self.step_index), spec, 1)
         self.lr, self.weight_decay, self.bound = lr, weight_decay, bound
 
     def forward(self, features: torch.Tensor, next_observation: torch.Tensor | None = None) -> torch.Tensor:
         if next_observation is None:
             raise ValueError("the CNN reward model reads the next observation; none was given")
         lead = next_observation.shape[:-3]
-        flat = next_observation.reshape((-1,) + next_observation.shape[-3:])
-        out = self.head(self.encoder(flat)).reshape(lead)
-        return self.bound * torch.tanh(out)
+        encoded = self.encoder(next_observation.reshape((-1,) + next_observation.shape[-3:]))
+        if self.step_index:
+            step = features.reshape(-1, features.shape[-1])[:, self.step_index].to(encoded.dtype)
+            encoded = torch.cat([encoded, step], dim=-1)
+        return self.bound * torch.tanh(self.head(encoded).reshape(lead))
 
     def make_optimizer(self) -> torch.optim.Optimizer:
         return torch.optim.NAdam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
 
 
 class RewardEnsemble(nn.Module):
-    """L independently initialised and trained reward models; their mean is the reward.
+    """L reward models with their own initialisation, order of the pairs and bootstrap resample; their mean is
+    the reward.
 
     Args:
         members: the models (at least one, all of the same kind).
+        bootstrap: fit each member on its own resample, with replacement, of the comparisons (drawn anew at
+            every fit); ``None``: on for an ensemble of two or more members, off for one model. On a single
+            model it would only throw comparisons away, so ``True`` there is ignored with a warning.
     """
 
-    def __init__(self, members: Sequence[RewardModel]):
+    def __init__(self, members: Sequence[RewardModel], bootstrap: bool | None = None):
         super().__init__()
         if not members:
             raise ValueError("a reward ensemble needs at least one member")
         self.members = nn.ModuleList(members)
         self.optimizers = [m.make_optimizer() for m in members]
+        if bootstrap and len(members) == 1:
+            warnings.warn("reward_model.bootstrap=true is ignored for a single reward model (ensemble size 1): "
+                          "it would fit the one model on a resample and lose about a third of the comparisons",
+                          UserWarning, stacklevel=2)
+        self.bootstrap = len(members) > 1 and bootstrap is not False
 
     @property
     def needs_observations(self) -> bool:
@@ -157,24 +193,35 @@ class RewardEnsemble(nn.Module):
         """``P_i(first ≻ second)`` per member, shape ``(L, E)``."""
         return torch.stack([torch.sigmoid(m.returns(first) - m.returns(second)) for m in self.members])
 
+    def preference_metrics(self, first: EpisodeBatch, second: EpisodeBatch, labels: torch.Tensor) -> dict[str, float]:
+        """``accuracy``: how often the members' mean ``P(first ≻ second)`` is on the side of the hard ``labels``;
+        for an ensemble, ``p_variance``: the mean over the pairs of the members' variance of that probability."""
+        probabilities = self.preference_probabilities(first, second)
+        metrics = {"accuracy": float(((probabilities.mean(0) > 0.5).float() == labels).float().mean())}
+        if len(self.members) > 1:
+            metrics["p_variance"] = float(preference_variance(probabilities).mean())
+        return metrics
+
     def fit(self, comparisons: Sequence[Comparison], gamma: float, epochs: int, batch_size: int,
             rng: np.random.Generator) -> float:
         """Train every member on ``comparisons`` (Bradley–Terry, mini-batches); returns the last epoch's mean loss.
 
-        Each member sees the pairs in its own shuffled order.
+        Each member draws its bootstrap resample (if :attr:`bootstrap`) and sees it in its own shuffled order.
         """
         if not comparisons:
             return float("nan")
         first = EpisodeBatch.of([c.first for c in comparisons], gamma, self.needs_observations).precomputed()
         second = EpisodeBatch.of([c.second for c in comparisons], gamma, self.needs_observations).precomputed()
         labels = torch.tensor([c.label for c in comparisons], dtype=torch.float32)
+        n = len(comparisons)
+        batches = max(1, math.ceil(n / batch_size))
         last = []
         for member, optimizer in zip(self.members, self.optimizers):
+            sample = rng.integers(0, n, size=n) if self.bootstrap else np.arange(n)
             member.train()
             for _ in range(epochs):
                 losses = []
-                for index in np.array_split(rng.permutation(len(comparisons)),
-                                            max(1, math.ceil(len(comparisons) / batch_size))):
+                for index in np.array_split(sample[rng.permutation(n)], batches):
                     index = torch.from_numpy(index)
                     loss = bradley_terry_loss(member.returns(first.subset(index)),
                                               member.returns(second.subset(index)), labels[index])
@@ -188,11 +235,32 @@ class RewardEnsemble(nn.Module):
         return float(np.mean(last))
 
     @property
-    def coefficients(self) -> np.ndarray | None:
-        """Mean linear coefficients of the members (``None`` for non-linear models)."""
+    def member_coefficients(self) -> np.ndarray | None:
+        """Every member's linear coefficients, ``(L, 6)`` (``None`` for non-linear models)."""
         if not isinstance(self.members[0], LinearRewardModel):
             return None
-        return np.mean([m.coefficients for m in self.members], axis=0)
+        return np.stack([m.coefficients for m in self.members])
+
+    @property
+    def coefficients(self) -> np.ndarray | None:
+        """Mean linear coefficients of the members (``None`` for non-linear models)."""
+        w = self.member_coefficients
+        return None if w is None else w.mean(0)
+
+    def coefficient_metrics(self) -> dict[str, float]:
+        """``w_<feature>`` (the members' mean), the cosine of that mean with θ* (plain and demeaned) and, for an
+        ensemble, ``member_std_<feature>``: the members' spread (standard deviation over members, ddof 0).
+        Empty for non-linear models."""
+        members = self.member_coefficients
+        if members is None:
+            return {}
+        w, theta = members.mean(0), np.array(THETA_STAR)
+        metrics = {f"w_{name}": float(v) for name, v in zip(FEATURE_NAMES, w)}
+        metrics["cosine_theta"] = cosine(w, theta)
+        metrics["cosine_theta_demeaned"] = cosine(w - w.mean(), theta - theta.mean())
+        if len(members) > 1:
+            metrics.update({f"member_std_{name}": float(v) for name, v in zip(FEATURE_NAMES, members.std(0))})
+        return metrics
 
     def optimizer_state(self) -> list[dict]:
         return [o.state_dict() for o in self.optimizers]
@@ -200,6 +268,11 @@ class RewardEnsemble(nn.Module):
     def load_optimizer_state(self, states: list[dict]) -> None:
         for o, s in zip(self.optimizers, states):
             o.load_state_dict(s)
+
+
+def preference_variance(probabilities: torch.Tensor) -> torch.Tensor:
+    """The members' variance (ddof 0) of ``P_i(σ¹ ≻ σ²)`` per pair, from probabilities of shape ``(L, P)``."""
+    return probabilities.var(0, unbiased=False)
 
 
 def cosine(a: np.ndarray, b: np.ndarray) -> float:

@@ -1,8 +1,10 @@
 """The study this project replicates: the report's Table 2, Table 3, Figure 8 and Figure 9, regenerated from
 MLflow runs as mean ± standard error over seeds, beside the report's own single-run numbers.
 
-- ``bridge.study.rows``: the report's rows, their published numbers, and the ``conf/experiment`` presets
-  that run them;
+- ``bridge.study.rows``: the report's rows, their published numbers, and whether a configuration had the
+  report's settings (†);
+- ``bridge.study.settings``: the report's settings of each row (its annex A.2), and what a run's resolved
+  configuration set otherwise;
 - ``bridge.study.estimates``: means and standard errors over seeds;
 - ``bridge.study.tables``: Tables 2 and 3, and their Markdown;
 - ``bridge.study.curves`` and ``bridge.study.figures``: Figures 8 and 9, their data and their drawing;

@@ -11,7 +11,8 @@ from bridge.study.curves import ROUND_METRIC, TRAINING_SUCCESS, Curve, logged_ga
 from bridge.study.figures import plot_figure8, plot_figure9
 from bridge.study.rows import PROJECT_ROOT, ReportConfiguration, report_configurations
 from bridge.study.tables import (
-    RETURN, SUCCESS, Table2Row, Table3Row, markdown_configurations, markdown_table2, markdown_table3, table2, table3,
+    RETURN, SUCCESS, Table2Row, Table3Row, markdown_configurations, markdown_differences, markdown_table2,
+    markdown_table3, table2, table3,
 )
 from bridge.tracking.runs import ReportError, Selection, publishable_uri
 
@@ -45,7 +46,8 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     notes = list(selection.notes)
-    configs = report_configurations(selection.runs, notes)
+    params = {r.run_id: dict(client.get_run(r.run_id).data.params) for r in selection.runs}
+    configs = report_configurations(selection.runs, notes, params)
     t2, t3 = table2(configs, notes), table3(configs, notes)
     f8 = round_curves(client, configs, round_metric)
     gaps = logged_gaps(selection.runs)
@@ -66,6 +68,10 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
         "## Table 3: learned linear coefficients",
         markdown_table3(t3, {c.label: c.row for c in configs}) if t3 else "No run logged final/w_* (no linear reward).",
     ]
+    if differences := markdown_differences(configs):
+        sections += ["## Settings off the report's", "What each configuration of a report row set otherwise than "
+                     "the report's annex A.2 (its resolved configuration against bridge/study/settings.py); † "
+                     "in the tables marks these.", differences]
     files = []
     if f8:
         plot_figure8(f8, out_dir / "figure8.png", round_metric)

@@ -1,5 +1,6 @@
 """The report's Table 2 (average return under θ* and greedy success rate) and Table 3 (learned linear
-coefficients) over seeds, beside its published single runs, and their Markdown."""
+coefficients, and those before the first fit) over seeds, beside its published single runs, their Markdown,
+and the list of what each † configuration set otherwise than the report."""
 
 from __future__ import annotations
 
@@ -10,10 +11,12 @@ import numpy as np
 
 from bridge.sim import FEATURE_NAMES, THETA_STAR
 from bridge.study.estimates import Estimate, estimate
-from bridge.study.rows import PUBLISHED_TABLE2, PUBLISHED_TABLE3, ReportConfiguration
+from bridge.study.rows import PUBLISHED_INITIAL, PUBLISHED_TABLE2, PUBLISHED_TABLE3, ReportConfiguration
 
 RETURN, SUCCESS = "final/return_mean", "final/success_mean"
 WEIGHT_PREFIX, COSINE = "final/w_", "final/cosine_theta"
+INITIAL_PREFIX, INITIAL_COSINE = "initial/w_", "initial/cosine_theta"  # logged before round 0's fit
+DAGGER = " †"
 
 
 @dataclasses.dataclass
@@ -28,11 +31,15 @@ class Table2Row:
 
 
 class Table3Row(NamedTuple):
-    """One configuration's learned linear coefficients (in the order of FEATURE_NAMES) and their cosine with θ*."""
+    """One configuration's learned linear coefficients (in the order of FEATURE_NAMES) and their cosine with θ*;
+    the same before the first fit where the runs logged them (``None`` otherwise)."""
 
     label: str
     weights: list[Estimate]
     cosine: Estimate
+    initial: list[Estimate] | None = None
+    initial_cosine: Estimate | None = None
+    modified: bool = False
 
 
 def _values(config: ReportConfiguration, metric: str, missing: dict[str, list[str]]) -> list[float]:
@@ -73,7 +80,12 @@ def table3(configs: Sequence[ReportConfiguration], notes: list[str]) -> list[Tab
         if not any(f"{WEIGHT_PREFIX}{FEATURE_NAMES[0]}" in r.metrics for r in c.runs):
             continue  # not a linear reward model
         weights = [estimate(_values(c, f"{WEIGHT_PREFIX}{name}", missing)) for name in FEATURE_NAMES]
-        rows.append(Table3Row(c.label, weights, estimate(_values(c, COSINE, missing))))
+        initial = initial_cosine = None
+        if any(f"{INITIAL_PREFIX}{FEATURE_NAMES[0]}" in r.metrics for r in c.runs):  # runs from before: none
+            initial = [estimate(_values(c, f"{INITIAL_PREFIX}{name}", missing)) for name in FEATURE_NAMES]
+            initial_cosine = estimate(_values(c, INITIAL_COSINE, missing))
+        rows.append(Table3Row(c.label, weights, estimate(_values(c, COSINE, missing)), initial, initial_cosine,
+                              c.modified))
     _missing_note("Table 3", missing, notes)
     return rows
 
@@ -88,10 +100,10 @@ def markdown_table2(rows: Sequence[Table2Row]) -> str:
              "|---|---|---|---|---|---|"]
     for r in rows:
         ret, success = r.published or (None, None)
-        lines.append(f"| {r.label}{' †' if r.modified else ''} | {max(r.ret.n, r.success.n)} | {r.ret} "
+        lines.append(f"| {r.label}{DAGGER if r.modified else ''} | {max(r.ret.n, r.success.n)} | {r.ret} "
                      f"| {_published(ret)} | {r.success} | {_published(success)} |")
     if any(r.modified for r in rows):
-        lines.append("\n† not the report's settings: overrides or another preset (see Configurations).")
+        lines.append(f"\n{DAGGER.strip()} not the report's settings (see Settings off the report's).")
     return "\n".join(lines)
 
 
@@ -107,12 +119,39 @@ def markdown_table3(rows: Sequence[Table3Row], labels_to_rows: Mapping[str, str 
     lines = ["| | seeds | " + " | ".join(FEATURE_NAMES) + " | cos(w, θ*) |",
              "|---|---|" + "---|" * (len(FEATURE_NAMES) + 1),
              "| θ* − mean | | " + " | ".join(f"{v:.2f}" for v in theta - theta.mean()) + " | |"]
-    for label, weights, cosine in rows:
-        lines.append(f"| {label} | {max(w.n for w in weights)} | " + " | ".join(map(str, weights)) + f" | {cosine} |")
-        published = PUBLISHED_TABLE3.get(labels_to_rows.get(label))
-        if published:
-            lines.append(f"| *report: {labels_to_rows[label]}* | 1 | " + " | ".join(f"*{v:.2f}*" for v in published)
-                         + " | |")
+    def line(label: str, weights: Sequence[Estimate], cosine: Estimate) -> str:
+        return f"| {label} | {max(w.n for w in weights)} | " + " | ".join(map(str, weights)) + f" | {cosine} |"
+
+    def published_line(label: str, values: Sequence[float] | None) -> list[str]:
+        return [f"| *report: {label}* | 1 | " + " | ".join(f"*{v:.2f}*" for v in values) + " | |"] if values else []
+
+    for r in rows:
+        row = labels_to_rows.get(r.label)
+        lines.append(line(r.label + (DAGGER if r.modified else ""), r.weights, r.cosine))
+        lines += published_line(str(row), PUBLISHED_TABLE3.get(row))
+        if r.initial is not None:
+            lines.append(line(f"{r.label}: initial coefficients", r.initial, r.initial_cosine))
+            lines += published_line(f"{row}, initial coefficients", PUBLISHED_INITIAL.get(row))
+    return "\n".join(lines)
+
+
+def markdown_differences(configs: Sequence[ReportConfiguration]) -> str:
+    """For each configuration of a report row, the settings its runs had otherwise than the report's
+    (:mod:`bridge.study.settings`), or that it matched them, or why it was judged by its tags instead."""
+    lines = []
+    for c in configs:
+        if c.row is None:
+            continue
+        if c.differences is None:
+            how = "overrides or another preset" if c.modified else "none"
+            lines.append(f"- **{c.label}**{DAGGER if c.modified else ''}: no logged configuration, judged by its "
+                         f"tags: {how}.")
+        elif c.differences:
+            lines.append(f"- **{c.label}**{DAGGER}: " + "; ".join(map(str, c.differences)) + ".")
+        else:
+            lines.append(f"- **{c.label}**: the report's settings.")
+        if c.unlogged:
+            lines[-1] += f" Not logged, so not checked: {', '.join(c.unlogged)}."
     return "\n".join(lines)
 
 

@@ -1,0 +1,325 @@
+"""Reward learning that tests what the report meant: ensembles whose members disagree (bootstrap), their spread
+in MLflow, information-gain queries, the CNN reward's inputs and presets, and clear errors for bad input."""
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from bridge.agents.networks import NetworkSpec
+from bridge.agents.sac import SACAgent, SACConfig
+from bridge.envs import BridgeEnv
+from bridge.rlhf.feedback import SyntheticTeacher
+from bridge.rlhf.loop import RLHFConfig, RLHFLoop
+from bridge.rlhf.preferences import Comparison, EpisodeBatch
+from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, InfoGainQuery, RandomQuery
+from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble, preference_variance
+from bridge.sim import FEATURE_NAMES, BridgeSim, Feature, StabilityCache, TaskSettings, play_random_episode
+from bridge.sim.episode import Episode
+from bridge.sim.observation import NUM_PLANES
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = StabilityCache()
+TINY_CNN = {"conv_layers": 1, "channels": 4, "fc_layers": 1, "fc_width": 8, "batch_norm": False}
+
+
+def random_episodes(n, seed):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        sim = BridgeSim(gap=int(rng.choice(range(1, 8))), cache=CACHE)
+        play_random_episode(sim, rng)
+        out.append(Episode.from_sim(sim))
+    return out
+
+
+def labelled(episodes, seed=0):
+    """Consecutive episodes paired and labelled by the θ* teacher."""
+    rng, teacher = np.random.default_rng(seed), SyntheticTeacher()
+    return [Comparison(0, i, a, b, teacher.preference(a, b, rng), "synthetic", 0.0)
+            for i, (a, b) in enumerate(zip(episodes[::2], episodes[1::2]))]
+
+
+def linear_members(bootstrap=None, n=3, lr=1e-2):
+    return RewardEnsemble([LinearRewardModel(seed=i, lr=lr) for i in range(n)], bootstrap=bootstrap)
+
+
+@pytest.fixture(scope="module")
+def comparisons():
+    return labelled(random_episodes(200, seed=0))
+
+
+@pytest.fixture(scope="module")
+def fitted(comparisons):
+    """Three linear members fitted on the same 100 pairs as a round does (1000 epochs, batches of 32, lr 1e-2),
+    with and without their own bootstrap resamples."""
+    out = {}
+    for bootstrap in (True, False):
+        ensemble = linear_members(bootstrap)
+        ensemble.fit(comparisons, 0.9, epochs=1000, batch_size=32, rng=np.random.default_rng(1))
+        out[bootstrap] = ensemble
+    return out
+
+
+# ------------------------------------------------------------------ §1: an ensemble that disagrees
+def test_bootstrap_is_on_for_ensembles_and_off_for_one_model():
+    assert linear_members().bootstrap and not linear_members(False).bootstrap
+    assert not RewardEnsemble([LinearRewardModel()]).bootstrap
+
+
+def test_after_a_fit_on_the_same_pairs_bootstrapped_members_still_differ(fitted):
+    # Measured: the largest per-feature standard deviation over members is 0.28 with bootstrap and 0.10 without
+    # (2.95 at initialisation); without it, the members converge to one optimum.
+    spread = {b: e.member_coefficients.std(0).max() for b, e in fitted.items()}
+    assert spread[True] > 0.2 and spread[True] > 2 * spread[False]
+    metrics = fitted[True].coefficient_metrics()
+    assert max(metrics[f"member_std_{name}"] for name in FEATURE_NAMES) == pytest.approx(spread[True])
+    assert "member_std_action" not in RewardEnsemble([LinearRewardModel()]).coefficient_metrics()
+
+
+def test_a_refit_keeps_bootstrapped_members_apart_and_without_bootstrap_they_collapse(fitted, comparisons):
+    spread = {}
+    for bootstrap, ensemble in fitted.items():
+        again = linear_members(bootstrap)
+        again.load_state_dict(ensemble.state_dict())
+        again.fit(comparisons, 0.9, epochs=1000, batch_size=32, rng=np.random.default_rng(2))
+        spread[bootstrap] = again.member_coefficients.std(0).max()
+    assert spread[True] > 0.1 and spread[False] < 0.05 and spread[True] > 5 * spread[False]
+
+
+def test_disagreement_picks_pairs_whose_variance_is_above_the_candidates_median(fitted):
+    episodes = random_episodes(160, seed=9)  # not the training pairs
+    variances = {}
+    for bootstrap, ensemble in fitted.items():
+        query = DisagreementQuery(oversampling=2, ensemble_size=3)
+        chosen = query.select(episodes, 40, ensemble, 0.9, np.random.default_rng(4))
+        candidates = query.candidates(len(episodes), np.random.default_rng(4))
+        variance = preference_variance(query.probabilities(episodes, candidates, ensemble, 0.9))
+        median = variance.median()
+        assert all(variance[candidates.index(p)] > median for p in chosen)
+        assert query.statistics["candidate_p_variance"] == pytest.approx(float(variance.mean()))
+        assert query.statistics["chosen_p_variance"] > query.statistics["candidate_p_variance"]
+        variances[bootstrap] = float(variance.mean())
+    assert variances[True] > 5 * variances[False]  # the ranking is of disagreement, not of numerical noise
+
+
+def test_bootstrap_is_reproducible_from_the_generator(comparisons):
+    a, b = linear_members(), linear_members()
+    for ensemble in (a, b):
+        ensemble.fit(comparisons[:30], 0.9, epochs=5, batch_size=8, rng=np.random.default_rng(7))
+    np.testing.assert_array_equal(a.member_coefficients, b.member_coefficients)
+
+
+# ------------------------------------------------------------------ §2: information-gain queries
+def test_info_gain_is_the_mutual_information_between_the_label_and_the_member():
+    p = torch.tensor([[0.99, 0.5, 0.9, 0.7], [0.01, 0.5, 0.9, 0.7], [0.99, 0.5, 0.9, 0.1]])
+
+    def h(x):
+        return -(x * math.log(x) + (1 - x) * math.log(1 - x))
+
+    scores = InfoGainQuery(ensemble_size=3).score(p)
+    for k in range(4):
+        column = p[:, k].tolist()
+        assert scores[k].item() == pytest.approx(h(np.mean(column)) - np.mean([h(x) for x in column]), abs=1e-5)
+    # Sure members that disagree: the most to learn; agreeing members, sure or not: nothing (where entropy peaks).
+    assert scores[0] > scores[3] > 0 and scores[1] == pytest.approx(0, abs=1e-6)
+    assert scores[2] == pytest.approx(0, abs=1e-6)
+    entropy = EntropyQuery(ensemble_size=3).score(p)
+    assert entropy[1] > entropy[0]
+
+
+def test_info_gain_selects_its_best_candidates_and_composes(fitted):
+    episodes = random_episodes(40, seed=11)
+    query = InfoGainQuery(oversampling=2, ensemble_size=3)
+    chosen = query.select(episodes, 10, fitted[True], 0.9, np.random.default_rng(5))
+    candidates = query.candidates(len(episodes), np.random.default_rng(5))
+    scores = query.score(query.probabilities(episodes, candidates, fitted[True], 0.9))
+    best = {candidates[int(k)] for k in torch.argsort(scores, descending=True)[:10]}
+    assert set(chosen) == best and len(set(i for pair in chosen for i in pair)) == 20
+    cfg = compose("query=info_gain")
+    assert type(instantiate(cfg.query)) is InfoGainQuery and cfg.query.ensemble_size == 3
+
+
+# ------------------------------------------------------------------ §3: the CNN reward
+def with_outcome(episode, success):
+    """The same moves (so the same planes), ending in success or in failure."""
+    features = episode.features.copy()
+    features[-1, Feature.SUCCESS], features[-1, Feature.FAILURE] = float(success), float(not success)
+    return dataclasses.replace(episode, features=features, success=success)
+
+
+def outcome_pairs(episodes, seed):
+    rng = np.random.default_rng(seed)
+    pairs = []
+    for i, e in enumerate(episodes):
+        won, lost = with_outcome(e, True), with_outcome(e, False)
+        first_wins = bool(rng.integers(2))
+        pairs.append(Comparison(0, i, won if first_wins else lost, lost if first_wins else won,
+                                float(first_wins), "synthetic", 0.0))
+    return pairs
+
+
+def batches(pairs):
+    return EpisodeBatch.of([c.first for c in pairs], 0.9, True), EpisodeBatch.of([c.second for c in pairs], 0.9, True)
+
+
+def accuracy(ensemble, pairs):
+    return ensemble.preference_metrics(*batches(pairs), torch.tensor([c.label for c in pairs]))["accuracy"]
+
+
+def test_the_cnn_learns_success_and_failure_that_the_planes_alone_do_not_show():
+    episodes = random_episodes(24, seed=3)
+    train, test = outcome_pairs(episodes[:16], seed=0), outcome_pairs(episodes[16:], seed=1)
+    results = {}
+    for step_features in (("success", "failure"), ()):
+        ensemble = RewardEnsemble([CNNRewardModel(seed=0, network=TINY_CNN, lr=3e-3, step_features=step_features)])
+        before = accuracy(ensemble, test)
+        ensemble.fit(train, 0.9, epochs=60, batch_size=8, rng=np.random.default_rng(0))
+        results[step_features] = (before, accuracy(ensemble, test), ensemble.preference_probabilities(*batches(test)))
+    before, after, _ = results[("success", "failure")]
+    assert after == 1.0 and after > before
+    # The planes alone: identical planes, equal returns, P = 0.5 on every pair whatever the fit.
+    torch.testing.assert_close(results[()][2], torch.full((1, len(test)), 0.5))
+
+
+def test_the_cnn_reads_the_step_features_in_every_layout_the_loop_uses():
+    model = CNNRewardModel(seed=0, network=TINY_CNN)
+    batch = EpisodeBatch.of(random_episodes(3, seed=4), 0.9, with_observations=True)
+    assert model(batch.features, batch.observations).shape == batch.mask.shape  # (E, T): fitting
+    flat = model(batch.features.reshape(-1, 6), batch.observations.flatten(0, 1))  # relabel, env
+    torch.testing.assert_close(flat, model(batch.features, batch.observations).reshape(-1))
+    success = batch.features.clone()
+    success[..., Feature.SUCCESS] = 1 - success[..., Feature.SUCCESS]
+    assert not torch.equal(model(success, batch.observations), model(batch.features, batch.observations))
+
+
+@pytest.mark.parametrize("choice, conv, channels, fc_layers, batch_norm", [
+    ("cnn", 1, 8, 1, False), ("cnn_small", 1, 8, 1, False), ("cnn_report", 5, 64, 3, True),
+])
+def test_the_cnn_presets_are_named_for_what_they_are_and_not_the_policys(choice, conv, channels, fc_layers,
+                                                                       batch_norm):
+    cfg = compose(f"reward_model={choice}", "agent=small")
+    model = instantiate(cfg.reward_model.model, seed=0)
+    convolutions = [m for m in model.encoder if isinstance(m, torch.nn.Conv2d)]
+    assert len(convolutions) == conv and convolutions[0].out_channels == channels
+    assert sum(isinstance(m, torch.nn.Linear) for m in model.head) == fc_layers + 1
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.encoder) == batch_norm
+    assert model.step_index == [Feature.SUCCESS, Feature.FAILURE]
+    assert model.make_optimizer().__class__.__name__ == "NAdam" and model.lr == 3e-5
+
+
+# ------------------------------------------------------------------ §1, §4: the loop logs spread and the start
+class Recorder:
+    def __init__(self):
+        self.logged = []
+
+    def log_metrics(self, metrics, step):
+        self.logged.append((step, dict(metrics)))
+
+    def flush(self):
+        pass
+
+
+def test_the_loop_logs_the_initial_coefficients_and_the_members_spread(tmp_path):
+    torch.manual_seed(0)
+    settings = TaskSettings(gaps=(1, 2))
+    agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
+                     SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
+    ensemble = linear_members()
+    initial = ensemble.coefficients
+    cfg = RLHFConfig(policy_episodes=8, reward_epochs=10, reward_batch_size=4, final_episodes=8,
+                     final_stop_at_success=None, final_eval_every=0, eval_episodes=1, heldout_pairs=10)
+    recorder = Recorder()
+    loop = RLHFLoop(agent, ensemble, DisagreementQuery(ensemble_size=3), SyntheticTeacher(), [4, 4],
+                    lambda seed, reward: BridgeEnv(batch_size=(4,), settings=settings, reward=reward, seed=seed),
+                    cfg, settings, run_dir=tmp_path, tracker=recorder, seed=3)
+    loop.run_round(0)
+    loop.run_round(1)
+    (step, first), *rounds = [(s, m) for s, m in recorder.logged if "reward/loss" in m or "initial/w_action" in m]
+    assert step == 0 and "reward/loss" not in first  # logged before the first fit
+    np.testing.assert_allclose([first[f"initial/w_{n}"] for n in FEATURE_NAMES], initial, rtol=1e-6)
+    assert first["initial/member_std_sides"] > 0.5 and "initial/cosine_theta" in first
+    assert [s for s, _ in rounds] == [0, 1] and sum("initial/w_action" in m for _, m in recorder.logged) == 1
+    for _, metrics in rounds:
+        assert all(f"reward/member_std_{n}" in metrics for n in FEATURE_NAMES)
+        assert metrics["reward/heldout_p_variance"] >= 0 and 0 <= metrics["reward/heldout_accuracy"] <= 1
+        assert metrics["queries/chosen_p_variance"] >= metrics["queries/candidate_p_variance"] > 0
+
+
+def test_a_random_query_measures_an_ensembles_spread_and_not_a_single_models(fitted):
+    episodes = random_episodes(20, seed=12)
+    query = RandomQuery()
+    query.select(episodes, 10, fitted[True], 0.9, np.random.default_rng(0))
+    assert query.statistics["candidate_p_variance"] == query.statistics["chosen_p_variance"] > 0
+    query.select(episodes, 10, RewardEnsemble([LinearRewardModel()]), 0.9, np.random.default_rng(0))
+    assert query.statistics == {}
+
+
+# ------------------------------------------------------------------ §6: bad input
+@pytest.mark.parametrize("strategy", [DisagreementQuery, EntropyQuery, InfoGainQuery])
+def test_an_ensemble_query_of_one_model_names_both_keys(strategy):
+    with pytest.raises(ValueError, match=r"query\.ensemble_size must be ≥ 2 .*got 1.*reward_model\.ensemble_size"):
+        strategy(ensemble_size=1)
+    with pytest.raises(ValueError, match=r"query\.ensemble_size must be ≥ 2 .*got None.*reward_model\.ensemble_size"):
+        strategy(ensemble_size=None)
+    with pytest.raises(ValueError, match=r"got an ensemble of 1.*reward_model\.ensemble_size"):
+        strategy(ensemble_size=3).select(random_episodes(8, seed=1), 2, RewardEnsemble([LinearRewardModel()]), 0.9,
+                                         np.random.default_rng(0))
+
+
+def test_bootstrap_on_one_model_is_ignored_with_a_warning(comparisons):
+    with pytest.warns(UserWarning, match=r"reward_model\.bootstrap=true is ignored for a single reward model"):
+        asked = RewardEnsemble([LinearRewardModel(seed=0, lr=1e-2)], bootstrap=True)
+    plain = RewardEnsemble([LinearRewardModel(seed=0, lr=1e-2)])
+    for ensemble in (asked, plain):
+        ensemble.fit(comparisons, 0.9, epochs=20, batch_size=32, rng=np.random.default_rng(0))
+    assert not asked.bootstrap
+    np.testing.assert_array_equal(asked.coefficients, plain.coefficients)  # every comparison, as without it
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: LinearRewardModel(optimizer="sgd"), r"reward_model\.model\.optimizer 'sgd'; allowed: adam, nadam"),
+    (lambda: CNNRewardModel(network=TINY_CNN, step_features=["win"]),
+     r"step_features: unknown feature\(s\) 'win'; allowed: action, closer"),
+    (lambda: DisagreementQuery(oversampling=0.5), r"query\.oversampling must be ≥ 1"),
+])
+def test_bad_reward_settings_name_the_key_and_what_is_allowed(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_make_ensemble_bootstraps_ensembles_unless_switched_off():
+    from bridge.experiment import make_ensemble
+
+    cfg = compose("query=disagreement")
+    ensemble = make_ensemble(cfg, instantiate(cfg.query).ensemble_size)
+    assert len(ensemble.members) == 3 and ensemble.bootstrap
+    assert len({tuple(m.coefficients) for m in ensemble.members}) == 3  # their own initialisations
+    assert not make_ensemble(compose("query=disagreement", "reward_model.bootstrap=false"), 3).bootstrap
+    assert not make_ensemble(compose(), 1).bootstrap
+
+
+def test_the_linear_report_preset_is_nadam_at_1e_4():
+    model = instantiate(compose("reward_model=linear_report").reward_model.model, seed=0)
+    assert model.make_optimizer().__class__.__name__ == "NAdam" and model.lr == 1e-4
+    assert instantiate(compose().reward_model.model, seed=0).make_optimizer().__class__.__name__ == "Adam"
+
+
+# ------------------------------------------------------------------ helpers
+def compose(*overrides):
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    import bridge.experiment  # noqa: F401  (registers the config schemas, as the entry points do)
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf"), job_name="rlhf"):
+        return hydra_compose("rlhf", overrides=list(overrides))
+
+
+def instantiate(node, **kwargs):
+    from hydra.utils import instantiate as hydra_instantiate
+
+    return hydra_instantiate(node, **kwargs)
