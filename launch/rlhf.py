@@ -20,6 +20,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from bridge.agents.training import TrainingStopped
 from bridge.experiment import (
     check_resumed_config,
     final_evaluation,
@@ -35,7 +36,7 @@ from bridge.experiment import (
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.preferences import Comparison
 from bridge.rlhf.schedule import query_schedule
-from bridge.tracking import MlflowRun, flatten_config
+from bridge.tracking import MlflowRun, flatten_config, preemption
 
 log = logging.getLogger("rlhf")
 
@@ -92,14 +93,19 @@ def main(cfg: DictConfig) -> None:
         log.info(summary)
 
     loop = RLHFLoop(agent, ensemble, query, feedback, counts, make_env_factory(cfg), loop_cfg, settings, run_dir,
-                    tracker=tracker, seed=cfg.seed, on_round=on_round)
+                    tracker=tracker, seed=cfg.seed, on_round=on_round, should_stop=preemption.stop_requested)
     if loop.load_checkpoint():
         log.info("resuming %s at round %d", run_dir, loop.state.next_round)
         if bar is not None:
             bar.update(loop.state.next_round)
     try:
         with tracker.marking_failures():
-            loop.run()
+            try:
+                loop.run()
+            except TrainingStopped:  # a Slurm pre-emption, checkpointed (mid-round): the launcher requeues the job
+                k = loop.state.next_round
+                preemption.stopped(tracker, f"round {k}" if k < len(counts) else "the final training")
+                return
             results = final_evaluation(agent.actor, make_protocols(cfg), settings, cfg.seed, loop_cfg.gamma, tracker,
                                        run_dir / "constructions", step=len(counts))
     finally:

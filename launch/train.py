@@ -18,7 +18,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from bridge.agents.evaluate import GapEvaluation
-from bridge.agents.training import ForwardTrainer, Progress, TrainConfig
+from bridge.agents.training import ForwardTrainer, Progress, TrainConfig, TrainingStopped
 from bridge.envs import make_reward
 from bridge.experiment import (
     check_resumed_config,
@@ -31,7 +31,7 @@ from bridge.experiment import (
     summary_line,
     task_settings,
 )
-from bridge.tracking import flatten_config
+from bridge.tracking import flatten_config, preemption
 
 log = logging.getLogger("train")
 
@@ -51,7 +51,7 @@ def main(cfg: DictConfig) -> None:
     make_env, reward = make_env_factory(cfg), make_reward(cfg.reward)
     trainer = ForwardTrainer(
         agent, lambda seed: make_env(seed, reward), train_cfg, settings, tracker=tracker,
-        checkpoint_path=run_dir / "checkpoint", seed=cfg.seed,
+        checkpoint_path=run_dir / "checkpoint", seed=cfg.seed, should_stop=preemption.stop_requested,
     )
     if trainer.load_checkpoint():
         log.info("resuming %s at %d transitions", run_dir, trainer.progress.frames)
@@ -77,6 +77,9 @@ def main(cfg: DictConfig) -> None:
             except KeyboardInterrupt:
                 trainer.save_checkpoint()  # Ctrl-C loses nothing either
                 raise
+            except TrainingStopped as stop:  # a Slurm pre-emption, checkpointed: the launcher requeues the job
+                preemption.stopped(tracker, f"{stop.progress.frames} transitions")
+                return
     finally:
         if bar is not None:
             bar.close()

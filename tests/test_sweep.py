@@ -3,8 +3,10 @@ exceptions into warnings), and real multiruns of a stand-in job (tests/sweep_app
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -62,8 +64,11 @@ def test_the_launcher_presets_compose():
     local = compose_hydra("rlhf", ["hydra/launcher=workstation"], "rlhf").hydra.launcher
     assert local._target_.endswith("JoblibLauncher") and local.n_jobs == 2
     slurm = compose_hydra("train", ["hydra/launcher=slurm", "hydra.launcher.partition=cpu"], "train").hydra.launcher
-    assert slurm._target_.endswith("SlurmLauncher") and slurm.partition == "cpu"
-    assert slurm.cpus_per_task == 3 and slurm.mem_gb == 12 and slurm.max_num_timeout == 5
+    assert slurm._target_ == "hydra_plugins.bridge_rlhf.SlurmLauncher" and slurm.partition == "cpu"
+    # What the default agent needs: its torch threads, and its peak memory with a full buffer (README, Launchers).
+    assert slurm.cpus_per_task == 2 and slurm.mem_gb == 6 and slurm.max_num_timeout == 5
+    one_thread = compose_hydra("rlhf", ["hydra/launcher=slurm", "threads=1"], "rlhf").hydra.launcher
+    assert one_thread.cpus_per_task == 1
 
 
 def test_a_preset_for_the_other_entry_point_is_refused_with_a_clear_message(as_current_job):
@@ -104,6 +109,25 @@ def test_the_callback_creates_the_parent_run_and_terminates_it(tmp_path, trackin
     assert tracking["client"].get_run(again.run_id).info.status == "FAILED"
     again.on_multirun_end(cfg)  # terminates once only
     assert tracking["client"].get_run(again.run_id).info.status == "FAILED"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_launching_process_stopped_by_sigterm_or_ctrl_c_marks_the_parent_killed(tmp_path, tracking, signum):
+    cfg = compose_hydra("train", [f"mlflow.tracking_uri={tracking['uri']}", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+                        "train")
+    before = signal.getsignal(signum)
+    callback = MlflowSweepCallback()
+    callback.on_multirun_start(cfg)
+    try:
+        with pytest.raises(KeyboardInterrupt, match=f"the sweep's launching process got {signum.name}"):
+            os.kill(os.getpid(), signum)
+            time.sleep(10)  # the handler runs in this thread, at the latest when the sleep is interrupted
+    finally:
+        callback._fail_if_open()  # what the atexit hook does once the KeyboardInterrupt ended the process
+    parent = tracking["client"].get_run(callback.run_id)
+    assert parent.info.status == "KILLED"
+    assert parent.data.tags["choice.final_eval.report"] == "report"  # "eval@final_eval.report": no "@" in a tag
+    assert signal.getsignal(signum) is before  # the launching process's own handlers are back
 
 
 def test_the_callback_resets_what_a_reused_worker_carries_over(tmp_path, tracking):

@@ -74,6 +74,21 @@ class Progress:
     last_checkpoint: int = 0
     solved: bool = False
     greedy_success: dict = dataclasses.field(default_factory=dict)
+    pending_updates: float = 0.0  # updates owed to collected transitions (a stop between updates leaves some)
+
+
+class TrainingStopped(Exception):
+    """Raised by :meth:`ForwardTrainer.run` when ``should_stop`` asked it to stop (a Slurm pre-emption).
+
+    The trainer stopped between two SAC updates or batches, with its checkpoint written if it has a path.
+
+    Attributes:
+        progress: where it stopped.
+    """
+
+    def __init__(self, progress: Progress):
+        super().__init__(f"training stopped on request at {progress.frames} transitions")
+        self.progress = progress
 
 
 class ForwardTrainer:
@@ -85,6 +100,9 @@ class ForwardTrainer:
         tracker: metrics sink. checkpoint_path: where checkpoints go (``None``: none).
         seed: base seed of environments and evaluation.
         on_evaluation: called with each probe (progress bars).
+        should_stop: asked between SAC updates and batches; when it returns True the trainer checkpoints and
+            raises :class:`TrainingStopped`. A flag set by a signal handler, so that a signal never interrupts
+            torchrl mid-update (see ``bridge/tracking/preemption.py``).
     """
 
     def __init__(
@@ -97,35 +115,45 @@ class ForwardTrainer:
         checkpoint_path: Path | None = None,
         seed: int = 0,
         on_evaluation: Callable[[dict[int, GapEvaluation], Progress], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
     ):
         self.agent, self.make_env, self.cfg = agent, make_env, cfg
         self.settings, self.seed = settings, seed
         self.tracker = tracker or NullTracker()
         self.checkpoint_path = checkpoint_path
         self.on_evaluation = on_evaluation
+        self.should_stop = should_stop or (lambda: False)
         self.progress = Progress()
         self.recent = {g: collections.deque(maxlen=cfg.success_window) for g in settings.gaps}
 
     # ------------------------------------------------------------------ the loop
     def run(self, progress_bar=None, evaluate_at_end: bool = True) -> Progress:
-        """Collect, update and evaluate until the budget is spent or every gap is solved."""
+        """Collect, update and evaluate until the budget is spent or every gap is solved.
+
+        Raises:
+            TrainingStopped: ``should_stop`` returned True (the checkpoint is written first).
+        """
         cfg, p = self.cfg, self.progress
         env = self.make_env(self.seed + p.frames)  # a resumed run gets fresh, differently seeded episodes
         collector = Collector(
             env, self.agent.actor, frames_per_batch=cfg.frames_per_batch, auto_register_policy_transforms=False,
             total_frames=max(cfg.total_frames - p.frames, cfg.frames_per_batch),
         )
-        pending_updates, start = 0.0, time.perf_counter() - p.seconds
+        start = time.perf_counter() - p.seconds
         try:
             for data in collector:
                 data = data.reshape(-1)
                 self.agent.store(data)
                 metrics = self._episode_metrics(data)
                 p.frames += data.numel()
+                stop = self.should_stop()
                 if self.agent.ready():
-                    pending_updates += self.agent.cfg.updates_per_step * data.numel()
-                    losses = [self.agent.update() for _ in range(int(pending_updates))]
-                    pending_updates -= int(pending_updates)
+                    p.pending_updates += self.agent.cfg.updates_per_step * data.numel()
+                    losses = []
+                    while p.pending_updates >= 1 and not stop:  # agent=paper: ~1.5 s an update, 64 a batch
+                        losses.append(self.agent.update())
+                        p.pending_updates -= 1
+                        stop = self.should_stop()
                     if losses:
                         metrics.update({f"train/{k}": sum(x[k] for x in losses) / len(losses) for k in losses[0]})
                 p.seconds = time.perf_counter() - start
@@ -133,13 +161,18 @@ class ForwardTrainer:
                 self.tracker.log_metrics(metrics, step=p.frames)
                 if progress_bar is not None:
                     progress_bar.update(data.numel())
+                spent = p.frames >= cfg.total_frames or (
+                    cfg.total_episodes is not None and p.episodes >= cfg.total_episodes
+                )
+                if stop and not spent:  # a spent budget finishes instead; the probe waits for the resumed run
+                    if self.checkpoint_path:
+                        self.save_checkpoint()
+                    raise TrainingStopped(p)
                 if cfg.eval_every and p.frames - p.last_eval >= cfg.eval_every:
                     self.evaluate_now()
                 if self.checkpoint_path and p.frames - p.last_checkpoint >= cfg.checkpoint_every:
                     self.save_checkpoint()
-                if p.solved or p.frames >= cfg.total_frames or (
-                    cfg.total_episodes is not None and p.episodes >= cfg.total_episodes
-                ):
+                if p.solved or spent:
                     break
         finally:
             collector.shutdown()

@@ -4,7 +4,9 @@ Per round: generate episodes with the sampled policy → pair them (query strate
 source) → fit the reward models on the last N comparisons → relabel the replay buffer → improve the policy
 with SAC on the current reward. After the last round: train on the final reward and evaluate greedily
 (the evaluation protocols, run by the caller). Every round is seeded from ``(seed, round)`` and checkpointed at its end, so a killed run resumes
-at the start of the round it was in and ends as an uninterrupted run would.
+at the start of the round it was in and ends as an uninterrupted run would. A run asked to stop (``should_stop``,
+a Slurm pre-emption) stops between SAC updates instead, checkpoints mid-round and, resumed, continues that
+round's policy improvement with its reward already fitted.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import torch
 from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
 from bridge.agents.evaluate import evaluate, gap_metrics, play_episodes, policy_logits
 from bridge.agents.sac import SACAgent
-from bridge.agents.training import ForwardTrainer, NullTracker, TrainConfig, Tracker
+from bridge.agents.training import ForwardTrainer, NullTracker, Progress, TrainConfig, Tracker, TrainingStopped
 from bridge.rlhf.feedback import FeedbackSource, SyntheticTeacher
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
 from bridge.rlhf.queries import QueryStrategy
@@ -92,6 +94,7 @@ class LoopState:
     frames: int = 0
     episodes: int = 0
     finished: bool = False
+    stopped: dict | None = None  # the SAC training a stop interrupted: its stage (round, or rounds for the final)
 
 
 class RLHFLoop:
@@ -105,18 +108,22 @@ class RLHFLoop:
         cfg: the loop's settings. settings: the task (its gaps are drawn from and evaluated).
         run_dir: where the preference log and checkpoints live. tracker: metrics sink. seed: base seed.
         on_round: called after every round with its metrics (progress display, pictures).
+        should_stop: asked between SAC updates and rounds; True stops the loop with :class:`TrainingStopped`
+            after a checkpoint (mid-round if a round is in progress).
     """
 
     def __init__(self, agent: SACAgent, ensemble: RewardEnsemble, query: QueryStrategy, feedback: FeedbackSource,
                  counts: Sequence[int], make_env: Callable, cfg: RLHFConfig, settings: TaskSettings,
                  run_dir: Path, tracker: Tracker | None = None, seed: int = 0,
-                 on_round: Callable[[int, dict, list[Comparison]], None] | None = None):
+                 on_round: Callable[[int, dict, list[Comparison]], None] | None = None,
+                 should_stop: Callable[[], bool] | None = None):
         self.agent, self.ensemble, self.query, self.feedback = agent, ensemble, query, feedback
         self.counts, self.make_env, self.cfg = list(counts), make_env, cfg
         self.settings, self.seed = settings, seed
         self.run_dir = Path(run_dir)
         self.tracker = tracker or NullTracker()
         self.on_round = on_round
+        self.should_stop = should_stop or (lambda: False)
         self.preferences = PreferenceLog(self.run_dir / "preferences.jsonl")
         self.state = LoopState()
         self.cache = new_cache(settings)
@@ -124,13 +131,37 @@ class RLHFLoop:
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> None:
-        """All remaining rounds, then the final training (the evaluation protocols run afterwards, apart)."""
+        """All remaining rounds, then the final training (the evaluation protocols run afterwards, apart).
+
+        Raises:
+            TrainingStopped: ``should_stop`` returned True (the checkpoint is written first).
+        """
         while self.state.next_round < len(self.counts):
+            if self.should_stop():  # between rounds: the last one is checkpointed already
+                raise TrainingStopped(Progress(frames=self.state.frames, episodes=self.state.episodes))
             self.run_round(self.state.next_round)
         self.finish()
 
     def run_round(self, k: int) -> dict[str, float]:
-        """One round: generate, pair, label, fit, relabel, improve the policy; then checkpoint."""
+        """One round: generate, pair, label, fit, relabel, improve the policy; then checkpoint.
+
+        A round that was stopped during its policy improvement continues there (its comparisons are logged).
+        """
+        if self.state.stopped is not None and self.state.stopped["stage"] == k:
+            loss, answered = self.state.stopped["loss"], [c for c in self.preferences.comparisons if c.round == k]
+        else:
+            loss, answered = self.learn_reward(k)
+        self.improve_policy(self.cfg.policy_episodes, seed=round_seed(self.seed, k), stage=k, loss=loss)
+        metrics = self.round_metrics(k, loss, n_answered=len(answered))
+        self.tracker.log_metrics(metrics, step=k)
+        self.state.next_round = k + 1
+        self.save_checkpoint()
+        if self.on_round:
+            self.on_round(k, metrics, answered)
+        return metrics
+
+    def learn_reward(self, k: int) -> tuple[float, list[Comparison]]:
+        """Round ``k``'s reward learning: generate, pair, label, fit, relabel. Returns the loss and the answers."""
         rng = np.random.default_rng([self.seed, k])
         torch.manual_seed(round_seed(self.seed, k))
         if k == 0 and (initial := self.ensemble.coefficient_metrics()):  # Table 3's initial coefficients
@@ -147,14 +178,7 @@ class RLHFLoop:
             self.agent.relabel(self.ensemble)
         else:
             self.agent.buffer.empty()
-        self.improve_policy(self.cfg.policy_episodes, seed=round_seed(self.seed, k))
-        metrics = self.round_metrics(k, loss, n_answered=len(answered))
-        self.tracker.log_metrics(metrics, step=k)
-        self.state.next_round = k + 1
-        self.save_checkpoint()
-        if self.on_round:
-            self.on_round(k, metrics, answered)
-        return metrics
+        return loss, answered
 
     def generate(self, count: int, seed: int) -> list[Episode]:
         """``count`` episodes of the sampled policy, gaps drawn uniformly."""
@@ -165,14 +189,35 @@ class RLHFLoop:
         return [Episode.from_sim(sim) for sim in sims]
 
     def improve_policy(self, episodes: int, seed: int, stop_at_success: float | None = None,
-                       eval_every: int = 0, eval_episodes: int = 1) -> ForwardTrainer:
-        """SAC on the current reward for ``episodes`` episodes (the agent and its buffer continue)."""
+                       eval_every: int = 0, eval_episodes: int = 1, stage: int | None = None,
+                       loss: float | None = None) -> ForwardTrainer:
+        """SAC on the current reward for ``episodes`` episodes (the agent and its buffer continue).
+
+        ``stage`` (the round, or the number of rounds for the final training) identifies it: stopped, it is
+        checkpointed with its progress (and the round's reward ``loss``), and the same stage resumed continues it.
+        """
         cfg = TrainConfig(total_frames=10**9, total_episodes=episodes, frames_per_batch=64, eval_every=eval_every,
                           eval_episodes=eval_episodes, checkpoint_every=10**12, stop_at_success=stop_at_success)
         trainer = ForwardTrainer(self.agent, lambda s: self.make_env(s, self.ensemble), cfg, self.settings,
                                  tracker=OffsetTracker(self.tracker, self.state.frames, self.state.episodes),
-                                 seed=seed)
-        trainer.run(evaluate_at_end=stop_at_success is not None)
+                                 seed=seed, should_stop=self.should_stop)
+        stopped = self.state.stopped
+        if stopped is not None and stopped["stage"] == stage:
+            trainer.progress = Progress(**stopped["progress"])
+            for g, values in stopped["recent"].items():
+                trainer.recent[g].extend(values)
+            torch.set_rng_state(stopped["torch_rng"])
+            log.info("continuing the policy improvement of %s at %d episodes",
+                     f"round {stage}" if stage < len(self.counts) else "the final training", trainer.progress.episodes)
+        try:
+            trainer.run(evaluate_at_end=stop_at_success is not None)
+        except TrainingStopped:
+            self.state.stopped = {"stage": stage, "loss": loss, "progress": dataclasses.asdict(trainer.progress),
+                                  "recent": {g: list(q) for g, q in trainer.recent.items()},
+                                  "torch_rng": torch.get_rng_state()}
+            self.save_checkpoint()
+            raise
+        self.state.stopped = None
         self.state.frames += trainer.progress.frames
         self.state.episodes += trainer.progress.episodes
         return trainer
@@ -182,7 +227,7 @@ class RLHFLoop:
         if not self.state.finished:
             self.improve_policy(self.cfg.final_episodes, seed=round_seed(self.seed, len(self.counts)),
                                 stop_at_success=self.cfg.final_stop_at_success,
-                                eval_every=self.cfg.final_eval_every, eval_episodes=1)
+                                eval_every=self.cfg.final_eval_every, eval_episodes=1, stage=len(self.counts))
             self.state.finished = True
             self.save_checkpoint()
         metrics = {f"final/{k}": v for k, v in self.reward_metrics().items()}

@@ -1,0 +1,662 @@
+"""Slurm: pre-emption that resumes, requests that fit the node, and a real single-node Slurm.
+
+The first half runs everywhere: the training loops' stop hook (``should_stop``: forward RL, RLHF mid-round),
+the pre-emption decisions of ``bridge/tracking/preemption.py``, and the launcher's request check and wait
+(``bridge/tracking/sweep.py``) against canned ``sinfo``/``squeue`` answers.
+
+The second half starts a Slurm for the module (:class:`LocalSlurm`: Debian's ``slurm-wlm`` and ``munge``,
+slurmctld and slurmd on localhost, partition ``cpu``; ``.ci/run`` installs them) and sweeps through
+``hydra/launcher=slurm`` for real. It is skipped, with the reason, where those programs are missing.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+TRAIN_TINY = [
+    "envs=4", "sim.gaps=[1,2]", "train.frames_per_batch=32", "train.eval_episodes=2", "progress=false",
+    "agent.network.conv_layers=1", "agent.network.channels=8", "agent.network.fc_layers=1",
+    "agent.sac.warmup=64", "agent.sac.batch_size=32", "agent.sac.buffer_capacity=5000",
+    "final_eval.report.episodes_per_gap=2", "~final_eval.sampled",
+]
+RLHF_TINY = [
+    "envs=4", "sim.gaps=[1,2]", "progress=false", "schedule.total_queries=12", "schedule.rounds=3",
+    "rlhf.policy_episodes=12", "rlhf.reward_epochs=10", "rlhf.reward_batch_size=4", "rlhf.final_episodes=12",
+    "rlhf.final_stop_at_success=null", "rlhf.eval_episodes=2", "final_eval.report.episodes_per_gap=2",
+    "~final_eval.sampled", "rlhf.heldout_pairs=10", "agent.network.conv_layers=1", "agent.network.channels=4",
+    "agent.network.fc_layers=1", "agent.network.fc_width=16", "agent.sac.warmup=32", "agent.sac.batch_size=16",
+    "agent.sac.buffer_capacity=5000",
+]
+
+
+def compose(config_name, overrides):
+    import bridge.configs  # noqa: F401  (registers the structured configs)
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF), job_name=config_name):
+        return hydra_compose(config_name, overrides=overrides)
+
+
+class StopAfter:
+    """A ``should_stop`` that answers True from its ``n``-th call on (once armed)."""
+
+    def __init__(self, n: int, armed: bool = True):
+        self.n, self.armed, self.calls = n, armed, 0
+
+    def __call__(self) -> bool:
+        if self.armed:
+            self.calls += 1
+        return self.armed and self.calls >= self.n
+
+
+class Recorder:
+    """A tracker that keeps every metric (name → [(step, value)])."""
+
+    def __init__(self):
+        self.metrics = {}
+
+    def log_metrics(self, metrics, step):
+        for name, value in metrics.items():
+            self.metrics.setdefault(name, []).append((step, value))
+
+    def flush(self):
+        pass
+
+
+# ---------------------------------------------------------------------------------------------- the stop hook
+
+def forward_trainer(tmp_path, should_stop=None, total_frames=256):
+    from bridge.agents.training import ForwardTrainer, TrainConfig
+    from bridge.envs import make_reward
+    from bridge.experiment import make_agent, make_env_factory, task_settings
+
+    cfg = compose("train", [*TRAIN_TINY, "threads=1"])
+    make_env, reward = make_env_factory(cfg), make_reward(cfg.reward)
+    train_cfg = TrainConfig(**{**cfg.train, "total_frames": total_frames, "eval_every": 0, "checkpoint_every": 10**9,
+                               "stop_at_success": None})
+    return ForwardTrainer(make_agent(cfg), lambda seed: make_env(seed, reward), train_cfg, task_settings(cfg.sim),
+                          checkpoint_path=tmp_path / "checkpoint", should_stop=should_stop)
+
+
+def test_a_stopped_forward_run_checkpoints_between_updates_and_resumes_to_the_same_counts(tmp_path):
+    import torch
+
+    from bridge.agents.training import TrainingStopped
+
+    torch.manual_seed(0)
+    whole = forward_trainer(tmp_path / "whole")
+    whole.run(evaluate_at_end=False)
+
+    torch.manual_seed(0)
+    stop = StopAfter(12)  # one call per batch, one per SAC update: this lands between two updates of a batch
+    first = forward_trainer(tmp_path / "stopped", should_stop=stop)
+    with pytest.raises(TrainingStopped, match=r"training stopped on request at \d+ transitions") as stopped:
+        first.run(evaluate_at_end=False)
+    frames, updates = stopped.value.progress.frames, first.agent.num_updates
+    assert 0 < frames < 256 and first.progress.pending_updates >= 1  # the batch's remaining updates are owed
+    saved = torch.load(tmp_path / "stopped" / "checkpoint" / "checkpoint.pt", weights_only=False)
+    assert saved["progress"]["frames"] == frames and saved["agent"]["num_updates"] == updates
+
+    resumed = forward_trainer(tmp_path / "stopped")
+    assert resumed.load_checkpoint() and resumed.progress.frames == frames
+    resumed.run(evaluate_at_end=False)
+    assert resumed.progress.frames == whole.progress.frames == 256
+    assert resumed.agent.num_updates == whole.agent.num_updates  # no update lost or doubled by the stop
+
+
+def rlhf_loop(run_dir, tracker, should_stop=None, on_round=None):
+    from hydra.utils import instantiate
+
+    from bridge.experiment import make_agent, make_ensemble, make_env_factory, task_settings
+    from bridge.rlhf.loop import RLHFConfig, RLHFLoop
+    from bridge.rlhf.schedule import query_schedule
+
+    cfg = compose("rlhf", [*RLHF_TINY, "threads=1"])
+    counts = query_schedule(cfg.schedule.total_queries, cfg.schedule.rounds, cfg.schedule.initial_fraction,
+                            cfg.schedule.kind)
+    query = instantiate(cfg.query)
+    return RLHFLoop(make_agent(cfg), make_ensemble(cfg, cfg.reward_model.ensemble_size), query,
+                    instantiate(cfg.feedback), counts, make_env_factory(cfg), RLHFConfig(**cfg.rlhf),
+                    task_settings(cfg.sim), run_dir, tracker=tracker, seed=0, on_round=on_round,
+                    should_stop=should_stop)
+
+
+def test_a_stopped_rlhf_round_is_checkpointed_mid_round_and_continues_without_asking_again(tmp_path):
+    import torch
+
+    from bridge.agents.training import TrainingStopped
+
+    # Armed once round 0 is over, the second call is the first batch of round 1's policy improvement (the
+    # first is the check between rounds): round 1 has asked and fitted, its SAC training has begun.
+    stop = StopAfter(2, armed=False)
+    first = rlhf_loop(tmp_path, Recorder(), should_stop=stop, on_round=lambda k, m, a: setattr(stop, "armed", True))
+    with pytest.raises(TrainingStopped):
+        first.run()
+    loop_state = torch.load(tmp_path / "checkpoint" / "checkpoint.pt", weights_only=False)["loop"]
+    assert loop_state["next_round"] == 1 and loop_state["stopped"]["stage"] == 1
+    asked = len(first.preferences)
+    assert asked == sum(first.counts[:2])  # round 1's comparisons are logged already
+
+    tracker, rounds = Recorder(), []
+    resumed = rlhf_loop(tmp_path, tracker, on_round=lambda k, metrics, answered: rounds.append((k, len(answered))))
+    assert resumed.load_checkpoint() and resumed.state.stopped["stage"] == 1
+    resumed.run()
+    assert rounds == [(1, first.counts[1]), (2, first.counts[2])]  # round 1 finished with its own answers
+    assert len(resumed.preferences) == sum(first.counts)  # nothing asked twice
+    assert [step for step, _ in tracker.metrics["reward/loss"]] == [1, 2]
+    assert resumed.state.finished and resumed.state.stopped is None
+    assert resumed.state.episodes >= 12 * 4  # three rounds and the final training, 12 episodes at least each
+
+
+# ---------------------------------------------------------------------------------------------- pre-emption
+
+class FakeRequeuer:
+    """submitit's SignalHandler as finish_job uses it."""
+
+    def __init__(self):
+        self.calls = []
+
+    def checkpoint_and_try_requeue(self, signum):
+        self.calls.append(signum)
+        sys.exit(-1)
+
+
+class FakeRun:
+    run_id = "run-1"
+
+    def __init__(self):
+        self.tags, self.status, self.flushed = {}, None, False
+
+    def set_tags(self, tags):
+        self.tags.update(tags)
+
+    def flush(self):
+        self.flushed = True
+
+    def finish(self, status="FINISHED"):
+        self.status = status
+
+
+@pytest.fixture
+def job_preemption(monkeypatch):
+    """A Preemption as ``install`` makes in a Slurm job (restart 0), with ``scontrol`` answers to set."""
+    from bridge.tracking import preemption
+
+    answers = {}
+    monkeypatch.setattr(preemption, "slurm_job_state", lambda job_id=None: dict(answers))
+    monkeypatch.delenv("SLURM_RESTART_COUNT", raising=False)
+    current = preemption.Preemption(FakeRequeuer())
+    monkeypatch.setattr(preemption, "_current", current)
+    return current, answers
+
+
+@pytest.mark.parametrize("signum,job,outcome,status", [
+    (signal.SIGUSR2, {}, "requeue", None),  # submitit's warning before the time limit
+    (signal.SIGTERM, {"JobState": "RUNNING", "Restarts": "0"}, "requeue", None),  # scancel --signal=TERM
+    (signal.SIGTERM, {"JobState": "COMPLETING", "Restarts": "1"}, "requeued by Slurm", None),  # scontrol requeue
+    (signal.SIGTERM, {"JobState": "COMPLETING", "Restarts": "0"}, "ended by Slurm", "KILLED"),  # scancel
+])
+def test_a_stop_signal_is_a_flag_and_the_stop_decides_on_requeueing(job_preemption, signum, job, outcome, status):
+    from bridge.tracking import preemption
+
+    current, answers = job_preemption
+    answers.update(job)
+    assert not preemption.stop_requested()
+    current.request(signum)
+    current.request(signal.SIGTERM)  # a second signal changes nothing
+    assert preemption.stop_requested() and current.signal == signum
+    run = FakeRun()
+    preemption.stopped(run, "96 transitions")
+    assert current.outcome == outcome and run.status == status
+    assert run.tags["preempted"] == f"{signal.Signals(signum).name} at 96 transitions: {outcome}"
+    if outcome == "ended by Slurm":
+        with pytest.raises(RuntimeError, match=r"Slurm ended job .* after it checkpointed at 96 transitions; it was "
+                                               r"not requeued: rerun the sweep"):
+            preemption.finish_job()
+    else:
+        with pytest.raises(SystemExit):  # no result: the launching process waits for the requeued job
+            preemption.finish_job()
+        assert current.requeuer.calls == ([signum] if outcome == "requeue" else [])
+
+
+def test_a_stop_without_a_signal_is_an_error_and_a_job_that_was_not_stopped_finishes(job_preemption):
+    from bridge.tracking import preemption
+
+    with pytest.raises(RuntimeError, match="the training stopped on request, but this job received no stop signal"):
+        preemption.stopped(FakeRun(), "round 1")
+    preemption.finish_job()  # the job returned normally: nothing to do
+
+
+# ---------------------------------------------------------------------------------------------- the launcher
+
+def nodes(*specs, partition="cpu", default=True):
+    from bridge.tracking.sweep import SlurmNode
+
+    return [SlurmNode(name, partition, default, cpus, memory, "idle") for name, cpus, memory in specs]
+
+
+def test_a_request_no_node_can_meet_fails_before_submitting_with_what_would_fit():
+    from bridge.tracking.sweep import SlurmRequestError, check_request
+
+    small = nodes(("node1", 2, 3900), ("node2", 1, 1900))
+    check_request({"partition": "cpu", "cpus_per_task": 2, "mem_gb": 3}, small)
+    check_request({"partition": None, "cpus_per_task": 1, "mem_gb": None}, small)  # the default partition
+    with pytest.raises(SlurmRequestError, match=r"no node of Slurm partition 'cpu' can run one job of this sweep: it "
+                                                r"asks for 3 CPUs and 12 GB .* the largest node, node1, has 2 CPUs and "
+                                                r"3.8 GB. Ask for what fits, e.g. hydra.launcher.cpus_per_task=2 "
+                                                r"threads=2 hydra.launcher.mem_gb=3"):
+        check_request({"partition": None, "cpus_per_task": 3, "mem_gb": 12}, small)
+    with pytest.raises(SlurmRequestError, match=r"asks for 2 CPUs and 4 GB"):
+        check_request({"partition": "cpu", "cpus_per_task": 1, "tasks_per_node": 2, "mem_gb": 4}, small)
+    with pytest.raises(SlurmRequestError, match=r"partition=gpu: no such Slurm partition \(sinfo lists: cpu\)"):
+        check_request({"partition": "gpu", "cpus_per_task": 1}, small)
+
+
+class FakeJob:
+    """A submitit job as wait_for sees it: an id, a result file, a cancel."""
+
+    def __init__(self, tmp_path, job_id):
+        from submitit.core.utils import JobPaths
+
+        self.job_id, self.cancelled = job_id, False
+        self.paths = JobPaths(tmp_path, job_id=job_id, task_id=0)
+
+    def cancel(self, check=True):
+        self.cancelled = True
+
+    def stderr(self):
+        return "Killed (out of memory)"
+
+    def results(self):
+        return ["done"]
+
+
+def test_the_wait_names_what_jobs_wait_for_and_gives_up_on_what_never_comes(tmp_path, monkeypatch, caplog):
+    from submitit.core.utils import UncompletedJobError
+
+    from bridge.tracking import sweep
+
+    assert sweep.expand_job_ids("7_[0-2,5%4]") == ["7_0", "7_1", "7_2", "7_5"] and sweep.expand_job_ids("8") == ["8"]
+    jobs = [FakeJob(tmp_path, "7_0"), FakeJob(tmp_path, "7_1")]
+    answers = iter([{"7_0": ("PENDING", "JobArrayTaskLimit"), "7_1": ("RUNNING", "None")},
+                    {"7_0": ("PENDING", "PartitionTimeLimit"), "7_1": ("RUNNING", "None")}])
+    monkeypatch.setattr(sweep, "squeue_states", lambda ids: next(answers))
+    caplog.set_level("INFO", logger="bridge.tracking.sweep")
+    with pytest.raises(sweep.SlurmRequestError, match=r"Slurm job 7_0 can never start: pending \(PartitionTimeLimit\): "
+                                                      r"hydra.launcher.timeout_min exceeds the partition's time limit"):
+        sweep.wait_for(jobs, poll_s=0, status_every_s=0)
+    assert all(job.cancelled for job in jobs)
+    assert "Slurm job 7_0: PENDING (JobArrayTaskLimit: hydra.launcher.array_parallelism jobs" in caplog.text
+
+    monkeypatch.setattr(sweep, "squeue_states", lambda ids: {"7_1": ("OUT_OF_MEMORY", "OutOfMemory")})
+    jobs[0].paths.result_pickle.parent.mkdir(parents=True, exist_ok=True)
+    jobs[0].paths.result_pickle.write_bytes(b"")
+    with pytest.raises(UncompletedJobError, match=r"Slurm job 7_1 ended \(OUT_OF_MEMORY\) without a result"):
+        sweep.wait_for(jobs, poll_s=0, status_every_s=0, result_grace_s=0)
+
+
+# ---------------------------------------------------------------------------------------------- a real Slurm
+
+SLURM_PROGRAMS = ("munged", "slurmctld", "slurmd", "sbatch", "srun", "squeue", "sinfo", "scontrol", "scancel")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class LocalSlurm:
+    """A one-node Slurm on localhost for the tests: munged, slurmctld and slurmd in the foreground, as root.
+
+    Everything lives in ``folder`` (munge key and socket, ``slurm.conf``, state, spool, logs); the ports are free
+    ones. :meth:`stop` cancels the jobs, stops the three daemons by their process ids and ends whatever the
+    jobs left behind (processes whose environment names this ``slurm.conf``), so that nothing outlives a test.
+
+    Args:
+        folder: an empty folder of its own.
+        max_time_min: the partition's time limit (a longer request pends with PartitionTimeLimit).
+    """
+
+    def __init__(self, folder: Path, max_time_min: int = 30):
+        self.folder, self.max_time_min = folder, max_time_min
+        self.conf = folder / "slurm.conf"
+        self.env = dict(os.environ, SLURM_CONF=str(self.conf))
+        self.daemons: list[subprocess.Popen] = []
+
+    def start(self) -> None:
+        f = self.folder
+        for name in ("state", "spool", "log"):
+            (f / name).mkdir()
+        f.chmod(0o700)  # munged refuses a key or socket in a folder others may write to
+        key = f / "munge.key"
+        key.write_bytes(os.urandom(1024))
+        key.chmod(0o600)
+        socket_path = f / "munge.socket"
+        self._daemon(["munged", "--foreground", "--force", f"--socket={socket_path}", f"--key-file={key}",
+                      f"--pid-file={f / 'munged.pid'}", f"--seed-file={f / 'munged.seed'}",
+                      f"--log-file={f / 'log' / 'munged.log'}"], "munged")
+        self._wait(lambda: socket_path.exists(), "munged's socket")
+        cpus = os.cpu_count() or 1
+        memory_mb = min(4096, os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2**20)
+        self.conf.write_text("\n".join([
+            "ClusterName=bridgetest",
+            f"SlurmctldHost={socket.gethostname().split('.')[0]}(127.0.0.1)",
+            f"SlurmctldPort={free_port()}", f"SlurmdPort={free_port()}",
+            "SlurmUser=root", "SlurmdUser=root", "AuthType=auth/munge", "CredType=cred/munge",
+            # cred_expire is also how long Slurm holds a requeued job before restarting it (default 120 s).
+            f"AuthInfo=socket={socket_path},cred_expire=10",
+            f"StateSaveLocation={f / 'state'}", f"SlurmdSpoolDir={f / 'spool'}",
+            f"SlurmctldPidFile={f / 'slurmctld.pid'}", f"SlurmdPidFile={f / 'slurmd.pid'}",
+            f"SlurmctldLogFile={f / 'log' / 'slurmctld.log'}", f"SlurmdLogFile={f / 'log' / 'slurmd.log'}",
+            "ProctrackType=proctrack/linuxproc", "TaskPlugin=task/none", "JobAcctGatherType=jobacct_gather/none",
+            # No accounting database: sacct does not work, as on many small clusters (the launcher uses squeue).
+            "AccountingStorageType=accounting_storage/none", "JobCompType=jobcomp/none", "MpiDefault=none",
+            "SelectType=select/cons_tres", "SelectTypeParameters=CR_CPU_Memory",
+            "SchedulerType=sched/builtin", "SchedulerParameters=sched_interval=2",
+            "ReturnToService=2", "KillWait=5", "MinJobAge=600", "MailProg=/bin/true",
+            f"NodeName=localhost NodeAddr=127.0.0.1 CPUs={cpus} RealMemory={memory_mb} State=UNKNOWN",
+            f"PartitionName=cpu Nodes=localhost Default=YES MaxTime={self.max_time_min} State=UP", ""]))
+        self._daemon(["slurmctld", "-D", "-i", "-f", str(self.conf)], "slurmctld")
+        self._daemon(["slurmd", "-D", "-N", "localhost", "-f", str(self.conf)], "slurmd")
+        self._wait(lambda: self.run("sinfo", "-h", "-o", "%T", check=False).stdout.strip() == "idle",
+                   "the node to be idle")
+
+    def _daemon(self, command: list[str], name: str) -> None:
+        log_file = open(self.folder / "log" / f"{name}.out", "w")
+        self.daemons.append(subprocess.Popen(command, env=self.env, stdout=log_file, stderr=subprocess.STDOUT))
+
+    def _wait(self, ready, what: str, timeout: float = 60) -> None:
+        deadline = time.monotonic() + timeout
+        while not ready():
+            dead = [p.args[0] for p in self.daemons if p.poll() is not None]
+            if dead or time.monotonic() > deadline:
+                logs = "\n".join(p.read_text()[-2000:] for p in sorted((self.folder / "log").glob("*")))
+                raise RuntimeError(f"the test Slurm never got {what} (stopped: {dead or 'none'}):\n{logs}")
+            time.sleep(0.5)
+
+    def run(self, *command: str, check: bool = True) -> subprocess.CompletedProcess:
+        """A Slurm command against this cluster."""
+        return subprocess.run(command, env=self.env, capture_output=True, text=True, timeout=60, check=check)
+
+    def jobs(self) -> list[tuple[str, str, str]]:
+        """(job id, state, reason) of every job slurmctld remembers."""
+        out = self.run("squeue", "-h", "-t", "all", "-o", "%i|%T|%r", check=False).stdout
+        return [tuple(line.split("|")) for line in out.splitlines()]
+
+    def stop(self) -> None:
+        if self.conf.exists() and all(p.poll() is None for p in self.daemons):
+            self.run("scancel", "--full", "--user", "root", check=False)
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and any(
+                    state in ("RUNNING", "COMPLETING", "PENDING") for _, state, _ in self.jobs()):
+                time.sleep(0.5)
+        for daemon in reversed(self.daemons):  # slurmd, slurmctld, then munged
+            daemon.terminate()
+            try:
+                daemon.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                daemon.kill()
+                daemon.wait()
+        for pid in self.leftovers():  # slurmstepd and job processes, had slurmd not ended them
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+    def leftovers(self) -> list[int]:
+        """Processes still running with this cluster's ``SLURM_CONF`` in their environment."""
+        mark = f"SLURM_CONF={self.conf}".encode()
+        found = []
+        for proc in Path("/proc").iterdir():
+            if proc.name.isdigit() and int(proc.name) != os.getpid():
+                try:
+                    if mark in (proc / "environ").read_bytes().split(b"\0"):
+                        found.append(int(proc.name))
+                except OSError:
+                    continue
+        return found
+
+
+@pytest.fixture(scope="module")
+def slurm(tmp_path_factory):
+    missing = [program for program in SLURM_PROGRAMS if shutil.which(program) is None]
+    if missing:
+        pytest.skip(f"no Slurm here ({', '.join(missing)} missing): apt-get install slurm-wlm munge (.ci/run does)")
+    if os.geteuid() != 0:
+        pytest.skip("the test Slurm runs its daemons as root (SlurmUser=root)")
+    # Not under pytest's tmp_path: munged needs every folder above its socket to be searchable, and the jobs'
+    # logs stay readable after a failure.
+    cluster = LocalSlurm(Path(tempfile.mkdtemp(prefix="bridge-slurm-")))
+    try:
+        cluster.start()
+        yield cluster
+    finally:
+        cluster.stop()
+        assert not cluster.leftovers(), "processes of the test Slurm outlived it"
+
+
+@pytest.fixture(scope="module")
+def slurm_mlflow(slurm, tmp_path_factory):
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"
+    env = dict(slurm.env, MLFLOW_TRACKING_URI=uri, MLFLOW_DISABLE_TELEMETRY="true", MLFLOW_LOGGING_LEVEL="WARNING",
+               PYTHONUNBUFFERED="1")
+    return env, MlflowClient(uri)
+
+
+def sweep_runs(client, sweep_dir: Path, experiment: str):
+    parent_id = (sweep_dir / "mlflow_run_id").read_text()
+    children = client.search_runs([client.get_experiment_by_name(experiment).experiment_id],
+                                  filter_string=f"tags.mlflow.parentRunId = '{parent_id}'")
+    return client.get_run(parent_id), children
+
+
+def job_logs(sweep_dir: Path) -> str:
+    """Every Slurm job's stdout and stderr of a sweep (submitit's files), for the assertions and failures."""
+    return "\n".join(f"== {p.name}\n{p.read_text()}" for p in sorted((sweep_dir / ".submitit").rglob("*.out"))
+                     + sorted((sweep_dir / ".submitit").rglob("*.err")))
+
+
+def test_a_slurm_sweep_lands_one_child_run_per_job_under_one_finished_parent(slurm, slurm_mlflow, tmp_path):
+    env, client = slurm_mlflow
+    sweep_dir = tmp_path / "sweep"
+    out = subprocess.run(stand_in_sweep(env, sweep_dir, "seed=0,1", "hydra.launcher.partition=cpu"),
+                         env=env, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:] + job_logs(sweep_dir)
+    assert re.search(r"Slurm jobs \d+_0, \d+_1 submitted", out.stdout + out.stderr)
+    parent, children = sweep_runs(client, sweep_dir, "slurm")
+    assert parent.info.status == "FINISHED"
+    assert sorted((r.data.tags["seed"], r.info.status) for r in children) == [("0", "FINISHED"), ("1", "FINISHED")]
+
+
+def test_a_request_the_node_cannot_meet_fails_at_once_and_says_what_fits(slurm, slurm_mlflow, tmp_path):
+    env, client = slurm_mlflow
+    sweep_dir = tmp_path / "sweep"
+    cpus = os.cpu_count()
+    out = subprocess.run(stand_in_sweep(env, sweep_dir, f"hydra.launcher.cpus_per_task={cpus + 1}"),
+                         env=env, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode != 0
+    assert (f"no node of Slurm partition 'cpu' can run one job of this sweep: it asks for {cpus + 1} CPUs and 1 GB"
+            in out.stderr), out.stderr[-3000:]
+    assert f"the largest node, localhost, has {cpus} CPUs" in out.stderr
+    assert f"hydra.launcher.cpus_per_task={cpus} threads={cpus}" in out.stderr
+    assert not (sweep_dir / ".submitit").exists()  # nothing was submitted
+    parent, _ = sweep_runs(client, sweep_dir, "slurm")
+    assert parent.info.status == "FAILED"
+
+
+def stand_in_sweep(env, sweep_dir: Path, *overrides: str) -> list[str]:
+    """The command of a sweep of tests/sweep_app/job.py (no training) on the test Slurm."""
+    return [sys.executable, str(ROOT / "tests" / "sweep_app" / "job.py"), "-m", f"hydra.searchpath=[file://{CONF}]",
+            f"hydra.sweep.dir={sweep_dir}", "mlflow.experiment=slurm", "hydra/launcher=slurm", "hydra.launcher.mem_gb=1",
+            "hydra.launcher.timeout_min=10", *overrides]
+
+
+def test_a_job_slurm_never_starts_is_cancelled_with_the_reason(slurm, slurm_mlflow, tmp_path):
+    env, client = slurm_mlflow
+    sweep_dir = tmp_path / "sweep"
+    # The partition allows 30 min (LocalSlurm's MaxTime): the job pends, with PartitionConfig in Slurm 22.05.
+    out = subprocess.run(stand_in_sweep(env, sweep_dir, "hydra.launcher.timeout_min=60"), env=env,
+                         capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert out.returncode != 0
+    job_id = re.search(r"Slurm job (\d+) submitted", out.stdout + out.stderr).group(1)
+    assert (f"Slurm job {job_id} can never start: pending (PartitionConfig): the request exceeds what the partition "
+            "allows a job (its CPUs, memory, nodes or time limit" in out.stderr), out.stderr[-3000:]
+    assert "The sweep's jobs are cancelled." in out.stderr
+    assert [state for j, state, _ in slurm.jobs() if j == job_id] == ["CANCELLED"]
+    parent, _ = sweep_runs(client, sweep_dir, "slurm")
+    assert parent.info.status == "FAILED"
+
+
+def test_a_launcher_stopped_while_its_job_waits_says_so_and_marks_the_parent_killed(slurm, slurm_mlflow, tmp_path):
+    env, client = slurm_mlflow
+    sweep_dir = tmp_path / "sweep"
+    log = open(tmp_path / "launcher.log", "w")
+    launcher = subprocess.Popen(stand_in_sweep(env, sweep_dir, "+hydra.launcher.additional_parameters.begin=now+600"),
+                                env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+    waiting = wait_until(lambda: re.search(r"Slurm job (\d+): PENDING \(BeginTime: its start time has not come",
+                                           (tmp_path / "launcher.log").read_text()),
+                         "the launcher say what the job waits for", 120, launcher, sweep_dir)
+    launcher.send_signal(signal.SIGTERM)
+    assert launcher.wait(timeout=60) != 0
+    output = (tmp_path / "launcher.log").read_text()
+    job_id = waiting.group(1)
+    assert f"the sweep's Slurm jobs go on without it (scancel {job_id} stops them)" in output, output[-3000:]
+    parent, _ = sweep_runs(client, sweep_dir, "slurm")
+    assert parent.info.status == "KILLED"
+    slurm.run("scancel", job_id)
+
+
+def start_sweep(env, script: str, sweep_dir: Path, *overrides: str) -> subprocess.Popen:
+    """A sweep's launching process (``hydra/launcher=slurm``, partition cpu, 1 GB), its output in a file."""
+    log = open(sweep_dir.parent / "launcher.log", "w")
+    return subprocess.Popen([sys.executable, str(ROOT / "launch" / script), "-m", *overrides, "threads=1",
+                             f"hydra.sweep.dir={sweep_dir}", "hydra/launcher=slurm", "hydra.launcher.partition=cpu",
+                             "hydra.launcher.mem_gb=1", "hydra.launcher.timeout_min=10"],
+                            env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+
+
+def wait_until(condition, what: str, timeout: float, launcher: subprocess.Popen, sweep_dir: Path):
+    deadline = time.monotonic() + timeout
+    while not (found := condition()):
+        if launcher.poll() is not None or time.monotonic() > deadline:
+            launcher.kill()
+            raise AssertionError(f"never saw {what}:\n{(sweep_dir.parent / 'launcher.log').read_text()[-3000:]}\n"
+                                 f"{job_logs(sweep_dir)[-6000:]}")
+        time.sleep(0.2)
+    return found
+
+
+def running_job(slurm) -> str:
+    return next((job_id for job_id, state, _ in slurm.jobs() if state == "RUNNING"), "")
+
+
+def restarts(slurm, job_id: str) -> int:
+    out = slurm.run("scontrol", "show", "job", "-o", job_id).stdout
+    return int(re.search(r"\bRestarts=(\d+)", out).group(1))
+
+
+def finished_launcher(launcher: subprocess.Popen, sweep_dir: Path, timeout: float = 600) -> str:
+    try:
+        launcher.wait(timeout=timeout)
+    finally:
+        launcher.kill()
+    output = (sweep_dir.parent / "launcher.log").read_text()
+    assert launcher.returncode == 0, output[-3000:] + job_logs(sweep_dir)[-6000:]
+    return output
+
+
+@pytest.mark.slow
+def test_a_job_warned_of_its_time_limit_mid_training_checkpoints_and_resumes_in_the_same_mlflow_run(
+        slurm, slurm_mlflow, tmp_path):
+    """Slurm's time-limit warning (SIGUSR2, signal_delay_s before the limit) lands mid-training; the job finishes
+    the SAC update it is in, checkpoints and is requeued by submitit, the launching process keeps waiting, and the
+    requeued job resumes from the checkpoint in the same MLflow run.
+
+    To make the warning land mid-training on any machine, the test gives the job its limit (2–3 min away) only
+    once it has checkpointed, and freezes it (SIGSTOP) until the warning, which Slurm sends with a SIGCONT. Once
+    the job is requeued, its limit goes back to 10 min, so that the resumed job finishes.
+    """
+    env, client = slurm_mlflow
+    sweep_dir = tmp_path / "sweep"
+    launcher = start_sweep(env, "train.py", sweep_dir, *TRAIN_TINY, "seed=0", "name=warned", "train.total_frames=512",
+                           "train.eval_every=0", "train.checkpoint_every=64", "train.stop_at_success=null",
+                           "hydra.launcher.signal_delay_s=170")
+    checkpoint = sweep_dir / "warned" / "checkpoint" / "checkpoint.pt"
+    wait_until(checkpoint.exists, "a first checkpoint", 300, launcher, sweep_dir)
+    job_id = wait_until(lambda: running_job(slurm), "the running job", 30, launcher, sweep_dir)
+    for pid in job_processes(slurm, job_id):
+        os.kill(pid, signal.SIGSTOP)
+    runtime = sum(int(x) * 60**i for i, x in enumerate(reversed(re.search(
+        r"\bRunTime=(?:\d+-)?([\d:]+)", slurm.run("scontrol", "show", "job", "-o", job_id).stdout).group(1).split(":"))))
+    slurm.run("scontrol", "update", f"JobId={job_id}", f"TimeLimit={-(-(runtime + 121) // 60)}")
+    wait_until(lambda: restarts(slurm, job_id) >= 1, "the job requeued", 120, launcher, sweep_dir)
+    slurm.run("scontrol", "update", f"JobId={job_id}", "TimeLimit=10")
+    output = finished_launcher(launcher, sweep_dir)
+
+    logs = job_logs(sweep_dir)
+    saved = int(re.search(r"SIGUSR2: checkpointed at (\d+) transitions; the job is requeued", logs).group(1))
+    assert 0 < saved < 512 and f"Requeued job {job_id}" in logs
+    assert f"resuming {(sweep_dir / 'warned').resolve()} at {saved} transitions" in logs
+    parent, children = sweep_runs(client, sweep_dir, "bridge-forward-rl")
+    assert parent.info.status == "FINISHED", output[-3000:]
+    (run,) = children  # the same MLflow run before and after the requeue
+    assert run.info.status == "FINISHED" and run.data.metrics["final/frames"] == 512
+    assert run.data.tags["preempted"] == f"SIGUSR2 at {saved} transitions: requeue"
+
+
+@pytest.mark.slow
+def test_an_rlhf_job_sent_sigterm_mid_round_checkpoints_and_resumes_that_round(slurm, slurm_mlflow, tmp_path):
+    """``scancel --signal=TERM`` while round 1 is under way: the round is checkpointed mid-round (its comparisons
+    asked, its reward fitted), the job is requeued and continues the round without asking again."""
+    env, client = slurm_mlflow
+    sweep_dir = tmp_path / "sweep"
+    launcher = start_sweep(env, "rlhf.py", sweep_dir, *RLHF_TINY, "seed=0", "name=terminated")
+    asked = sweep_dir / "terminated" / "preferences.jsonl"
+    # Round 1's comparisons are logged: it has asked and is fitting its reward, its SAC training is next.
+    wait_until(lambda: asked.exists() and '"round": 1,' in asked.read_text(), "round 1's comparisons", 300,
+               launcher, sweep_dir)
+    job_id = wait_until(lambda: running_job(slurm), "the running job", 30, launcher, sweep_dir)
+    slurm.run("scancel", "--signal=TERM", job_id)
+    output = finished_launcher(launcher, sweep_dir)
+
+    logs = job_logs(sweep_dir)
+    assert "SIGTERM: checkpointed at round 1; the job is requeued" in logs and f"Requeued job {job_id}" in logs
+    assert "continuing the policy improvement of round 1 at" in logs
+    parent, children = sweep_runs(client, sweep_dir, "bridge-rlhf")
+    assert parent.info.status == "FINISHED", output[-3000:]
+    (run,) = children
+    assert run.info.status == "FINISHED" and run.data.tags["preempted"] == "SIGTERM at round 1: requeue"
+    assert [m.step for m in client.get_metric_history(run.info.run_id, "reward/loss")] == [0, 1, 2]
+    assert len(asked.read_text().splitlines()) == run.data.metrics["final/queries"] == 12  # none asked twice
+
+
+def job_processes(slurm, job_id: str) -> list[int]:
+    """The job's Python processes (the task srun started, not srun itself)."""
+    found = []
+    for pid in slurm.leftovers():
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"python" in Path(argv[0].decode()).name.encode() and f"SLURM_JOB_ID={job_id}".encode() in environ:
+            found.append(pid)
+    assert found, f"no process of job {job_id}"
+    return found
