@@ -67,13 +67,18 @@ def config_tags(cfg: DictConfig, entry_point: str) -> dict[str, str]:
 
     ``overrides`` holds the command-line overrides that are neither a group choice (those are the
     ``choice.*`` tags) nor cosmetic (:data:`COSMETIC_KEYS`), sorted: runs that differ only in their seed
-    have the same tags but the seed, which is how ``launch/report.py`` groups them.
+    have the same tags but the seed, which is how ``launch/report.py`` groups them. Each of those overrides
+    is also a tag of its own (``sim.friction`` → ``0.5``; a deleted key ``~k`` → ``(deleted)``), so that the
+    runs table filters and groups by what a sweep varied.
     """
+    from bridge.tracking.describe import override_tags
+
     runtime = HydraConfig.get().runtime
     # A group selected into another package ("eval@final_eval.report") is tagged by that package.
     choices = {f"choice.{k.split('@', 1)[-1]}": str(v) for k, v in runtime.choices.items() if not k.startswith("hydra")}
     overrides = sorted(o for o in HydraConfig.get().overrides.task if not _is_group_or_cosmetic(o, runtime.choices))
-    return {**choices, "seed": str(cfg.seed), "entry_point": entry_point, "overrides": " ".join(overrides)}
+    tags = {**choices, "seed": str(cfg.seed), "entry_point": entry_point, "overrides": " ".join(overrides)}
+    return {**override_tags(overrides, reserved=tags), **tags}
 
 
 def _is_group_or_cosmetic(override: str, choices) -> bool:
@@ -95,12 +100,31 @@ def check_preset(cfg: DictConfig, entry_point: str) -> None:
 
 
 def make_tracker(cfg: DictConfig, run_dir: Path, entry_point: str) -> MlflowRun:
-    """The job's MLflow run (continued if ``run_dir`` already has one; a sweep's job is its parent's child)."""
+    """The job's MLflow run (continued if ``run_dir`` already has one; a sweep's job is its parent's child).
+
+    Besides the config's tags, the run gets MLflow's source tags (the script, the commit and whether the tree
+    was dirty, the user), system metrics, and a description: what was run, to which
+    :func:`final_evaluation` adds the result. A continued run keeps the description it has until then.
+    """
+    from omegaconf import OmegaConf
+
+    from bridge.tracking.describe import configuration_summary, source_tags
+    from bridge.tracking.mlflow_run import NOTE_TAG
+
     check_preset(cfg, entry_point)
     parent = sweep_parent_run_id()
-    return MlflowRun(cfg.mlflow.experiment, run_dir, resolve_tracking_uri(cfg.mlflow.tracking_uri),
-                     run_name=cfg.name, tags={**config_tags(cfg, entry_point), **sweep_tags(parent)},
-                     parent_run_id=parent)
+    tags = {**config_tags(cfg, entry_point), **sweep_tags(parent), **source_tags(entry_point)}
+    # No override is no tag at all, rather than a tag without a value (the reports read a missing one as "").
+    written = {k: v for k, v in tags.items() if not (k == "overrides" and not v)}
+    tracker = MlflowRun(cfg.mlflow.experiment, run_dir, resolve_tracking_uri(cfg.mlflow.tracking_uri),
+                        run_name=cfg.name, tags=written, parent_run_id=parent, system_metrics=True)
+    tracker.summary = configuration_summary(entry_point, tags, OmegaConf.to_container(cfg, resolve=True))
+    existing = tracker.client.get_run(tracker.run_id).data.tags if tracker.resumed else {}
+    if "overrides" in existing and not existing["overrides"]:
+        tracker.client.delete_tag(tracker.run_id, "overrides")  # written empty before this version
+    if NOTE_TAG not in existing:
+        tracker.describe("The run is in progress; its result is added when it finishes.")
+    return tracker
 
 
 def log_pictures(results: dict, tracker: MlflowRun | None, folder: Path, prefix: str = "greedy",
@@ -119,8 +143,9 @@ def log_pictures(results: dict, tracker: MlflowRun | None, folder: Path, prefix:
             if sim is None:
                 continue
             name = f"{prefix}{suffix}_gap{gap}"
+            # "friction", not μ: μ is also the name of a preference label (docs/algorithm.md).
             render_structure(sim, folder / f"{name}.png", title=f"{prefix}{suffix.replace('_', ' ')}, gap {gap}, "
-                                                                 f"μ = {sim.friction:g}")
+                                                                 f"friction {sim.friction:g}")
             render_episode(sim, folder / f"{name}.gif")
     if tracker is not None:
         tracker.log_artifact(folder, artifact_path)
@@ -135,22 +160,28 @@ def make_protocols(cfg: DictConfig) -> dict:
 
 def final_evaluation(actor, protocols: Mapping, settings, seed: int, gamma: float, tracker: MlflowRun,
                      folder: Path, step: int) -> dict:
-    """Run every protocol on the finished policy: metrics, a table in the terminal, pictures of each gap.
+    """Run every protocol on the finished policy: metrics, a table in the terminal and in MLflow
+    (``results/<protocol>.json``, with a bar chart of success per gap), pictures of each gap, and the
+    result in the run's description.
 
     Returns:
         protocol name → its results (condition → gap → GapEvaluation).
     """
     from bridge.agents.evaluate import policy_logits
     from bridge.agents.protocols import format_results, protocol_metrics
+    from bridge.tracking.describe import result_summary
+    from bridge.tracking.results import log_evaluation
 
     everything = {}
     for name, protocol in protocols.items():
         results = protocol.run(policy_logits(actor), settings, seed, gamma)
         tracker.log_metrics(protocol_metrics(name, results), step=step)
         print(format_results(name, results))
+        log_evaluation(tracker, name, results, folder, greedy=protocol.greedy)
         for condition, per_gap in results.items():
             log_pictures(per_gap, tracker, folder, prefix="_".join(filter(None, (name, condition))), failures=True)
         everything[name] = results
+    tracker.describe(result_summary(everything, tracker.latest))
     return everything
 
 

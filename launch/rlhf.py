@@ -37,22 +37,28 @@ from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.preferences import Comparison
 from bridge.rlhf.schedule import query_schedule
 from bridge.tracking import MlflowRun, flatten_config, preemption
+from bridge.tracking.models import log_policy, log_reward_model
+from bridge.tracking.results import log_coefficients, log_preference_dataset, log_preferences
 
 log = logging.getLogger("rlhf")
 
 
 def log_pairs(round: int, comparisons: list[Comparison], tracker: MlflowRun, folder: Path, count: int = 2) -> None:
-    """Pictures of a few compared pairs (top above bottom, with the label), as artifacts."""
+    """Pictures of a few compared pairs (the first episode above the second, each headed by whether it was
+    preferred, the top one with the label), as artifacts (``pairs/``, linked from the preference table)."""
     from PIL import Image
 
     from bridge.sim.render import render_structure
+    from bridge.tracking.results import pair_picture_name
 
     folder.mkdir(parents=True, exist_ok=True)
     for c in comparisons[:count]:
-        images = [render_structure(e.replay(), title=f"{name} (μ = {c.label:g})" if name == "top" else name, dpi=80)
-                  for name, e in (("top", c.first), ("bottom", c.second))]
-        path = folder / f"round{round:02d}_pair{c.index}.png"
-        Image.fromarray(np.concatenate(images, axis=0)).save(path)
+        # In words: μ is also the blocks' friction in these pictures' banners.
+        status = {1.0: ("preferred", "not preferred"), 0.0: ("not preferred", "preferred")}.get(
+            float(c.label), ("equally good", "equally good"))
+        titles = (f"top, {status[0]} (label {c.label:.1f})", f"bottom, {status[1]}")
+        images = [render_structure(e.replay(), title=title, dpi=80) for title, e in zip(titles, (c.first, c.second))]
+        Image.fromarray(np.concatenate(images, axis=0)).save(folder / pair_picture_name(round, c.index))
     tracker.log_artifact(folder, "pairs")
 
 
@@ -84,6 +90,8 @@ def main(cfg: DictConfig) -> None:
         if (run_dir / "preferences.jsonl").exists():  # a round may have had no query at all
             tracker.log_artifact(run_dir / "preferences.jsonl", "preferences")
         log_pairs(k, comparisons, tracker, run_dir / "pairs")
+        log_preferences(tracker, loop.preferences.comparisons, loop_cfg.gamma, run_dir / "pairs")
+        log_coefficients(tracker, run_dir / "charts")
         summary = (f"round {k}: {metrics['queries/total']} comparisons, cosine "
                    f"{metrics.get('reward/cosine_theta', float('nan')):.2f}, sampled return "
                    f"{metrics['policy/sampled_return']:.2f}, greedy success {metrics['policy/greedy_success']:.2f}")
@@ -114,6 +122,12 @@ def main(cfg: DictConfig) -> None:
         feedback.close()
     torch.save(ensemble.state_dict(), run_dir / "reward_model.pt")
     log_run_artifacts(tracker, run_dir, {"reward_model.pt": "reward_model", "preferences.jsonl": "preferences"})
+    with tracker.marking_failures():
+        log_policy(tracker, agent.actor, settings, step=len(counts))
+        if len(loop.preferences):
+            log_reward_model(tracker, ensemble, loop.preferences.comparisons[-1].first, loop_cfg.gamma,
+                             step=len(counts))
+            log_preference_dataset(tracker, loop.preferences.comparisons, loop_cfg.gamma)
     tracker.finish()
     w = ensemble.coefficients
     coefficients = "" if w is None else " w = (" + ", ".join(f"{v:.2f}" for v in w) + ");"

@@ -32,6 +32,7 @@ from bridge.experiment import (
     task_settings,
 )
 from bridge.tracking import flatten_config, preemption
+from bridge.tracking.models import log_policy
 
 log = logging.getLogger("train")
 
@@ -88,7 +89,8 @@ def main(cfg: DictConfig) -> None:
     with tracker.marking_failures():
         results = final_evaluation(agent.actor, protocols, settings, cfg.seed, agent.cfg.gamma, tracker,
                                    run_dir / "constructions", step=progress.frames)
-    log_run_artifacts(tracker, run_dir)
+        log_run_artifacts(tracker, run_dir)
+        log_policy(tracker, agent.actor, settings, step=progress.frames)
     tracker.finish()
     print(f"\n{cfg.name}: {progress.frames} transitions, {agent.num_updates} updates, {progress.seconds / 60:.1f} min; "
           f"{summary_line(results)}\nMLflow: {tracker.url_hint}")
