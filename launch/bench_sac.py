@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
+import bridge.configs  # noqa: F401  (registers the sim schema that conf/sim is checked against)
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACAgent, SACConfig
 from bridge.envs import BridgeEnv

@@ -13,6 +13,7 @@ from bridge.agents.training import ForwardTrainer, TrainConfig
 from bridge.envs import BridgeEnv
 from bridge.envs.bridge_env import MaskedRandomPolicy
 from bridge.sim import TaskSettings
+from bridge.sim.observation import NUM_PLANES
 
 GAP_1 = TaskSettings(gaps=(1,))
 TINY = NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=32, batch_norm=False)
@@ -21,18 +22,18 @@ TINY = NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=32, batch_no
 def tiny_agent(**sac):
     cfg = dict(batch_size=32, warmup=32, buffer_capacity=5000, lr=1e-3, tau=0.01)
     cfg.update(sac)
-    return SACAgent(15, 16, TINY, SACConfig(**cfg))
+    return SACAgent(NUM_PLANES, 16, TINY, SACConfig(**cfg))
 
 
-def random_transitions(n_steps=20, envs=4, seed=0):
-    env = BridgeEnv(batch_size=(envs,), seed=seed)
+def random_transitions(n_steps=20, envs=4, seed=0, settings=None):
+    env = BridgeEnv(batch_size=(envs,), settings=settings, seed=seed)
     return env.rollout(n_steps, MaskedRandomPolicy(seed), break_when_any_done=False).reshape(-1)
 
 
 def test_paper_network_shrinks_the_planes_to_six_by_six_and_outputs_six_values():
     spec = NetworkSpec()  # the report's Table 5
-    policy, q = PolicyNet(15, 16, spec), QNet(15, 16, spec)
-    obs = torch.randn(3, 15, 16, 16)
+    policy, q = PolicyNet(NUM_PLANES, 16, spec), QNet(NUM_PLANES, 16, spec)
+    obs = torch.randn(3, NUM_PLANES, 16, 16)
     mask = torch.ones(3, 6, dtype=torch.bool)
     assert policy.encoder(obs).shape == (3, 64 * 6 * 6)
     assert policy(obs, mask)[0].shape == (3, 6) and q(obs).shape == (3, 6)
@@ -42,12 +43,12 @@ def test_paper_network_shrinks_the_planes_to_six_by_six_and_outputs_six_values()
 
 def test_too_many_convolutions_are_refused_with_the_allowed_range():
     with pytest.raises(ValueError, match=r"conv_layers=8 shrinks 16×16 planes to nothing; allowed: 0\.\.7"):
-        PolicyNet(15, 16, NetworkSpec(conv_layers=8))
+        PolicyNet(NUM_PLANES, 16, NetworkSpec(conv_layers=8))
 
 
 def test_dueling_q_is_value_plus_centred_advantage():
-    q = QNet(15, 16, TINY)
-    obs = torch.randn(5, 15, 16, 16)
+    q = QNet(NUM_PLANES, 16, TINY)
+    obs = torch.randn(5, NUM_PLANES, 16, 16)
     raw = q.head(q.encoder(obs))
     expected = raw[:, :1] + raw[:, 1:] - raw[:, 1:].mean(-1, keepdim=True)
     torch.testing.assert_close(q(obs), expected)
@@ -59,7 +60,7 @@ def test_actor_never_picks_a_masked_direction(greedy):
     gen = torch.Generator().manual_seed(0)
     mask = torch.rand(500, 6, generator=gen) < 0.4
     mask[torch.arange(500), torch.randint(0, 6, (500,), generator=gen)] = True
-    td = TensorDict({"observation": torch.randn(500, 15, 16, 16), "action_mask": mask}, batch_size=[500])
+    td = TensorDict({"observation": torch.randn(500, NUM_PLANES, 16, 16), "action_mask": mask}, batch_size=[500])
     mode = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
     with set_exploration_type(mode), torch.no_grad():
         actions = agent.actor(td)["action"]
@@ -69,7 +70,7 @@ def test_actor_never_picks_a_masked_direction(greedy):
 @pytest.mark.parametrize("batch_norm", [False, True])
 def test_first_updates_are_finite_with_masked_actions(batch_norm):
     spec = NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=16, batch_norm=batch_norm)
-    agent = SACAgent(15, 16, spec, SACConfig(batch_size=32, warmup=32, buffer_capacity=1000))
+    agent = SACAgent(NUM_PLANES, 16, spec, SACConfig(batch_size=32, warmup=32, buffer_capacity=1000))
     agent.store(random_transitions())
     before = [p.clone() for p in agent.loss.actor_network_params.flatten_keys().values()]
     for _ in range(3):
@@ -100,16 +101,19 @@ def test_soft_target_update_moves_targets_towards_the_critics():
 
 def test_replay_buffer_stores_observations_compactly_and_returns_them_exactly():
     agent = tiny_agent(batch_size=16)
-    data = random_transitions()
+    # μ drawn per episode: the friction plane is no multiple of ½ and must come back exactly too.
+    data = random_transitions(settings=TaskSettings(friction_range=(0.5, 0.7)))
     agent.store(data)
     assert agent.buffer.storage._storage.get("observation").dtype == torch.int8
     sample = agent.buffer.sample()
     from bridge.agents.sac import expand
 
-    obs = expand(sample)["observation"]
-    originals = {tuple(o.flatten().tolist()) for o in data["observation"][:, ::5, 0, 0]}
-    assert obs.dtype == torch.float32
-    assert all(tuple(o.flatten().tolist()) in originals for o in obs[:, ::5, 0, 0])
+    obs, after = expand(sample)["observation"], sample["next", "observation"]
+    originals = {tuple(o.flatten().tolist()) for o in data["observation"][:, :, ::3, ::3]}
+    assert obs.dtype == torch.float32 and after.dtype == torch.float32
+    assert all(tuple(o.flatten().tolist()) in originals for o in obs[:, :, ::3, ::3])
+    frictions = obs[:, NUM_PLANES - 1]
+    assert len(set(frictions[:, 0, 0].tolist())) > 1 and ((frictions > 0.5) & (frictions < 0.7)).all()
 
 
 def test_checkpoint_round_trip_continues_the_counts(tmp_path):
@@ -134,7 +138,7 @@ def test_checkpoint_round_trip_continues_the_counts(tmp_path):
 
 def test_training_on_gap_one_beats_random_play():
     torch.manual_seed(0)
-    agent = SACAgent(15, 16, NetworkSpec(conv_layers=2, channels=16, fc_layers=2, fc_width=64, batch_norm=False),
+    agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=2, channels=16, fc_layers=2, fc_width=64, batch_norm=False),
                      SACConfig(batch_size=64, warmup=256, buffer_capacity=20000, lr=1e-3, tau=0.01, updates_per_step=0.5))
     logits = policy_logits(agent.actor)
     before = evaluate(logits, GAP_1, episodes_per_gap=200, greedy=False, seed=1)[1].success_rate

@@ -18,6 +18,7 @@ from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardE
 from bridge.rlhf.schedule import query_schedule
 from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, TaskSettings, play_random_episode
 from bridge.sim.episode import Episode
+from bridge.sim.observation import NUM_PLANES
 
 CACHE = StabilityCache()
 GAPS_1_2 = TaskSettings(gaps=(1, 2))
@@ -227,7 +228,7 @@ def test_preference_log_is_durable_and_never_doubles_a_comparison(tmp_path):
 
 # ------------------------------------------------------------------ relabelling
 def test_relabel_replaces_stored_rewards_with_the_current_models():
-    agent = SACAgent(15, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=8, batch_norm=False),
+    agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=8, batch_norm=False),
                      SACConfig(batch_size=8, warmup=8, buffer_capacity=1000))
     env = BridgeEnv(batch_size=(4,), seed=0)
     agent.store(env.rollout(30, MaskedRandomPolicy(0), break_when_any_done=False).reshape(-1))
@@ -240,10 +241,25 @@ def test_relabel_replaces_stored_rewards_with_the_current_models():
     torch.testing.assert_close(relabelled, features @ theta)
 
 
+def test_relabel_shows_a_reward_model_the_observation_as_it_was_including_friction():
+    agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=8, batch_norm=False),
+                     SACConfig(batch_size=8, warmup=8, buffer_capacity=1000))
+    env = BridgeEnv(batch_size=(4,), settings=TaskSettings(friction_range=(0.5, 0.7)), seed=0)
+    data = env.rollout(20, MaskedRandomPolicy(0), break_when_any_done=False).reshape(-1)
+    agent.store(data)
+
+    def friction_reward(features, next_observation):  # reads μ off the last plane
+        return next_observation[..., NUM_PLANES - 1, 3, 3]
+
+    agent.relabel(friction_reward)
+    relabelled = agent.buffer.storage._storage[: len(agent.buffer)].get(("next", "reward")).squeeze(-1)
+    torch.testing.assert_close(relabelled, data["next", "observation"][:, NUM_PLANES - 1, 3, 3])
+
+
 # ------------------------------------------------------------------ the loop
 def tiny_loop(run_dir, rounds=3):
     torch.manual_seed(0)
-    agent = SACAgent(15, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
+    agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
                      SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
     ensemble = RewardEnsemble([LinearRewardModel(seed=i, lr=1e-2) for i in range(2)])
     cfg = RLHFConfig(policy_episodes=12, reward_epochs=10, reward_batch_size=4, final_episodes=12,

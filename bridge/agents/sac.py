@@ -20,6 +20,7 @@ from torchrl.objectives import DiscreteSACLoss, SoftUpdate
 
 from bridge.agents.networks import NetworkSpec, PolicyNet, QNet
 from bridge.sim import NUM_DIRECTIONS
+from bridge.sim.observation import FRICTION_PLANE
 
 # Masked logits are −1e8, not −inf: with −inf the first actor loss is NaN (0·(−inf)); docs/contributing.md#torchrl-traps.
 MASKED_LOGIT = -1e8
@@ -138,11 +139,22 @@ def make_optimizers(loss: DiscreteSACLoss, cfg: SACConfig) -> dict[str, torch.op
     }
 
 
+def _friction_key(key):
+    """Where the μ of an observation key is kept (beside it, as one float per transition)."""
+    return (*key[:-1], f"{key[-1]}_friction") if isinstance(key, tuple) else f"{key}_friction"
+
+
 def compact(td: TensorDictBase) -> TensorDictBase:
-    """Store observations as int8 (every plane value is a multiple of ½): 4× less replay memory."""
+    """Store observations as int8: 4× less replay memory.
+
+    Every plane value is a multiple of ½, except the friction plane's μ: that constant plane is kept exactly,
+    as one float per transition beside the observation, and put back by :func:`expand`.
+    """
     for key in OBSERVATION_KEYS:
         if key in td.keys(include_nested=True):
-            td.set(key, (td.get(key) * 2).to(torch.int8))
+            planes = td.get(key)
+            td.set(_friction_key(key), planes[..., FRICTION_PLANE, 0, 0].to(torch.float32))
+            td.set(key, (planes * 2).to(torch.int8))
     return td
 
 
@@ -150,7 +162,9 @@ def expand(td: TensorDictBase) -> TensorDictBase:
     """Undo :func:`compact` on a sampled batch."""
     for key in OBSERVATION_KEYS:
         if key in td.keys(include_nested=True):
-            td.set(key, td.get(key).to(torch.float32) / 2)
+            planes = td.get(key).to(torch.float32) / 2
+            planes[..., FRICTION_PLANE, :, :] = td.get(_friction_key(key))[..., None, None]
+            td.set(key, planes)
     return td
 
 
@@ -234,7 +248,8 @@ class SACAgent:
         rewards = storage.get(("next", "reward"))
         for start in range(0, n, chunk):
             part = storage[start : min(start + chunk, n)]
-            observation = part.get(("next", "observation")).to(torch.float32) / 2  # see compact()
+            kept = part.select(("next", "observation"), _friction_key(("next", "observation"))).clone()
+            observation = expand(kept).get(("next", "observation"))
             new = reward(part.get(("next", "features")), observation)
             rewards[start : start + new.shape[0]] = new.reshape(rewards[start : start + new.shape[0]].shape)
 
