@@ -1,6 +1,7 @@
 # The report's headline experiment: python launch/rlhf.py
-# Compose: reward_model=linear|cnn query=random|disagreement|entropy feedback=synthetic|human
-#          schedule=hyperbolic|constant|inverse_quadratic, presets: +experiment=quick
+# Compose: reward_model=linear|linear_report|cnn|cnn_small|cnn_report query=random|disagreement|entropy|info_gain
+#          feedback=synthetic|person|human schedule=hyperbolic|constant|inverse_quadratic sim=default|towers
+#          presets: +experiment=quick|general|general_friction|rlhf_linear|...|report (conf/experiment/)
 defaults:
   - sim: default
   - agent: fast

@@ -26,8 +26,8 @@ from bridge.agents.training import ForwardTrainer, NullTracker, Progress, TrainC
 from bridge.rlhf.feedback import FeedbackSource, SyntheticTeacher
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
 from bridge.rlhf.queries import QueryStrategy
-from bridge.rlhf.reward_models import RewardEnsemble, cosine
-from bridge.sim import FEATURE_NAMES, THETA_STAR, BridgeSim, TaskSettings, play_random_episode
+from bridge.rlhf.reward_models import RewardEnsemble
+from bridge.sim import BridgeSim, TaskSettings, play_random_episode
 from bridge.sim.episode import Episode
 from bridge.sim.stability_cache import new_cache
 

@@ -1,6 +1,6 @@
 # @package _global_
 # Table 2, row "RLHF linear": a linear reward learned from 400 random queries answered by the synthetic θ*
-# teacher, at the report's settings (conf/rlhf.yaml):
+# teacher, at this project's CPU settings (conf/rlhf.yaml; the report's annex A.2 exactly is +experiment=report):
 #   python launch/rlhf.py -m +experiment=rlhf_linear seed=0,1,2
 defaults:
   - override /reward_model: linear
