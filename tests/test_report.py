@@ -387,3 +387,17 @@ def test_the_report_names_its_store_relative_to_the_project_or_not_at_all(report
     assert publishable_uri("https://user:secret@mlflow.example.org:5000", root) == "https://mlflow.example.org:5000"
     text = report.files[0].read_text()
     assert str(store["folder"]) not in text and "at sqlite:///…/mlflow.db;" in text  # the test store is elsewhere
+
+
+def test_table2_shows_the_exact_optimum_and_the_heldout_protocol_beside_the_reports_where_runs_have_them():
+    from bridge.study.estimates import estimate
+    from bridge.study.tables import Table2Row, markdown_table2
+
+    plain = Table2Row("forward RL (θ*)", estimate([6.1, 6.0]), estimate([1.0, 1.0]), (6.03, 1.0))
+    assert "held-out" not in markdown_table2([plain])
+    general = Table2Row("forward RL (θ*), random layouts", estimate([6.1, 6.0]), estimate([1.0, 1.0]), None,
+                        optimum=estimate([6.157, 6.157]), heldout=estimate([1.0, 0.857]))
+    text = markdown_table2([plain, general])
+    assert "| exact optimum under θ* | held-out success |" in text
+    assert "| forward RL (θ*), random layouts | 2 | 6.05 ± 0.05 | – | 1.00 ± 0.00 | – | 6.16 ± 0.00 | 0.93 ± 0.07 |" in text
+    assert "| forward RL (θ*) | 2 | 6.05 ± 0.05 | 6.03 | 1.00 ± 0.00 | 1.00 | – | – |" in text

@@ -14,6 +14,9 @@ from bridge.study.estimates import Estimate, estimate
 from bridge.study.rows import PUBLISHED_INITIAL, PUBLISHED_TABLE2, PUBLISHED_TABLE3, ReportConfiguration
 
 RETURN, SUCCESS = "final/return_mean", "final/success_mean"
+# Beside the report's protocol, where the runs have them: the exact limit of the return on the same tasks,
+# and the success on what training never saw (the heldout protocol, bridge/agents/protocols.py).
+OPTIMUM, HELDOUT_SUCCESS = "final/optimum_mean", "final/heldout/success_mean"
 WEIGHT_PREFIX, COSINE = "final/w_", "final/cosine_theta"
 INITIAL_PREFIX, INITIAL_COSINE = "initial/w_", "initial/cosine_theta"  # logged before round 0's fit
 DAGGER = " †"
@@ -28,6 +31,8 @@ class Table2Row:
     success: Estimate
     published: tuple[float, float] | None
     modified: bool = False
+    optimum: Estimate = Estimate(float("nan"), float("nan"), 0)
+    heldout: Estimate = Estimate(float("nan"), float("nan"), 0)
 
 
 class Table3Row(NamedTuple):
@@ -67,7 +72,8 @@ def table2(configs: Sequence[ReportConfiguration], notes: list[str]) -> list[Tab
     for c in configs:
         ret, success = estimate(_values(c, RETURN, missing)), estimate(_values(c, SUCCESS, missing))
         if ret.n or success.n:
-            rows.append(Table2Row(c.label, ret, success, PUBLISHED_TABLE2.get(c.row), c.modified))
+            optional = [estimate(r.metrics[m] for r in c.runs if m in r.metrics) for m in (OPTIMUM, HELDOUT_SUCCESS)]
+            rows.append(Table2Row(c.label, ret, success, PUBLISHED_TABLE2.get(c.row), c.modified, *optional))
     _missing_note("Table 2", missing, notes)
     return rows
 
@@ -95,13 +101,17 @@ def _published(value: float | None) -> str:
 
 
 def markdown_table2(rows: Sequence[Table2Row]) -> str:
-    """Table 2 in Markdown, the report's single runs beside each estimate; † marks a modified configuration."""
-    lines = ["| configuration | seeds | average return under θ* | report | greedy success rate | report |",
-             "|---|---|---|---|---|---|"]
+    """Table 2 in Markdown, the report's single runs beside each estimate; † marks a modified configuration.
+    Where runs logged them, the exact optimum of the return and the held-out protocol's success follow."""
+    extra = any(r.optimum.n or r.heldout.n for r in rows)  # columns only where some run logged them
+    lines = ["| configuration | seeds | average return under θ* | report | greedy success rate | report |"
+             + (" exact optimum under θ* | held-out success |" if extra else ""),
+             "|---|---|---|---|---|---|" + ("---|---|" if extra else "")]
     for r in rows:
         ret, success = r.published or (None, None)
         lines.append(f"| {r.label}{DAGGER if r.modified else ''} | {max(r.ret.n, r.success.n)} | {r.ret} "
-                     f"| {_published(ret)} | {r.success} | {_published(success)} |")
+                     f"| {_published(ret)} | {r.success} | {_published(success)} |"
+                     + (f" {r.optimum} | {r.heldout} |" if extra else ""))
     if any(r.modified for r in rows):
         lines.append(f"\n{DAGGER.strip()} not the report's settings (see Settings off the report's).")
     return "\n".join(lines)
