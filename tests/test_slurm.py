@@ -79,14 +79,14 @@ class Recorder:
 
 # ---------------------------------------------------------------------------------------------- the stop hook
 
-def forward_trainer(tmp_path, should_stop=None, total_frames=256):
+def forward_trainer(tmp_path, should_stop=None):
     from bridge.agents.training import ForwardTrainer, TrainConfig
     from bridge.envs import make_reward
     from bridge.experiment import make_agent, make_env_factory, task_settings
 
-    cfg = compose("train", [*TRAIN_TINY, "threads=1"])
+    cfg = compose("train", TRAIN_TINY)
     make_env, reward = make_env_factory(cfg), make_reward(cfg.reward)
-    train_cfg = TrainConfig(**{**cfg.train, "total_frames": total_frames, "eval_every": 0, "checkpoint_every": 10**9,
+    train_cfg = TrainConfig(**{**cfg.train, "total_frames": 256, "eval_every": 0, "checkpoint_every": 10**9,
                                "stop_at_success": None})
     return ForwardTrainer(make_agent(cfg), lambda seed: make_env(seed, reward), train_cfg, task_settings(cfg.sim),
                           checkpoint_path=tmp_path / "checkpoint", should_stop=should_stop)
@@ -125,11 +125,10 @@ def rlhf_loop(run_dir, tracker, should_stop=None, on_round=None):
     from bridge.rlhf.loop import RLHFConfig, RLHFLoop
     from bridge.rlhf.schedule import query_schedule
 
-    cfg = compose("rlhf", [*RLHF_TINY, "threads=1"])
+    cfg = compose("rlhf", RLHF_TINY)
     counts = query_schedule(cfg.schedule.total_queries, cfg.schedule.rounds, cfg.schedule.initial_fraction,
                             cfg.schedule.kind)
-    query = instantiate(cfg.query)
-    return RLHFLoop(make_agent(cfg), make_ensemble(cfg, cfg.reward_model.ensemble_size), query,
+    return RLHFLoop(make_agent(cfg), make_ensemble(cfg, cfg.reward_model.ensemble_size), instantiate(cfg.query),
                     instantiate(cfg.feedback), counts, make_env_factory(cfg), RLHFConfig(**cfg.rlhf),
                     task_settings(cfg.sim), run_dir, tracker=tracker, seed=0, on_round=on_round,
                     should_stop=should_stop)
@@ -231,6 +230,32 @@ def test_a_stop_signal_is_a_flag_and_the_stop_decides_on_requeueing(job_preempti
         with pytest.raises(SystemExit):  # no result: the launching process waits for the requeued job
             preemption.finish_job()
         assert current.requeuer.calls == ([signum] if outcome == "requeue" else [])
+
+
+def test_a_signal_inside_a_sac_update_stops_the_training_at_the_next_safe_point(job_preemption, tmp_path):
+    from bridge.agents.training import TrainingStopped
+    from bridge.tracking import preemption
+
+    current, _ = job_preemption
+    trainer = forward_trainer(tmp_path, should_stop=preemption.stop_requested)
+    landed = []
+
+    def signal_inside(module, args):  # deep in torchrl's loss, where submitit's SystemExit used to land
+        if module.training and not landed:
+            landed.append(trainer.agent.num_updates)
+            os.kill(os.getpid(), signal.SIGUSR2)
+
+    for module in trainer.agent.loss.modules():
+        module.register_forward_pre_hook(signal_inside)
+    previous = signal.signal(signal.SIGUSR2, current.request)
+    try:
+        with pytest.raises(TrainingStopped):
+            trainer.run(evaluate_at_end=False)
+    finally:
+        signal.signal(signal.SIGUSR2, previous)
+    assert current.signal == signal.SIGUSR2 and landed == [0]
+    assert trainer.agent.num_updates == 1  # the update it landed in finished; the next one never began
+    assert (tmp_path / "checkpoint" / "checkpoint.pt").exists()
 
 
 def test_a_stop_without_a_signal_is_an_error_and_a_job_that_was_not_stopped_finishes(job_preemption):
@@ -504,8 +529,8 @@ def test_a_request_the_node_cannot_meet_fails_at_once_and_says_what_fits(slurm, 
 def stand_in_sweep(env, sweep_dir: Path, *overrides: str) -> list[str]:
     """The command of a sweep of tests/sweep_app/job.py (no training) on the test Slurm."""
     return [sys.executable, str(ROOT / "tests" / "sweep_app" / "job.py"), "-m", f"hydra.searchpath=[file://{CONF}]",
-            f"hydra.sweep.dir={sweep_dir}", "mlflow.experiment=slurm", "hydra/launcher=slurm", "hydra.launcher.mem_gb=1",
-            "hydra.launcher.timeout_min=10", *overrides]
+            f"hydra.sweep.dir={sweep_dir}", "mlflow.experiment=slurm", "hydra/launcher=slurm",
+            "hydra.launcher.mem_gb=1", "hydra.launcher.timeout_min=10", *overrides]
 
 
 def test_a_job_slurm_never_starts_is_cancelled_with_the_reason(slurm, slurm_mlflow, tmp_path):
@@ -603,8 +628,9 @@ def test_a_job_warned_of_its_time_limit_mid_training_checkpoints_and_resumes_in_
     job_id = wait_until(lambda: running_job(slurm), "the running job", 30, launcher, sweep_dir)
     for pid in job_processes(slurm, job_id):
         os.kill(pid, signal.SIGSTOP)
-    runtime = sum(int(x) * 60**i for i, x in enumerate(reversed(re.search(
-        r"\bRunTime=(?:\d+-)?([\d:]+)", slurm.run("scontrol", "show", "job", "-o", job_id).stdout).group(1).split(":"))))
+    hms = re.search(r"\bRunTime=([\d:]+)", slurm.run("scontrol", "show", "job", "-o", job_id).stdout).group(1)
+    runtime = sum(int(x) * 60**i for i, x in enumerate(reversed(hms.split(":"))))
+    # 2–3 min left: within signal_delay_s (170 s), so Slurm warns at its next time-limit check (every 30 s).
     slurm.run("scontrol", "update", f"JobId={job_id}", f"TimeLimit={-(-(runtime + 121) // 60)}")
     wait_until(lambda: restarts(slurm, job_id) >= 1, "the job requeued", 120, launcher, sweep_dir)
     slurm.run("scontrol", "update", f"JobId={job_id}", "TimeLimit=10")

@@ -176,10 +176,9 @@ def finish_job() -> None:
     if current is None or current.outcome is None:
         return
     if current.outcome == ENDED:
-        state = slurm_job_state()
-        raise RuntimeError(f"Slurm ended job {os.environ.get('SLURM_JOB_ID')} ({state.get('JobState', 'state unknown')})"
-                           f" after it checkpointed at {current.where}; it was not requeued: rerun the sweep to "
-                           "continue it")
+        state = slurm_job_state().get("JobState", "state unknown")
+        raise RuntimeError(f"Slurm ended job {os.environ.get('SLURM_JOB_ID')} ({state}) after it checkpointed at "
+                           f"{current.where}; it was not requeued: rerun the sweep to continue it")
     if current.outcome == REQUEUE:
         try:
             current.requeuer.checkpoint_and_try_requeue(current.signal)  # exits once requeued

@@ -23,7 +23,8 @@ directly (``tests/test_sweep.py``).
 a request that no node of the partition can meet before submitting (``sinfo``); while it waits it says what the
 jobs wait for and gives up on reasons Slurm never gets over (``squeue``), and on a job that ended without a
 result; in the job, a pre-emption signal stops the training at a safe point and requeues it
-(:mod:`bridge.tracking.preemption`).
+(:mod:`bridge.tracking.preemption`). Hydra knows it as ``hydra_plugins.bridge_rlhf.SlurmLauncher``
+(:func:`register_slurm_launcher`).
 """
 
 from __future__ import annotations
@@ -198,7 +199,7 @@ WAITING_REASONS = {
     "ReqNodeNotAvail": "the nodes that fit are down, drained or reserved",
 }
 ENDED_STATES = {"BOOT_FAIL", "CANCELLED", "COMPLETED", "DEADLINE", "FAILED", "NODE_FAIL", "OUT_OF_MEMORY",
-                "REVOKED", "SPECIAL_EXIT", "TIMEOUT"}
+                "PREEMPTED", "REVOKED", "SPECIAL_EXIT", "TIMEOUT"}
 
 
 # Hydra instantiates launchers only from the ``hydra_plugins`` namespace, where plugins are packages of their
@@ -232,7 +233,11 @@ class SlurmNode:
 
 def slurm_nodes() -> list[SlurmNode]:
     """Every (node, partition) pair ``sinfo`` knows (``default``: the partition is the cluster's default)."""
-    out = subprocess.run(["sinfo", "-h", "-N", "-o", "%N|%P|%c|%m|%T"], capture_output=True, text=True, timeout=60)
+    try:
+        out = subprocess.run(["sinfo", "-h", "-N", "-o", "%N|%P|%c|%m|%T"], capture_output=True, text=True, timeout=60)
+    except FileNotFoundError:
+        raise SlurmRequestError("hydra/launcher=slurm needs Slurm's commands (sinfo, sbatch, squeue) on the PATH: "
+                                "launch the sweep from a node of the cluster") from None
     if out.returncode != 0:
         raise SlurmRequestError(f"sinfo failed: {out.stderr.strip() or out.stdout.strip()}")
     nodes = []
@@ -307,6 +312,45 @@ def squeue_states(job_ids: Sequence[str]) -> dict[str, tuple[str, str]] | None:
     return states
 
 
+class JobWatch:
+    """What :func:`wait_for` knows of a sweep's Slurm jobs between two ``squeue`` calls.
+
+    Args:
+        jobs: the sweep's submitit jobs (all cancelled when one can never start).
+        result_grace_s: how long a job that ended may take to show its result file (a shared file system lags).
+    """
+
+    def __init__(self, jobs: Sequence[Any], result_grace_s: float):
+        self.jobs, self.result_grace_s = jobs, result_grace_s
+        self.described: dict[str, tuple[str, str]] = {}
+        self.ended_since: dict[str, float] = {}
+
+    def update(self, waiting: Sequence[Any], states: Mapping[str, tuple[str, str]] | None) -> None:
+        """Log what changed for the jobs still ``waiting`` for their result; raise if one never will have it."""
+        from submitit.core.utils import UncompletedJobError
+
+        for job in waiting if states is not None else ():  # squeue failed: nothing new is known
+            state, reason = states.get(job.job_id, ("gone from squeue", ""))
+            if state == "PENDING" and reason in HOPELESS_REASONS:
+                for other in self.jobs:
+                    other.cancel(check=False)
+                raise SlurmRequestError(f"Slurm job {job.job_id} can never start: pending ({reason}): "
+                                        f"{HOPELESS_REASONS[reason]}. The sweep's jobs are cancelled.")
+            if self.described.get(job.job_id) != (state, reason):
+                self.described[job.job_id] = (state, reason)
+                why = f": {WAITING_REASONS[reason]}" if reason in WAITING_REASONS else ""
+                pending = f" ({reason}{why})" if reason not in ("", "None") else ""
+                log.info("Slurm job %s: %s%s", job.job_id, state, pending)
+            if state in ENDED_STATES or state == "gone from squeue":
+                self.ended_since.setdefault(job.job_id, time.monotonic())
+            else:  # a pre-empted job that is requeued is PENDING again
+                self.ended_since.pop(job.job_id, None)
+        for job in waiting:
+            if time.monotonic() - self.ended_since.get(job.job_id, float("inf")) > self.result_grace_s:
+                raise UncompletedJobError(f"Slurm job {job.job_id} ended ({self.described[job.job_id][0]}) without a "
+                                          f"result.\nEnd of {job.paths.stderr}:\n{(job.stderr() or '')[-3000:]}")
+
+
 def wait_for(jobs: Sequence[Any], poll_s: float = 1.0, status_every_s: float = 15.0,
              result_grace_s: float = 60.0) -> list[Any]:
     """Wait for the results of submitit jobs, saying what the waiting ones wait for.
@@ -324,37 +368,12 @@ def wait_for(jobs: Sequence[Any], poll_s: float = 1.0, status_every_s: float = 1
         submitit.core.utils.UncompletedJobError: a job ended (or left squeue) without a result for longer than
             ``result_grace_s`` (a kill, an out-of-memory), with its state and the end of its error log.
     """
-    from submitit.core.utils import UncompletedJobError
-
-    described: dict[str, tuple[str, str]] = {}
-    ended_since: dict[str, float] = {}
-    last_status = float("-inf")
+    watch, last_status = JobWatch(jobs, result_grace_s), float("-inf")
     try:
         while waiting := [job for job in jobs if not job.paths.result_pickle.exists()]:
             if time.monotonic() - last_status >= status_every_s:
                 last_status = time.monotonic()
-                states = squeue_states([job.job_id for job in waiting])
-                for job in waiting if states is not None else []:
-                    state, reason = states.get(job.job_id, ("gone from squeue", ""))
-                    if state == "PENDING" and reason in HOPELESS_REASONS:
-                        for other in jobs:
-                            other.cancel(check=False)
-                        raise SlurmRequestError(f"Slurm job {job.job_id} can never start: pending ({reason}): "
-                                                f"{HOPELESS_REASONS[reason]}. The sweep's jobs are cancelled.")
-                    if described.get(job.job_id) != (state, reason):
-                        described[job.job_id] = (state, reason)
-                        why = WAITING_REASONS.get(reason, "")
-                        log.info("Slurm job %s: %s%s", job.job_id, state,
-                                 f" ({reason}{': ' + why if why else ''})" if reason not in ("", "None") else "")
-                    if state in ENDED_STATES or state == "gone from squeue":
-                        ended_since.setdefault(job.job_id, time.monotonic())
-                    else:
-                        ended_since.pop(job.job_id, None)
-                for job in waiting:
-                    if time.monotonic() - ended_since.get(job.job_id, float("inf")) > result_grace_s:
-                        raise UncompletedJobError(
-                            f"Slurm job {job.job_id} ended ({described[job.job_id][0]}) without a result.\n"
-                            f"End of {job.paths.stderr}:\n{(job.stderr() or '')[-3000:]}")
+                watch.update(waiting, squeue_states([job.job_id for job in waiting]))
             time.sleep(poll_s)
     except KeyboardInterrupt:
         ids = " ".join(sorted({job.job_id.split("_")[0] for job in jobs}))
