@@ -393,7 +393,8 @@ class LocalSlurm:
             "AccountingStorageType=accounting_storage/none", "JobCompType=jobcomp/none", "MpiDefault=none",
             "SelectType=select/cons_tres", "SelectTypeParameters=CR_CPU_Memory",
             "SchedulerType=sched/builtin", "SchedulerParameters=sched_interval=2",
-            "ReturnToService=2", "KillWait=5", "MinJobAge=600", "MailProg=/bin/true",
+            # KillWait: the time between a requeue's SIGTERM and its SIGKILL (30 s by default).
+            "ReturnToService=2", "KillWait=15", "MinJobAge=600", "MailProg=/bin/true",
             f"NodeName=localhost NodeAddr=127.0.0.1 CPUs={cpus} RealMemory={memory_mb} State=UNKNOWN",
             f"PartitionName=cpu Nodes=localhost Default=YES MaxTime={self.max_time_min} State=UP", ""]))
         self._daemon(["slurmctld", "-D", "-i", "-f", str(self.conf)], "slurmctld")
@@ -607,16 +608,34 @@ def finished_launcher(launcher: subprocess.Popen, sweep_dir: Path, timeout: floa
     return output
 
 
-@pytest.mark.slow
-def test_a_job_warned_of_its_time_limit_mid_training_checkpoints_and_resumes_in_the_same_mlflow_run(
-        slurm, slurm_mlflow, tmp_path):
-    """Slurm's time-limit warning (SIGUSR2, signal_delay_s before the limit) lands mid-training; the job finishes
-    the SAC update it is in, checkpoints and is requeued by submitit, the launching process keeps waiting, and the
-    requeued job resumes from the checkpoint in the same MLflow run.
+def saved_frames(checkpoint: Path) -> int:
+    """The transitions of a forward run's checkpoint (0 while there is none or it is being swapped in)."""
+    import torch
 
-    To make the warning land mid-training on any machine, the test gives the job its limit (2–3 min away) only
-    once it has checkpointed, and freezes it (SIGSTOP) until the warning, which Slurm sends with a SIGCONT. Once
-    the job is requeued, its limit goes back to 10 min, so that the resumed job finishes.
+    try:
+        return torch.load(checkpoint, weights_only=False)["progress"]["frames"]
+    except (OSError, EOFError, RuntimeError):
+        return 0
+
+
+def freeze(slurm, job_id: str) -> None:
+    """Stop the job's Python processes (SIGSTOP) until Slurm signals them: Slurm sends a SIGCONT with each."""
+    for pid in job_processes(slurm, job_id):
+        os.kill(pid, signal.SIGSTOP)
+
+
+@pytest.mark.slow
+def test_a_job_warned_of_its_time_limit_or_requeued_mid_training_resumes_in_the_same_mlflow_run(
+        slurm, slurm_mlflow, tmp_path):
+    """Slurm's time-limit warning (SIGUSR2, signal_delay_s before the limit) lands mid-training: the job finishes
+    the SAC update it is in, checkpoints and is requeued by submitit, the launching process keeps waiting, and the
+    requeued job resumes from the checkpoint in the same MLflow run. Then ``scontrol requeue`` (SIGTERM, Slurm
+    requeues the job itself): it checkpoints again and exits, and the job resumes once more and finishes.
+
+    So that both signals land mid-training on any machine, the test freezes the job (SIGSTOP) once it has
+    checkpointed, and once it has resumed, until Slurm signals it (with a SIGCONT). It gives the job its time
+    limit (2–3 min away) only then, and gives it back 10 min once it is requeued, so that the resumed job is not
+    warned again.
     """
     env, client = slurm_mlflow
     sweep_dir = tmp_path / "sweep"
@@ -626,25 +645,31 @@ def test_a_job_warned_of_its_time_limit_mid_training_checkpoints_and_resumes_in_
     checkpoint = sweep_dir / "warned" / "checkpoint" / "checkpoint.pt"
     wait_until(checkpoint.exists, "a first checkpoint", 300, launcher, sweep_dir)
     job_id = wait_until(lambda: running_job(slurm), "the running job", 30, launcher, sweep_dir)
-    for pid in job_processes(slurm, job_id):
-        os.kill(pid, signal.SIGSTOP)
+    freeze(slurm, job_id)
     hms = re.search(r"\bRunTime=([\d:]+)", slurm.run("scontrol", "show", "job", "-o", job_id).stdout).group(1)
     runtime = sum(int(x) * 60**i for i, x in enumerate(reversed(hms.split(":"))))
     # 2–3 min left: within signal_delay_s (170 s), so Slurm warns at its next time-limit check (every 30 s).
     slurm.run("scontrol", "update", f"JobId={job_id}", f"TimeLimit={-(-(runtime + 121) // 60)}")
     wait_until(lambda: restarts(slurm, job_id) >= 1, "the job requeued", 120, launcher, sweep_dir)
     slurm.run("scontrol", "update", f"JobId={job_id}", "TimeLimit=10")
+    warned = saved_frames(checkpoint)
+    resuming = f"resuming {(sweep_dir / 'warned').resolve()} at {warned} transitions"
+    wait_until(lambda: resuming in job_logs(sweep_dir), "the job resume", 300, launcher, sweep_dir)
+    freeze(slurm, job_id)  # as it starts training again
+    slurm.run("scontrol", "requeue", job_id)
     output = finished_launcher(launcher, sweep_dir)
 
     logs = job_logs(sweep_dir)
-    saved = int(re.search(r"SIGUSR2: checkpointed at (\d+) transitions; the job is requeued", logs).group(1))
-    assert 0 < saved < 512 and f"Requeued job {job_id}" in logs
-    assert f"resuming {(sweep_dir / 'warned').resolve()} at {saved} transitions" in logs
+    assert f"SIGUSR2: checkpointed at {warned} transitions; the job is requeued and resumes" in logs
+    assert 0 < warned < 512 and f"Requeued job {job_id}" in logs
+    requeued = int(re.search(r"SIGTERM: checkpointed at (\d+) transitions; the job is requeued by Slurm", logs)[1])
+    assert warned < requeued < 512
+    assert f"resuming {(sweep_dir / 'warned').resolve()} at {requeued} transitions" in logs
     parent, children = sweep_runs(client, sweep_dir, "bridge-forward-rl")
     assert parent.info.status == "FINISHED", output[-3000:]
-    (run,) = children  # the same MLflow run before and after the requeue
+    (run,) = children  # the same MLflow run throughout
     assert run.info.status == "FINISHED" and run.data.metrics["final/frames"] == 512
-    assert run.data.tags["preempted"] == f"SIGUSR2 at {saved} transitions: requeue"
+    assert run.data.tags["preempted"] == f"SIGTERM at {requeued} transitions: requeued by Slurm"
 
 
 @pytest.mark.slow
@@ -653,13 +678,18 @@ def test_an_rlhf_job_sent_sigterm_mid_round_checkpoints_and_resumes_that_round(s
     asked, its reward fitted), the job is requeued and continues the round without asking again."""
     env, client = slurm_mlflow
     sweep_dir = tmp_path / "sweep"
-    launcher = start_sweep(env, "rlhf.py", sweep_dir, *RLHF_TINY, "seed=0", "name=terminated")
+    # 1000 reward epochs a round (a few seconds) leave time to freeze the job between its asking and its SAC.
+    launcher = start_sweep(env, "rlhf.py", sweep_dir, *RLHF_TINY, "rlhf.reward_epochs=1000", "seed=0",
+                           "name=terminated")
     asked = sweep_dir / "terminated" / "preferences.jsonl"
     # Round 1's comparisons are logged: it has asked and is fitting its reward, its SAC training is next.
     wait_until(lambda: asked.exists() and '"round": 1,' in asked.read_text(), "round 1's comparisons", 300,
                launcher, sweep_dir)
     job_id = wait_until(lambda: running_job(slurm), "the running job", 30, launcher, sweep_dir)
+    freeze(slurm, job_id)
     slurm.run("scancel", "--signal=TERM", job_id)
+    for pid in job_processes(slurm, job_id):  # unlike Slurm's other signals, this one comes without a SIGCONT
+        os.kill(pid, signal.SIGCONT)
     output = finished_launcher(launcher, sweep_dir)
 
     logs = job_logs(sweep_dir)
