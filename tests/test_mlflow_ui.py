@@ -40,9 +40,10 @@ def rlhf(store: Path, name: str, *overrides: str) -> subprocess.CompletedProcess
     """A tiny ``launch/rlhf.py`` into ``store`` (system metrics sampled every second, so that even it has some)."""
     env = dict(os.environ, MLFLOW_TRACKING_URI=f"sqlite:///{store / 'mlflow.db'}", MLFLOW_DISABLE_TELEMETRY="true",
                MLFLOW_LOGGING_LEVEL="WARNING", MLFLOW_SYSTEM_METRICS_SAMPLING_INTERVAL="1")
-    rounds = ["schedule.rounds=4", "schedule.total_queries=16"] if SCREENSHOTS else []
-    cmd = [sys.executable, str(ROOT / "launch" / "rlhf.py"), *TINY, *rounds, f"hydra.run.dir={store / name}",
-           f"name={name}", *overrides]
+    longer = {"schedule.rounds": "4", "schedule.total_queries": "16"} if SCREENSHOTS else {}
+    tiny = [o for o in TINY if o.split("=", 1)[0] not in longer] + [f"{k}={v}" for k, v in longer.items()]
+    cmd = [sys.executable, str(ROOT / "launch" / "rlhf.py"), *tiny, f"hydra.run.dir={store / name}", f"name={name}",
+           *overrides]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-3000:]
     return out
@@ -223,7 +224,18 @@ def test_the_run_page_shows_its_description_results_table_and_coefficients(store
     close = page.get_by_role("button", name="Close")  # the assistant's panel, which takes a third of the width
     if close.count():
         close.first.click()
+    # What a sweep varied is a column of the runs table, beside the results.
+    page.get_by_role("button", name="Columns").click()
+    search = page.get_by_placeholder("Search columns")
+    for name, which in (("final/success_mean", 0), ("final/return_mean", 0), ("sim.friction", -1)):  # -1: the tag
+        search.fill(name)
+        page.get_by_role("dialog").get_by_text(name, exact=True).nth(which).click()
+    page.keyboard.press("Escape")
+    page.get_by_role("button", name="Toggle sidebar").click()
+    expect(page.get_by_role("columnheader", name="sim.friction").first).to_be_visible()
+    expect(page.get_by_role("gridcell", name="0.6", exact=True).first).to_be_visible()
     screenshot(page, "runs")
+    page.get_by_role("button", name="Toggle sidebar").click()
 
     page.get_by_role("link", name="friction-0.6", exact=True).click()
     description = page.get_by_text("RLHF from preferences", exact=True)

@@ -1,7 +1,7 @@
 """An MLflow run that a killed job continues, and that logs metrics in batches.
 
 MLflow's per-call ``log_metric`` costs 4–13 ms on sqlite (docs/contributing.md#mlflow-traps), so metrics are buffered and written
-with ``log_batch``, rounded to 10 significant digits (a success rate of 29/5 reads 5.8, not 5.799999999999996).
+with ``log_batch``, rounded to 10 significant digits (a mean return reads 5.8, not 5.799999999999996).
 The run id is kept in the job's output folder: rerunning the same command continues the same MLflow run. The
 client API is used throughout, never the fluent "active run", so that processes reused by a launcher (joblib)
 cannot leak a run from one job into the next.

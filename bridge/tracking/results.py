@@ -28,6 +28,26 @@ COEFFICIENTS_PICTURE = "charts/coefficients.png"
 PREFERENCE_TABLE = "preferences/table.json"
 
 
+def _pyplot():
+    """matplotlib's pyplot drawing to files only (no display on a cluster node)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(figure, path: Path) -> Path:
+    """Write ``figure`` as a PNG at ``path`` (its folder made if missing) and free it."""
+    figure.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path)
+    _pyplot().close(figure)
+    return path
+
+
 def _rounded(value: float, digits: int) -> float | None:
     return None if value is None or not math.isfinite(value) else round(float(value), digits)
 
@@ -58,11 +78,9 @@ def evaluation_table(results: Mapping) -> "pandas.DataFrame":
 
 def success_chart(name: str, results: Mapping, path: Path, greedy: bool = True) -> Path:
     """A bar chart of success per gap with its 95 % interval (one bar per condition and gap), as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+
+    plt = _pyplot()
 
     conditions = list(results)
     gaps = sorted({g for per_gap in results.values() for g in per_gap})
@@ -82,12 +100,7 @@ def success_chart(name: str, results: Mapping, path: Path, greedy: bool = True) 
     if any(conditions):
         axes.legend(fontsize="small", ncols=min(len(conditions), 4))
     axes.grid(axis="y", alpha=0.3)
-    figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    return _save(figure, path)
 
 
 def log_evaluation(tracker: "MlflowRun", name: str, results: Mapping, folder: Path, greedy: bool = True) -> None:
@@ -162,10 +175,7 @@ def coefficient_history(tracker: "MlflowRun", names: Sequence[str]) -> dict[str,
 def coefficients_chart(history: Mapping[str, Sequence[tuple[int, float]]], theta: Sequence[float], path: Path,
                        cosine: float | None = None) -> Path:
     """The learned coefficients over the rounds (a line per feature) beside θ* (dashed, same colour), as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     figure, axes = plt.subplots(figsize=(7.5, 3.6), dpi=100)
     for i, ((name, points), target) in enumerate(zip(history.items(), theta)):
@@ -180,12 +190,7 @@ def coefficients_chart(history: Mapping[str, Sequence[tuple[int, float]]], theta
     axes.xaxis.get_major_locator().set_params(integer=True)
     axes.grid(alpha=0.3)
     axes.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize="small")
-    figure.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    return _save(figure, path)
 
 
 def log_coefficients(tracker: "MlflowRun", folder: Path) -> None:
