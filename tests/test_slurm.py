@@ -465,14 +465,15 @@ def slurm(tmp_path_factory):
         pytest.skip(f"no Slurm here ({', '.join(missing)} missing): apt-get install slurm-wlm munge (.ci/run does)")
     if os.geteuid() != 0:
         pytest.skip("the test Slurm runs its daemons as root (SlurmUser=root)")
-    # Not under pytest's tmp_path: munged needs every folder above its socket to be searchable, and the jobs'
-    # logs stay readable after a failure.
+    # Not under pytest's tmp_path: munged's socket needs a short path (a Unix socket's is at most 107 bytes). The
+    # jobs' own logs are in the tests' sweep folders, under tmp_path.
     cluster = LocalSlurm(Path(tempfile.mkdtemp(prefix="bridge-slurm-")))
     try:
         cluster.start()
         yield cluster
     finally:
         cluster.stop()
+        shutil.rmtree(cluster.folder, ignore_errors=True)
         assert not cluster.leftovers(), "processes of the test Slurm outlived it"
 
 
