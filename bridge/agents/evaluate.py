@@ -75,7 +75,13 @@ def policy_logits(actor) -> LogitsFn:
     net = actor.module[0].module if hasattr(actor, "module") else actor
 
     def logits(observation: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        return net(observation, mask)[0]
+        # Batch norm (agent=paper) must use its running statistics here, not this batch's.
+        training = net.training
+        net.eval()
+        try:
+            return net(observation, mask)[0]
+        finally:
+            net.train(training)
 
     return logits
 
