@@ -1,4 +1,4 @@
-"""Query strategies: which pairs of the round's episodes to ask about (rlhf.md §3).
+"""Query strategies: which pairs of the round's episodes to ask about (docs/algorithm.md#query-strategies).
 
 Contract: ``episodes_needed(n)`` says how many episodes to generate for ``n`` queries; ``select`` returns
 ``n`` index pairs into them and leaves in ``statistics`` what it measured of the ensemble on its candidates
@@ -109,7 +109,7 @@ class _ScoredQuery(QueryStrategy):
 class DisagreementQuery(_ScoredQuery):
     """Highest variance across the ensemble of the predicted preference probability.
 
-    (The original scored the spread of hard votes, which takes two values in practice; rlhf.md §3.)
+    (The original scored the spread of hard votes, which takes two values in practice; docs/algorithm.md#disagreement.)
     """
 
     def score(self, probabilities):
