@@ -538,13 +538,17 @@ def stand_in_sweep(env, sweep_dir: Path, *overrides: str) -> list[str]:
 def test_a_job_slurm_never_starts_is_cancelled_with_the_reason(slurm, slurm_mlflow, tmp_path):
     env, client = slurm_mlflow
     sweep_dir = tmp_path / "sweep"
-    # The partition allows 30 min (LocalSlurm's MaxTime): the job pends, with PartitionConfig in Slurm 22.05.
+    # The partition allows 30 min (LocalSlurm's MaxTime): the job pends. Slurm 22.05 names it PartitionConfig,
+    # or PartitionTimeLimit when its scheduler has looked at the job's limit first (seen on a loaded machine).
     out = subprocess.run(stand_in_sweep(env, sweep_dir, "hydra.launcher.timeout_min=60"), env=env,
                          capture_output=True, text=True, timeout=180, cwd=ROOT)
     assert out.returncode != 0
     job_id = re.search(r"Slurm job (\d+) submitted", out.stdout + out.stderr).group(1)
-    assert (f"Slurm job {job_id} can never start: pending (PartitionConfig): the request exceeds what the partition "
-            "allows a job (its CPUs, memory, nodes or time limit" in out.stderr), out.stderr[-3000:]
+    reasons = (f"Slurm job {job_id} can never start: pending (PartitionConfig): the request exceeds what the "
+               "partition allows a job (its CPUs, memory, nodes or time limit",
+               f"Slurm job {job_id} can never start: pending (PartitionTimeLimit): hydra.launcher.timeout_min "
+               "exceeds the partition's time limit")
+    assert any(reason in out.stderr for reason in reasons), out.stderr[-3000:]
     assert "The sweep's jobs are cancelled." in out.stderr
     assert [state for j, state, _ in slurm.jobs() if j == job_id] == ["CANCELLED"]
     parent, _ = sweep_runs(client, sweep_dir, "slurm")
