@@ -25,8 +25,8 @@ rlhf:
   reward_buffer: 100          # fit on the last N comparisons (FIFO)
   relabel: true               # keep the replay buffer, relabel it after each fit (false: empty it, the original)
   final_episodes: 20000       # SAC on the final reward after the last round ...
-  final_stop_at_success: 0.95 # ... stopping once every gap's greedy success reaches this (null: never)
-  final_eval_every: 10000
+  final_stop_at_success: 0.95 # ... stopping once a greedy probe reaches this on every gap (null: never)
+  final_eval_every: 10000     # transitions between probes (the reported figures come from final_eval afterwards)
   eval_episodes: 20           # sampled episodes per gap in each round's evaluation
   heldout_pairs: 200          # random-play pairs labelled by θ*, for preference accuracy
   gamma: ${agent.sac.gamma}

@@ -15,10 +15,10 @@ threads: 2               # torch threads
 train:
   total_frames: 300000   # environment transitions (both robots' actions)
   frames_per_batch: 64
-  eval_every: 10000      # greedy evaluation on every gap
-  eval_episodes: 100     # per gap (the report's Table 2: 100, greedy)
+  eval_every: 10000      # a greedy probe of every gap (it decides when to stop; final_eval gives the figures)
+  eval_episodes: 100     # probe episodes per gap, on training tasks
   checkpoint_every: 20000
-  stop_at_success: 0.95  # stop once every gap's greedy success reaches this; null: use the whole budget
+  stop_at_success: 0.95  # stop once the probe's greedy success reaches this on every gap; null: the whole budget
   success_window: 100    # episodes in the training-success moving average
 
 mlflow:
