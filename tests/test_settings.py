@@ -145,3 +145,12 @@ print("BACKENDS", sorted(seen), "ENVS", built)
     assert out.returncode == 0, out.stderr[-3000:]
     line = next(line for line in out.stdout.splitlines() if line.startswith("BACKENDS"))
     assert line == "BACKENDS ['cvxpy'] ENVS ['cvxpy']"
+
+
+def test_the_towers_task_composes_and_is_checked_like_the_default():
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        cfg = compose("rlhf", overrides=["sim=towers", "feedback=person"])
+    assert task_settings(cfg.sim) == TaskSettings(friction=0.4, gaps=(3, 4, 5))
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        with pytest.raises(Exception, match="Could not override 'sim.mu'"):
+            compose("rlhf", overrides=["sim=towers", "sim.mu=0.3"])
