@@ -56,11 +56,13 @@ def main(cfg: DictConfig) -> None:
     )
     if trainer.load_checkpoint():
         log.info("resuming %s at %d transitions", run_dir, trainer.progress.frames)
-    if trainer.progress.solved or trainer.progress.frames >= train_cfg.total_frames:
+    trained = trainer.progress.solved or trainer.progress.frames >= train_cfg.total_frames
+    if trained and tracker.previous_status == "FINISHED":
         why = "every gap reached train.stop_at_success" if trainer.progress.solved else "its budget is spent"
         print(f"{run_dir} is complete ({trainer.progress.frames} transitions, {why}); nothing to do.")
         tracker.finish()
         return
+    # Trained but not finished (killed during its final evaluation): the evaluation runs again, not the training.
     protocols = make_protocols(cfg)
     bar = _progress_bar(cfg, trainer.progress, train_cfg.total_frames)
 
@@ -71,10 +73,12 @@ def main(cfg: DictConfig) -> None:
             log.info("frames %d greedy %s", progress.frames, progress.greedy_success)
 
     trainer.on_evaluation = on_evaluation
+    progress = trainer.progress
     try:
         with tracker.marking_failures():
             try:
-                progress = trainer.run(progress_bar=bar)
+                if not trained:
+                    progress = trainer.run(progress_bar=bar)
             except KeyboardInterrupt:
                 trainer.save_checkpoint()  # Ctrl-C loses nothing either
                 raise

@@ -84,6 +84,18 @@ def test_train_logs_metrics_params_tags_and_artifacts(tmp_path, mlflow_env):
     untrained = evaluate_command(tmp_path / "fresh", mlflow_env)
     assert untrained.returncode != 0 and "has no checkpoint" in untrained.stderr
 
+    # The same command again: a finished run has nothing to do; one killed during its final evaluation
+    # evaluates again (without training again) and finishes.
+    command = train_command(run_dir, "train.total_frames=256", "train.eval_every=128", "train.stop_at_success=null",
+                            "name=logged", "seed=3")
+    again = subprocess.run(command, env=mlflow_env, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert again.returncode == 0 and "is complete (256 transitions, its budget is spent); nothing to do" in again.stdout
+    client.set_terminated(run.info.run_id, status="KILLED")
+    evaluated_again = subprocess.run(command, env=mlflow_env, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert evaluated_again.returncode == 0, evaluated_again.stderr[-3000:]
+    assert "report: success per gap" in evaluated_again.stdout and "256 transitions" in evaluated_again.stdout
+    assert client.get_run(run.info.run_id).info.status == "FINISHED"
+
 
 def evaluate_command(run_dir, env, *overrides):
     return subprocess.run([sys.executable, str(ROOT / "launch" / "evaluate.py"), f"run_dir={run_dir}", *overrides],
