@@ -142,8 +142,8 @@ def summarize(sims: Sequence[BridgeSim], greedy: bool, gamma: float = 0.9) -> di
 def _summarize_gap(gap: int, group: list[BridgeSim], greedy: bool, gamma: float) -> GapEvaluation:
     rewards = [np.array([s.features for s in sim.history]) @ _THETA_STAR for sim in group]
     successes = [sim for sim in group if sim.success]
-    tasks = {_task_of(sim) for sim in group}
-    independent = len(tasks) if greedy else len(group)
+    tasks = [_task_of(sim) for sim in group]
+    independent = len(set(tasks)) if greedy else len(group)
     rate = len(successes) / len(group)
     return GapEvaluation(
         gap=gap,
@@ -153,7 +153,7 @@ def _summarize_gap(gap: int, group: list[BridgeSim], greedy: bool, gamma: float)
         mean_discounted_return=float(np.mean([r @ gamma ** np.arange(len(r)) for r in rewards])),
         mean_actions=float(np.mean([s.num_actions for s in group])),
         example=successes[0] if successes else group[0],
-        distinct=len({(_task_of(sim), tuple(sim.directions)) for sim in group}),
+        distinct=len({(task, tuple(sim.directions)) for task, sim in zip(tasks, group)}),
         independent=independent,
         interval=wilson_interval(rate * independent, independent),
         mean_blocks=float(np.mean([s.num_blocks for s in successes])) if successes else math.nan,
