@@ -90,6 +90,30 @@ def test_lower_bound_clamps_the_critic_target():
         assert free.loss._compute_target(data).min() < -40.0
 
 
+def test_one_critic_pass_per_update_gives_the_losses_and_gradients_of_two():
+    """The actor loss reuses the critic loss's Q-values: the same numbers as torchrl's second, detached pass."""
+    data = random_transitions()
+    shared, plain = tiny_agent(), tiny_agent()
+    plain.loss.load_state_dict(shared.loss.state_dict())
+    plain.loss._vmap_qnetworkN0 = plain.loss._q_values  # torchrl's own: the critics evaluated twice
+    calls = []
+    counted = shared.loss._q_values
+    shared.loss._q_values = lambda td, params: calls.append(1) or counted(td, params)
+    batch = data[:32]
+    results = []
+    for agent in (shared, plain):
+        agent.loss.train()
+        losses = agent.loss(batch.clone())
+        (losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]).backward()
+        grads = [p.grad.clone() for p in agent.loss.parameters() if p.grad is not None]
+        results.append((losses, grads))
+    (shared_losses, shared_grads), (plain_losses, plain_grads) = results
+    assert len(calls) == 2  # the target critics and the critics, not a third detached pass
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha"):
+        assert torch.equal(shared_losses[key], plain_losses[key])
+    assert len(shared_grads) == len(plain_grads) and all(torch.equal(a, b) for a, b in zip(shared_grads, plain_grads))
+
+
 def test_soft_target_update_moves_targets_towards_the_critics():
     agent = tiny_agent(tau=0.5)
     agent.store(random_transitions())

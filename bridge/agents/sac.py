@@ -93,6 +93,33 @@ class BoundedDiscreteSACLoss(DiscreteSACLoss):
     def __init__(self, *args, target_lower_bound: float | None = None, **kwargs):
         super().__init__(*args, **kwargs)
         self.target_lower_bound = target_lower_bound
+        self._q_values = self._vmap_qnetworkN0
+        self._vmap_qnetworkN0 = self._shared_q_values
+        self._online = None  # (observation, detached Q-values) of the critic loss, for the actor loss
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        try:
+            return super().forward(tensordict)
+        finally:
+            self._online = None
+
+    def _shared_q_values(self, tensordict: TensorDictBase, params) -> TensorDictBase:
+        """The twin critics' Q-values, computed once per update for the batch's observations.
+
+        ``DiscreteSACLoss`` evaluates the critics on the same observations twice: with their parameters in the
+        critic loss, and with the same parameters detached in the actor loss. The actor loss takes no gradient
+        through the critics, so the critic loss's values, detached, are the same numbers: the second pass is
+        skipped (a quarter of the forward convolutions of an update).
+        """
+        observation = tensordict.get("observation")
+        online = self._online
+        if online is not None and online[0] is observation and params is not self.qvalue_network_params:
+            return tensordict.empty().expand(online[1].shape[0], *tensordict.batch_size).clone().set(
+                "action_value", online[1])
+        out = self._q_values(tensordict, params)
+        if params is self.qvalue_network_params:
+            self._online = (observation, out.get("action_value").detach())
+        return out
 
     def _compute_target(self, tensordict: TensorDictBase) -> torch.Tensor:
         target = super()._compute_target(tensordict)
@@ -162,7 +189,7 @@ def expand(td: TensorDictBase) -> TensorDictBase:
     """Undo :func:`compact` on a sampled batch."""
     for key in OBSERVATION_KEYS:
         if key in td.keys(include_nested=True):
-            planes = td.get(key).to(torch.float32) / 2
+            planes = td.get(key).to(torch.float32).mul_(0.5)
             planes[..., FRICTION_PLANE, :, :] = td.get(_friction_key(key))[..., None, None]
             td.set(key, planes)
     return td
