@@ -1,0 +1,407 @@
+"""Benchmark of how cost grows with the task: stability checks against blocks, SAC updates against grid size,
+forward RL's transitions to solve against gap.
+
+    python launch/bench_scale.py                                   # all three parts, default settings
+    python launch/bench_scale.py --parts stability sac             # the two quick parts only
+    python launch/bench_scale.py --parts forward --forward 15:1-7@30000 25:4,8,12@10000 --threads 1
+
+Prints a table per part and draws each as a PNG in ``--out`` (``docs/scaling/`` by default). A grid of size N
+gets ``max_blocks = N`` (15 is the task's default), so that a larger grid also allows larger structures.
+``docs/scaling.md`` explains the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from hydra import compose, initialize_config_dir
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from bench_sac import CONF, preset
+from bridge.agents.sac import SACAgent, SACConfig
+from bridge.agents.training import ForwardTrainer, TrainConfig
+from bridge.envs import BridgeEnv, make_reward
+from bridge.envs.bridge_env import MaskedRandomPolicy
+from bridge.experiment import make_agent, make_env_factory, task_settings
+from bridge.sim import BridgeSim, StabilityCache, TaskSettings, solve_stability
+from bridge.sim.observation import NUM_PLANES
+from bridge.sim.physics import build_linear_program
+
+PARTS = ("stability", "sac", "forward")
+BLOCK_BIN = 5  # structures are binned by blocks 1–5, 6–10, ...
+
+
+def scaled_task(grid: int, gaps: Sequence[int] | None = None) -> TaskSettings:
+    """The default task on a ``grid × grid`` lattice, with ``max_blocks = grid`` (15 on the default grid)."""
+    return TaskSettings(grid_size=grid, max_blocks=grid, gaps=tuple(gaps) if gaps else (1,))
+
+
+def growth_exponent(x: Sequence[float], y: Sequence[float]) -> float:
+    """Least-squares slope of log y against log x: 1 is linear growth, 2 quadratic (NaN with < 2 points)."""
+    if len(x) < 2:
+        return math.nan
+    return float(np.polyfit(np.log(x), np.log(y), 1)[0])
+
+
+# ---------------------------------------------------------------------------------------- 1. stability
+@dataclasses.dataclass(frozen=True)
+class StabilityRow:
+    """Stability checks of the structures of one grid with blocks in ``[low, high]``."""
+
+    grid: int
+    low: int
+    high: int
+    states: int
+    mean_blocks: float
+    mean_points: float
+    mean_variables: float
+    median_ms: float
+
+
+def release_holding(sim: BridgeSim) -> tuple:
+    """The holding of the next release check: the acting robot lets go, the other keeps its block."""
+    holding = list(sim.holding)
+    holding[sim.robot_to_act] = None
+    return tuple(holding)
+
+
+def surviving_states(sim: BridgeSim, rng: np.random.Generator, nodes: int) -> list[BridgeSim]:
+    """States of a random depth-first walk over valid directions that survive their next release.
+
+    Plain random play rarely gets past six blocks (almost every episode ends in an unstable release), so
+    large structures would be missing. The walk plays uniformly random valid directions but backs up from a
+    state that fails, so it reaches the deep states that some episode could reach. ``nodes`` bounds the
+    number of :meth:`BridgeSim.step` calls.
+    """
+    def children(state):
+        return iter(rng.permutation(np.flatnonzero(state.valid_directions())))
+
+    stack, reached = [(sim, children(sim))], []
+    while stack and nodes > 0:
+        state, untried = stack[-1]
+        direction = next(untried, None)
+        if direction is None:
+            stack.pop()
+            continue
+        child = state.copy()
+        child.step(int(direction))
+        nodes -= 1
+        if child.done or not child.check_stability(release_holding(child)).stable:
+            continue
+        reached.append(child)
+        stack.append((child, children(child)))
+    return reached
+
+
+def time_stability(grids: Sequence[int], walks: int, nodes: int, seed: int = 0, repeats: int = 3) -> list[StabilityRow]:
+    """Time the stability solve of structures reached by random play, binned by their number of blocks.
+
+    The walks use a verdict cache to play fast; the timed solve is :func:`solve_stability` on the
+    simulator's own :meth:`BridgeSim.structure`, with the simulator's solver path and no cache. Each state
+    is timed ``repeats`` times and keeps its fastest (the least disturbed by other processes).
+    """
+    rng, rows = np.random.default_rng(seed), []
+    for grid in grids:
+        settings, cache, samples = scaled_task(grid), StabilityCache(), []
+        for _ in range(walks):
+            start = BridgeSim(int(rng.integers(1, grid - 1)), settings, cache=cache)
+            for sim in surviving_states(start, rng, nodes):
+                structure, holding = sim.structure(), release_holding(sim)
+                seconds = []
+                for _ in range(repeats):
+                    tic = time.perf_counter()
+                    solve_stability(structure, holding, backend=settings.backend, solver=settings.solver)
+                    seconds.append(time.perf_counter() - tic)
+                variables = build_linear_program(structure, holding).c.shape[0]
+                samples.append((structure.num_blocks, structure.num_points, variables, min(seconds)))
+        rows += _stability_bins(grid, np.array(samples))
+    return rows
+
+
+def _stability_bins(grid: int, samples: np.ndarray) -> list[StabilityRow]:
+    rows = []
+    for low in range(1, int(samples[:, 0].max()) + 1, BLOCK_BIN):
+        chosen = samples[(samples[:, 0] >= low) & (samples[:, 0] < low + BLOCK_BIN)]
+        if len(chosen):
+            rows.append(StabilityRow(grid, low, low + BLOCK_BIN - 1, len(chosen), *chosen[:, :3].mean(axis=0),
+                                     1e3 * float(np.median(chosen[:, 3]))))
+    return rows
+
+
+def stability_table(rows: Sequence[StabilityRow]) -> str:
+    """The stability rows as text, with each grid's growth exponents against blocks and contact points."""
+    lines = ["Stability check (Clarabel direct, no cache) of structures reached by random play",
+             f"{'grid':>4} {'blocks':>7} {'states':>6} {'mean blocks':>11} {'contact pts':>11} "
+             f"{'LP vars':>7} {'ms/solve':>8}"]
+    for r in rows:
+        lines.append(f"{r.grid:>4} {f'{r.low}-{r.high}':>7} {r.states:>6} {r.mean_blocks:>11.1f} "
+                     f"{r.mean_points:>11.1f} {r.mean_variables:>7.0f} {r.median_ms:>8.3f}")
+    for grid in sorted({r.grid for r in rows}):
+        mine = [r for r in rows if r.grid == grid]
+        lines.append(f"grid {grid}: ms/solve grows as blocks^{growth_exponent([r.mean_blocks for r in mine], [r.median_ms for r in mine]):.2f}"
+                     f", contact points^{growth_exponent([r.mean_points for r in mine], [r.median_ms for r in mine]):.2f}")
+    return "\n".join(lines)
+
+
+def plot_stability(rows: Sequence[StabilityRow], path: Path) -> None:
+    """ms per solve against mean blocks of each bin, a line per grid."""
+    fig, ax = _figure()
+    for grid in sorted({r.grid for r in rows}):
+        mine = [r for r in rows if r.grid == grid]
+        ax.plot([r.mean_blocks for r in mine], [r.median_ms for r in mine], marker="o", label=f"grid {grid}")
+    ax.set(xlabel="blocks in the structure (bin mean)", ylabel="ms per stability solve (median)",
+           title="Stability check against structure size")
+    _finish(fig, ax, path)
+
+
+# ---------------------------------------------------------------------------------------- 2. SAC update
+@dataclasses.dataclass(frozen=True)
+class SACRow:
+    """One grid's SAC update time for the default agent preset."""
+
+    grid: int
+    parameters: int
+    encoder_features: int
+    ms_per_update: float
+    env_steps_per_s: float
+
+
+def random_play_data(grid: int, seed: int, envs: int = 16, steps: int = 64):
+    """Transitions of masked random play on ``grid`` (flat), and the env steps per second it ran at."""
+    env = BridgeEnv(batch_size=(envs,), settings=scaled_task(grid), seed=seed)
+    tic = time.perf_counter()
+    data = env.rollout(steps, MaskedRandomPolicy(seed), break_when_any_done=False)
+    return data.reshape(-1), envs * steps / (time.perf_counter() - tic)
+
+
+def time_sac(grids: Sequence[int], updates: int, agent: str = "fast", seed: int = 0) -> list[SACRow]:
+    """ms per SAC update of the ``agent`` preset on each grid, on random-play replay data at its batch size.
+
+    The measurement of ``launch/bench_sac.py`` (whose ``time_updates`` is fixed to grid 15), but the median of
+    single updates rather than their mean: on a shared machine one preempted update would skew a mean.
+    """
+    network, sac = preset(agent)
+    rows = []
+    for grid in grids:
+        data, rate = random_play_data(grid, seed)
+        torch.manual_seed(seed)
+        cfg = SACConfig(**{**sac.__dict__, "buffer_capacity": data.numel(), "warmup": 1})
+        learner = SACAgent(NUM_PLANES, grid + 1, network, cfg)
+        learner.store(data)
+        learner.update()  # first-call overheads out of the timing
+        seconds = []
+        for _ in range(updates):
+            tic = time.perf_counter()
+            learner.update()
+            seconds.append(time.perf_counter() - tic)
+        params = sum(p.numel() for group in (learner.loss.actor_network_params, learner.loss.qvalue_network_params)
+                     for p in group.flatten_keys().values())
+        side = grid + 1 - 2 * network.conv_layers
+        channels = network.channels if network.conv_layers else NUM_PLANES
+        rows.append(SACRow(grid, params, channels * side * side, 1e3 * float(np.median(seconds)), rate))
+    return rows
+
+
+def sac_table(rows: Sequence[SACRow], agent: str = "fast") -> str:
+    """The SAC rows as text, with the growth exponents against grid and against the encoder's output size."""
+    lines = [f"SAC update, agent={agent}, {torch.get_num_threads()} torch threads",
+             f"{'grid':>4} {'encoder out':>11} {'parameters':>10} {'ms/update':>9} {'env steps/s':>11}"]
+    for r in rows:
+        lines.append(f"{r.grid:>4} {r.encoder_features:>11} {r.parameters:>10} {r.ms_per_update:>9.1f} "
+                     f"{r.env_steps_per_s:>11.0f}")
+    ms = [r.ms_per_update for r in rows]
+    lines.append(f"ms/update grows as grid^{growth_exponent([r.grid for r in rows], ms):.2f}, "
+                 f"encoder out^{growth_exponent([r.encoder_features for r in rows], ms):.2f}; "
+                 f"parameters as grid^{growth_exponent([r.grid for r in rows], [r.parameters for r in rows]):.2f}")
+    return "\n".join(lines)
+
+
+def plot_sac(rows: Sequence[SACRow], path: Path) -> None:
+    """ms per update against grid size."""
+    fig, ax = _figure()
+    ax.plot([r.grid for r in rows], [r.ms_per_update for r in rows], marker="o")
+    for r in rows:
+        ax.annotate(f"{r.parameters / 1e3:.0f}k params", (r.grid, r.ms_per_update), textcoords="offset points",
+                    xytext=(4, -12), fontsize=8)
+    ax.set(xlabel="grid size N", ylabel="ms per SAC update", title="SAC update (agent=fast) against grid size")
+    _finish(fig, ax, path, legend=False)
+
+
+# ---------------------------------------------------------------------------------------- 3. forward RL
+@dataclasses.dataclass(frozen=True)
+class ForwardRow:
+    """One forward-RL training on a single gap, stopped by its greedy probe or its budget."""
+
+    grid: int
+    gap: int
+    seed: int
+    budget: int
+    solved: bool
+    transitions: int
+    updates: int
+    minutes: float
+
+
+def train_config(grid: int, gap: int, budget: int, seed: int, eval_every: int, threads: int):
+    """``conf/train.yaml`` for one gap of a grid, composed as ``launch/train.py`` would be with overrides.
+
+    The replay buffer is sized to the budget: it never overflows either way, and a 300 000-row buffer of
+    grid-35 observations would need about 12 GB.
+    """
+    overrides = [f"sim.grid_size={grid}", f"sim.max_blocks={grid}", f"sim.gaps=[{gap}]", f"seed={seed}",
+                 f"threads={threads}", f"train.total_frames={budget}", f"train.eval_every={eval_every}",
+                 # A greedy policy on the report's layout builds one construction: one probe episode decides.
+                 "train.eval_episodes=1", f"agent.sac.buffer_capacity={budget}"]
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
+        return compose("train", overrides=overrides)
+
+
+@dataclasses.dataclass(frozen=True)
+class ForwardTask:
+    """One forward-RL training: a gap of a grid, with its transition budget."""
+
+    grid: int
+    gap: int
+    budget: int
+
+
+def transitions_to_solve(tasks: Sequence[ForwardTask], seeds: Sequence[int] = (0,), eval_every: int = 1000,
+                         threads: int = 2) -> list[ForwardRow]:
+    """Train forward RL on θ* for each task and seed until the greedy probe solves the gap.
+
+    Built as ``launch/train.py`` builds it (``make_agent``, ``make_env_factory``, :class:`ForwardTrainer`),
+    without tracking or checkpoints. "Solved" is the probe's stop (``train.stop_at_success``), checked every
+    ``eval_every`` transitions and once more at the end of the budget, so the transitions are exact to that
+    resolution.
+    """
+    rows = []
+    for task in tasks:
+        for seed in seeds:
+            cfg = train_config(task.grid, task.gap, task.budget, seed, eval_every, threads)
+            torch.set_num_threads(cfg.threads)
+            torch.manual_seed(cfg.seed)
+            agent, make_env, reward = make_agent(cfg), make_env_factory(cfg), make_reward(cfg.reward)
+            trainer = ForwardTrainer(agent, lambda s: make_env(s, reward), TrainConfig(**cfg.train),
+                                     task_settings(cfg.sim), seed=cfg.seed)
+            tic = time.perf_counter()
+            progress = trainer.run()
+            rows.append(ForwardRow(task.grid, task.gap, seed, task.budget, progress.solved, progress.frames,
+                                   agent.num_updates, (time.perf_counter() - tic) / 60))
+            print(f"  grid {task.grid} gap {task.gap} seed {seed}: {_outcome(rows[-1])}", flush=True)
+    return rows
+
+
+def _outcome(row: ForwardRow) -> str:
+    return f"{row.transitions} transitions" if row.solved else f"not solved within {row.budget}"
+
+
+def forward_table(rows: Sequence[ForwardRow]) -> str:
+    """The forward-RL rows as text."""
+    lines = ["Forward RL (agent=fast, reward θ*) on one gap: transitions until the greedy probe succeeds",
+             f"{'grid':>4} {'gap':>3} {'seed':>4} {'transitions to solve':>26} {'updates':>7} {'minutes':>7}"]
+    for r in rows:
+        lines.append(f"{r.grid:>4} {r.gap:>3} {r.seed:>4} {_outcome(r):>26} {r.updates:>7} {r.minutes:>7.1f}")
+    return "\n".join(lines)
+
+
+def plot_forward(rows: Sequence[ForwardRow], path: Path) -> None:
+    """Transitions to solve against gap, a line per grid; an open marker at the budget where unsolved."""
+    fig, ax = _figure()
+    for grid in sorted({r.grid for r in rows}):
+        mine = [r for r in rows if r.grid == grid]
+        line, = ax.plot([r.gap for r in mine], [r.transitions for r in mine], marker="o", label=f"grid {grid}")
+        unsolved = [r for r in mine if not r.solved]
+        if unsolved:
+            ax.plot([r.gap for r in unsolved], [r.transitions for r in unsolved], linestyle="none", marker="o",
+                    markersize=11, markerfacecolor="none", color=line.get_color(),
+                    label=f"grid {grid}: not solved within budget")
+    ax.set(xlabel="gap", ylabel="transitions until the greedy probe succeeds",
+           title="Forward RL: transitions to solve against gap")
+    _finish(fig, ax, path)
+
+
+# ---------------------------------------------------------------------------------------- figures, main
+def _figure():
+    fig = Figure(figsize=(6.4, 4.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots()
+
+
+def _finish(fig: Figure, ax, path: Path, legend: bool = True) -> None:
+    ax.grid(alpha=0.3)
+    if legend:
+        ax.legend(fontsize=8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def parse_forward(specs: Sequence[str], budget: int) -> list[ForwardTask]:
+    """``["15:1-7", "25:4,8,12@10000"]`` → the trainings they name; a spec without ``@`` gets ``budget``.
+
+    Raises:
+        ValueError: for a spec that is not ``GRID:GAPS[@BUDGET]`` with gaps as ``a-b`` ranges or comma lists, or
+            a gap that does not fit the grid.
+    """
+    tasks = []
+    for spec in specs:
+        try:
+            grid, rest = spec.split(":")
+            gaps, _, own_budget = rest.partition("@")
+            values = []
+            for part in gaps.split(","):
+                low, _, high = part.partition("-")
+                values += range(int(low), int(high or low) + 1)
+            grid, own_budget = int(grid), int(own_budget or budget)
+        except ValueError:
+            raise ValueError(f"--forward takes GRID:GAPS[@BUDGET] such as 15:1-7 or 25:4,8,12@10000; got {spec!r}") \
+                from None
+        tasks += [ForwardTask(grid, scaled_task(grid).check_gap(gap), own_budget) for gap in values]
+    return tasks
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
+    parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS), help="which parts to run")
+    parser.add_argument("--grids", nargs="+", type=int, default=[15, 25, 35], help="grids of parts 1 and 2")
+    parser.add_argument("--walks", type=int, default=30, help="random walks per grid (part 1)")
+    parser.add_argument("--nodes", type=int, default=300, help="simulator steps per walk (part 1)")
+    parser.add_argument("--updates", type=int, default=30, help="timed SAC updates per grid (part 2)")
+    parser.add_argument("--forward", nargs="+", default=["15:1-7", "25:4,8,12"], metavar="GRID:GAPS[@BUDGET]",
+                        help="trainings of part 3, one per gap, e.g. 15:1-7 25:4,8,12@10000")
+    parser.add_argument("--budget", type=int, default=50_000,
+                        help="transition budget of each training whose spec names none (part 3)")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0], help="seeds of each training (part 3)")
+    parser.add_argument("--eval-every", type=int, default=1000, help="transitions between greedy probes (part 3)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    parser.add_argument("--seed", type=int, default=0, help="seed of parts 1 and 2")
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "scaling",
+                        help="folder of the PNGs")
+    args = parser.parse_args(argv)
+    tasks = parse_forward(args.forward, args.budget) if "forward" in args.parts else []
+    for grid in args.grids:
+        scaled_task(grid)  # a bad grid fails before anything runs
+    torch.set_num_threads(args.threads)
+    if "stability" in args.parts:
+        rows = time_stability(args.grids, args.walks, args.nodes, args.seed)
+        print(stability_table(rows) + "\n", flush=True)
+        plot_stability(rows, args.out / "stability.png")
+    if "sac" in args.parts:
+        rows = time_sac(args.grids, args.updates, seed=args.seed)
+        print(sac_table(rows) + "\n", flush=True)
+        plot_sac(rows, args.out / "sac.png")
+    if tasks:
+        rows = transitions_to_solve(tasks, args.seeds, args.eval_every, args.threads)
+        print(forward_table(rows), flush=True)
+        plot_forward(rows, args.out / "forward.png")
+
+
+if __name__ == "__main__":
+    main()
