@@ -323,3 +323,33 @@ def instantiate(node, **kwargs):
     from hydra.utils import instantiate as hydra_instantiate
 
     return hydra_instantiate(node, **kwargs)
+
+
+# ------------------------------------------------------------------ the vectorised linear fit
+@pytest.mark.parametrize("normalisation, bootstrap, n", [("report", True, 3), ("ball", None, 1), ("none", False, 2)])
+def test_the_vectorised_linear_fit_takes_the_general_path_s_steps(comparisons, monkeypatch, normalisation,
+                                                                   bootstrap, n):
+    """Linear members under Adam are fitted in one vectorised pass; it gives what the per-member autograd loop
+    gives: the same coefficients, loss and Adam state, over two fits (the second continuing the first's state)."""
+    def members():
+        return RewardEnsemble([LinearRewardModel(seed=i, lr=1e-2, normalisation=normalisation) for i in range(n)],
+                              bootstrap=bootstrap)
+
+    fast, general = members(), members()
+    assert fast._fits_linear_in_closed_form()
+    monkeypatch.setattr(general, "_fits_linear_in_closed_form", lambda: False)
+    for part, seed in ((comparisons[:40], 3), (comparisons[30:100], 4)):
+        losses = [e.fit(part, 0.9, epochs=50, batch_size=32, rng=np.random.default_rng(seed)) for e in (fast, general)]
+        assert losses[0] == pytest.approx(losses[1], rel=1e-4)
+        np.testing.assert_allclose(fast.member_coefficients, general.member_coefficients, atol=2e-5)
+        for a, b in zip(fast.optimizers, general.optimizers):
+            (sa,), (sb,) = a.state.values(), b.state.values()
+            assert float(sa["step"]) == float(sb["step"])
+            torch.testing.assert_close(sa["exp_avg"], sb["exp_avg"], atol=1e-5, rtol=1e-4)
+            torch.testing.assert_close(sa["exp_avg_sq"], sb["exp_avg_sq"], atol=1e-6, rtol=1e-4)
+    assert float(next(iter(fast.optimizers[0].state.values()))["step"]) == 50 * 2 + 50 * 3
+
+
+def test_nadam_linear_members_keep_the_general_path():
+    ensemble = RewardEnsemble([LinearRewardModel(optimizer="nadam")])
+    assert not ensemble._fits_linear_in_closed_form()

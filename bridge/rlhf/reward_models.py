@@ -215,6 +215,13 @@ class RewardEnsemble(nn.Module):
         labels = torch.tensor([c.label for c in comparisons], dtype=torch.float32)
         n = len(comparisons)
         batches = max(1, math.ceil(n / batch_size))
+        if self._fits_linear_in_closed_form():
+            orders = []  # the generator is drawn in the order of the general path below: the same batches
+            for _ in self.members:
+                sample = rng.integers(0, n, size=n) if self.bootstrap else np.arange(n)
+                orders.append(np.stack([sample[rng.permutation(n)] for _ in range(epochs)]))
+            return self._fit_linear(first.discounted_features - second.discounted_features, labels,
+                                    np.stack(orders, axis=1), batches)
         last = []
         for member, optimizer in zip(self.members, self.optimizers):
             sample = rng.integers(0, n, size=n) if self.bootstrap else np.arange(n)
@@ -233,6 +240,55 @@ class RewardEnsemble(nn.Module):
             last.append(sum(losses) / len(losses))
             member.eval()
         return float(np.mean(last))
+
+    def _fits_linear_in_closed_form(self) -> bool:
+        """True for linear members under plain Adam: :meth:`_fit_linear` then does their whole fit at once."""
+        return all(isinstance(m, LinearRewardModel) and type(o) is torch.optim.Adam for m, o in
+                   zip(self.members, self.optimizers)) and all(_plain_adam(o) for o in self.optimizers)
+
+    @torch.no_grad()
+    def _fit_linear(self, difference: torch.Tensor, labels: torch.Tensor, orders: np.ndarray, batches: int) -> float:
+        """Every linear member's Bradley–Terry fit by Adam in one vectorised pass over the members.
+
+        The same steps as the general path (the loss's gradient ``Δφᵀ(σ(Δφ·w) − μ)/b`` written out, torch's Adam
+        update, the normalisation after each step), without autograd and optimiser calls on a 6-vector: a
+        round's fit takes milliseconds instead of seconds. The members' Adam state is read from and written
+        back to their optimisers, so checkpoints and later fits continue it.
+
+        Args:
+            difference: ``Σγ^tφ`` of the first episodes minus the second's, ``(n, 6)``. labels: μ, ``(n,)``.
+            orders: the comparisons each step of each member uses, ``(epochs, L, n)``, split into ``batches``.
+        """
+        params = [m.w for m in self.members]
+        states = [o.state[p] for o, p in zip(self.optimizers, params)]
+        w = torch.stack([p.detach() for p in params])
+        zeros = torch.zeros_like(w)
+        m = torch.stack([s["exp_avg"] for s in states]) if states[0] else zeros.clone()
+        v = torch.stack([s["exp_avg_sq"] for s in states]) if states[0] else zeros.clone()
+        step = float(states[0]["step"]) if states[0] else 0.0
+        group = self.optimizers[0].param_groups[0]
+        lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
+        model = self.members[0]
+        losses = torch.zeros(len(params))
+        splits = np.array_split(np.arange(orders.shape[-1]), batches)
+        for epoch, order in enumerate(torch.from_numpy(orders)):
+            for part in splits:
+                index = order[:, part]                                      # (L, b)
+                d, mu = difference[index], labels[index]                     # (L, b, 6), (L, b)
+                z = torch.einsum("lbk,lk->lb", d, w)
+                gradient = torch.einsum("lbk,lb->lk", d, torch.sigmoid(z) - mu) / index.shape[1]
+                step += 1
+                m.lerp_(gradient, 1 - beta1)
+                v.mul_(beta2).addcmul_(gradient, gradient, value=1 - beta2)
+                denominator = (v.sqrt() / math.sqrt(1 - beta2**step)).add_(eps)
+                w.addcdiv_(m, denominator, value=-lr / (1 - beta1**step))
+                w = _normalised(w, model.normalisation, model.norm)
+                if epoch == len(orders) - 1:
+                    losses += torch.nn.functional.binary_cross_entropy_with_logits(z, mu, reduction="none").mean(1)
+        for p, o, wi, mi, vi in zip(params, self.optimizers, w, m, v):
+            p.copy_(wi)
+            o.state[p] = {"step": torch.tensor(step), "exp_avg": mi.clone(), "exp_avg_sq": vi.clone()}
+        return float((losses / len(splits)).mean())
 
     @property
     def member_coefficients(self) -> np.ndarray | None:
@@ -268,6 +324,23 @@ class RewardEnsemble(nn.Module):
     def load_optimizer_state(self, states: list[dict]) -> None:
         for o, s in zip(self.optimizers, states):
             o.load_state_dict(s)
+
+
+def _plain_adam(optimizer: torch.optim.Optimizer) -> bool:
+    """Adam as :meth:`RewardEnsemble._fit_linear` writes it out: one group, no weight decay, amsgrad or
+    maximisation (``LinearRewardModel.make_optimizer``'s)."""
+    groups = optimizer.param_groups
+    return len(groups) == 1 and not groups[0]["weight_decay"] and not groups[0]["amsgrad"] and not groups[0]["maximize"]
+
+
+def _normalised(w: torch.Tensor, normalisation: str, norm: float) -> torch.Tensor:
+    """``LinearRewardModel.after_step`` on every row of ``w`` (the members' coefficients)."""
+    if normalisation == "report":
+        w = w - w.mean(-1, keepdim=True)
+        return w * (norm / w.norm(dim=-1, keepdim=True).clamp_min(1e-12))
+    if normalisation == "ball":
+        return w * (norm / w.norm(dim=-1, keepdim=True)).clamp_max(1.0)
+    return w
 
 
 def preference_variance(probabilities: torch.Tensor) -> torch.Tensor:
