@@ -1,4 +1,5 @@
-"""The report's Table 2, Table 3, Figures 8 and 9 from MLflow runs, mean ± standard error over seeds.
+"""The report's Table 2, Table 3, Figures 8 and 9 from MLflow runs, mean ± standard error over seeds, and the
+label-efficiency figure where the runs hold such a study.
 
     python launch/report.py                                         # every finished run of both experiments
     python launch/report.py --parent outputs/rlhf-sweeps/2026-01-31_10-00-00 --parent <run id>
@@ -7,8 +8,10 @@
 Writes ``report.md``, ``figure8.png`` and ``figure9.png`` into ``--out`` and, for each ``--parent`` (a sweep
 folder or a parent run id), as artifacts of that parent run (``report/``). Runs that differ only in their
 seed are one configuration (``bridge.tracking.runs``), named after the report's row it reproduces
-(``bridge.study.rows``). Argparse, not Hydra: the report reads runs and has no configuration of its own to
-compose or sweep.
+(``bridge.study.rows``). Runs that differ only in their query strategy, number of labels and seed, with one
+strategy at several numbers of labels (``+experiment=label_efficiency``), are a label-efficiency study instead:
+``label_efficiency.png`` and its table (``bridge.study.label_efficiency``, docs/label-efficiency.md).
+Argparse, not Hydra: the report reads runs and has no configuration of its own to compose or sweep.
 """
 
 from __future__ import annotations

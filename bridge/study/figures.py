@@ -1,4 +1,5 @@
-"""Figures 8 and 9 drawn as PNGs: mean curves over seeds with a shaded ±SE band.
+"""Figures 8 and 9 drawn as PNGs: mean curves over seeds with a shaded ±SE band; and the label-efficiency
+figure, each measure against the number of labels with ±SE error bars.
 
 Drawn with matplotlib's object API (:class:`~matplotlib.figure.Figure` on an Agg canvas), as
 ``bridge.sim.render`` does, so that it never touches pyplot's global state or needs a display.
@@ -13,9 +14,10 @@ import numpy as np
 from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import MaxNLocator, NullLocator
 
 from bridge.study.curves import ROUND_METRIC, Curve
+from bridge.study.label_efficiency import MEASURES, Line
 
 GAP_PANELS = ((1, 2, 3, 4, 5), (6, 7))  # Figure 9's two panels: the report's easy and hard gaps
 
@@ -75,4 +77,31 @@ def plot_figure9(panels: Sequence[tuple[str, list[Curve]]], path: Path) -> None:
                 ax.legend(fontsize=7, loc="lower right")
         row[0].set_ylabel("training success (last 100 episodes)")
     fig.suptitle("Figure 9: training success rate per gap, sampled actions (mean ± SE over seeds)")
+    fig.savefig(path, dpi=110)
+
+
+def plot_label_efficiency(lines: Sequence[Line], path: Path) -> None:
+    """Each measure (a panel) against the number of labels on a log scale: a line per query strategy with
+    ±SE error bars over seeds, the strategies nudged apart sideways so that their bars stay readable."""
+    fig = Figure(figsize=(5.0 * len(MEASURES), 4.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(MEASURES), squeeze=False)[0]
+    budgets = sorted({p.labels for line in lines for p in line.points})
+    for ax, measure in zip(axes, MEASURES):
+        for i, line in enumerate(lines):
+            nudge = 1.04 ** (i - (len(lines) - 1) / 2)
+            x = np.array([p.labels for p in line.points], dtype=float) * nudge
+            y = np.array([p.values[measure.key].mean for p in line.points])
+            err = np.nan_to_num([p.values[measure.key].se for p in line.points])  # a single seed: no bar
+            seeds = max(len(p.seeds) for p in line.points)
+            ax.errorbar(x, y, yerr=err, marker="o", markersize=4, capsize=3, label=f"{line.label} (n = {seeds})")
+        ax.set_xscale("log")
+        ax.set_xticks(budgets, [str(b) for b in budgets])
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.set(xlabel="labels (schedule.total_queries)", title=measure.title)
+        if measure.key == "success":
+            ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Label efficiency: mean ± SE over seeds, per query strategy")
     fig.savefig(path, dpi=110)

@@ -1,5 +1,6 @@
-"""The report's Table 2, Table 3, Figure 8 and Figure 9 regenerated from MLflow runs, mean ± SE over seeds:
-``report.md`` and its PNGs, written to a folder and logged to the sweeps' parent runs."""
+"""The report's Table 2, Table 3, Figure 8 and Figure 9 regenerated from MLflow runs, mean ± SE over seeds, and
+the label-efficiency figure and table where the runs hold such a study: ``report.md`` and its PNGs, written to
+a folder and logged to the sweeps' parent runs."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ import datetime
 from pathlib import Path
 
 from bridge.study.curves import ROUND_METRIC, TRAINING_SUCCESS, Curve, logged_gaps, round_curves, training_curves
-from bridge.study.figures import plot_figure8, plot_figure9
+from bridge.study.figures import plot_figure8, plot_figure9, plot_label_efficiency
+from bridge.study.label_efficiency import LABELS_KEY, Line, label_efficiency, markdown_label_efficiency, split_studies
 from bridge.study.rows import PROJECT_ROOT, ReportConfiguration, report_configurations
 from bridge.study.tables import (
     RETURN, SUCCESS, Table2Row, Table3Row, markdown_configurations, markdown_differences, markdown_table2,
@@ -16,10 +18,12 @@ from bridge.study.tables import (
 )
 from bridge.tracking.runs import ReportError, Selection, publishable_uri
 
+LABEL_EFFICIENCY_FIGURE = "label_efficiency.png"
+
 
 @dataclasses.dataclass
 class Report:
-    """What :func:`write_report` made: the tables' rows, the curves and the files."""
+    """What :func:`write_report` made: the tables' rows, the curves, the label-efficiency lines and the files."""
 
     configurations: list[ReportConfiguration]
     table2: list[Table2Row]
@@ -28,11 +32,13 @@ class Report:
     figure9: list[tuple[str, list[Curve]]]
     files: list[Path]
     notes: list[str]
+    label_efficiency: list[Line] = dataclasses.field(default_factory=list)
 
 
 def write_report(client, selection: Selection, out_dir: Path, round_metric: str = ROUND_METRIC) -> Report:
-    """Tables 2 and 3 and Figures 8 and 9 as ``report.md`` and PNGs in ``out_dir``, and as artifacts
-    (``report/``) of every sweep parent run in the selection.
+    """Tables 2 and 3, Figures 8 and 9 and, where the runs hold a label-efficiency study, its figure and table,
+    as ``report.md`` and PNGs in ``out_dir``, and as artifacts (``report/``) of every sweep parent run in the
+    selection. A study's runs are in its own section only: its dozens of configurations would bury the tables.
 
     Args:
         client: the MLflow client the selection was read with (for metric histories and artifacts).
@@ -47,22 +53,54 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
     out_dir.mkdir(parents=True, exist_ok=True)
     notes = list(selection.notes)
     params = {r.run_id: dict(client.get_run(r.run_id).data.params) for r in selection.runs}
-    configs = report_configurations(selection.runs, notes, params)
+    studies, others = split_studies(selection.runs, params)
+    lines = label_efficiency(studies, notes)
+    if studies:
+        notes.append(f"{sum(map(len, studies))} run(s) of a label-efficiency study (several {LABELS_KEY} for one "
+                     "query strategy) are in its own section, not in Tables 2–3 and Figures 8–9.")
+    configs = report_configurations(others, notes, params)
     t2, t3 = table2(configs, notes), table3(configs, notes)
     f8 = round_curves(client, configs, round_metric)
-    gaps = logged_gaps(selection.runs)
+    gaps = logged_gaps(others)
     f9 = [(c.label, curves) for c in configs if (curves := training_curves(client, c, gaps))]
-    if not (t2 or t3 or f8 or f9):
+    measured = any(v.n for line in lines for p in line.points for v in p.values.values())
+    if not (t2 or t3 or f8 or f9 or measured):
         raise ReportError(f"none of the {len(selection.runs)} runs logged {RETURN}, {SUCCESS}, final/w_*, "
                           f"{round_metric} or {TRAINING_SUCCESS}<gap>: are these runs of launch/train.py or "
                           "launch/rlhf.py, and did they get to their final evaluation?")
     # A published report names the store relative to the project, not by a path on the machine it was made on.
     store = publishable_uri(selection.tracking_uri, PROJECT_ROOT)
+    title = "Seed replication: the report's Table 2, Table 3, Figures 8 and 9" if others else "Label efficiency"
     sections = [
-        "# Seed replication: the report's Table 2, Table 3, Figures 8 and 9",
+        f"# {title}",
         f"Runs: {len(selection.runs)} from {selection.source} at {store}; written "
         f"{datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}. Mean ± standard error over seeds (sample standard "
-        "deviation / √n; – for a single seed); the report columns are the report's own single runs.",
+        "deviation / √n; – for a single seed)" + ("; the report columns are the report's own single runs." if others
+                                                  else "."),
+    ]
+    files = []
+    if others:
+        sections += _replication_sections(configs, t2, t3, f8, f9, round_metric, out_dir, files)
+    if lines:
+        sections += _label_efficiency_sections(lines, out_dir, files)
+    if others:
+        sections += ["## Configurations", markdown_configurations(configs)]
+    if notes:
+        sections += ["## Notes", "\n".join(f"- {n}" for n in notes)]
+    (out_dir / "report.md").write_text("\n\n".join(sections) + "\n")
+    files.insert(0, out_dir / "report.md")
+    for parent in selection.parents:
+        for path in files:
+            client.log_artifact(parent, str(path), "report")
+    return Report(configs, t2, t3, f8, f9, files, notes, lines)
+
+
+def _replication_sections(configs: list[ReportConfiguration], t2: list[Table2Row], t3: list[Table3Row],
+                          f8: list[Curve], f9: list[tuple[str, list[Curve]]], round_metric: str, out_dir: Path,
+                          files: list[Path]) -> list[str]:
+    """Tables 2 and 3, the settings off the report's, Figures 8 and 9 (drawn into ``out_dir``, added to
+    ``files``), as Markdown sections."""
+    sections = [
         "## Table 2: average return under θ* and greedy success rate (final evaluation, mean over gaps)",
         markdown_table2(t2) if t2 else f"No run logged {RETURN} or {SUCCESS}.",
         "## Table 3: learned linear coefficients",
@@ -72,7 +110,6 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
         sections += ["## Settings off the report's", "What each configuration of a report row set otherwise than "
                      "the report's annex A.2 (its resolved configuration against bridge/study/settings.py); † "
                      "in the tables marks these.", differences]
-    files = []
     if f8:
         plot_figure8(f8, out_dir / "figure8.png", round_metric)
         files.append(out_dir / "figure8.png")
@@ -88,12 +125,16 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
                      "![Figure 9](figure9.png)"]
     else:
         sections += ["## Figure 9", f"No run logged {TRAINING_SUCCESS}<gap>."]
-    sections += ["## Configurations", markdown_configurations(configs)]
-    if notes:
-        sections += ["## Notes", "\n".join(f"- {n}" for n in notes)]
-    (out_dir / "report.md").write_text("\n\n".join(sections) + "\n")
-    files.insert(0, out_dir / "report.md")
-    for parent in selection.parents:
-        for path in files:
-            client.log_artifact(parent, str(path), "report")
-    return Report(configs, t2, t3, f8, f9, files, notes)
+    return sections
+
+
+def _label_efficiency_sections(lines: list[Line], out_dir: Path, files: list[Path]) -> list[str]:
+    """The label-efficiency figure (drawn into ``out_dir``, added to ``files``) and its table."""
+    plot_label_efficiency(lines, out_dir / LABEL_EFFICIENCY_FIGURE)
+    files.append(out_dir / LABEL_EFFICIENCY_FIGURE)
+    return ["## Label efficiency: the final policy and reward against the number of labels",
+            f"Per query strategy and number of labels ({LABELS_KEY}), mean ± SE over seeds of the final evaluation: "
+            "the held-out protocol's greedy success and return under θ* (as a share of the exact optimum of the "
+            "same tasks), each the mean over gaps, and the cosine of the learned coefficients with θ* "
+            "(docs/label-efficiency.md).",
+            f"![Label efficiency]({LABEL_EFFICIENCY_FIGURE})", markdown_label_efficiency(lines)]
