@@ -1,9 +1,9 @@
 """Benchmark of how cost grows with the task: stability checks against blocks, SAC updates against grid size,
 forward RL's transitions to solve against gap.
 
-    python launch/bench_scale.py                                   # all three parts, default settings
-    python launch/bench_scale.py --parts stability sac             # the two quick parts only
-    python launch/bench_scale.py --parts forward --forward 15:1-7@30000 25:4,8,12@10000 --threads 1
+    python launch/bench_scale.py                          # all three parts, default settings (tens of minutes)
+    python launch/bench_scale.py --parts stability sac    # the two quick parts only (about a minute)
+    python launch/bench_scale.py --forward 15:1-7 25:4,8,12 --budget 30000 --threads 1   # docs/scaling.md
 
 Prints a table per part and draws each as a PNG in ``--out`` (``docs/scaling/`` by default). A grid of size N
 gets ``max_blocks = N`` (15 is the task's default), so that a larger grid also allows larger structures.
@@ -37,11 +37,15 @@ from bridge.sim.physics import build_linear_program
 
 PARTS = ("stability", "sac", "forward")
 BLOCK_BIN = 5  # structures are binned by blocks 1–5, 6–10, ...
+LARGE_STRUCTURE = 10  # blocks: from here on the solver's work, not its fixed overhead, dominates a check
 
 
-def scaled_task(grid: int, gaps: Sequence[int] | None = None) -> TaskSettings:
-    """The default task on a ``grid × grid`` lattice, with ``max_blocks = grid`` (15 on the default grid)."""
-    return TaskSettings(grid_size=grid, max_blocks=grid, gaps=tuple(gaps) if gaps else (1,))
+def scaled_task(grid: int) -> TaskSettings:
+    """The default task on a ``grid × grid`` lattice, with ``max_blocks = grid`` (15 on the default grid).
+
+    Its ``gaps`` are only ``(1,)``, which fits every grid; the parts choose their gaps themselves.
+    """
+    return TaskSettings(grid_size=grid, max_blocks=grid, gaps=(1,))
 
 
 def growth_exponent(x: Sequence[float], y: Sequence[float]) -> float:
@@ -137,18 +141,26 @@ def _stability_bins(grid: int, samples: np.ndarray) -> list[StabilityRow]:
 
 
 def stability_table(rows: Sequence[StabilityRow]) -> str:
-    """The stability rows as text, with each grid's growth exponents against blocks and contact points."""
+    """The stability rows as text, with each grid's growth exponents (all bins, and large structures only)."""
     lines = ["Stability check (Clarabel direct, no cache) of structures reached by random play",
-             f"{'grid':>4} {'blocks':>7} {'states':>6} {'mean blocks':>11} {'contact pts':>11} "
+             f"{'grid':>4} {'blocks':>7} {'states':>6} {'mean blocks':>11} {'contact pts':>11} {'pts/block':>9} "
              f"{'LP vars':>7} {'ms/solve':>8}"]
     for r in rows:
         lines.append(f"{r.grid:>4} {f'{r.low}-{r.high}':>7} {r.states:>6} {r.mean_blocks:>11.1f} "
-                     f"{r.mean_points:>11.1f} {r.mean_variables:>7.0f} {r.median_ms:>8.3f}")
+                     f"{r.mean_points:>11.1f} {r.mean_points / r.mean_blocks:>9.2f} {r.mean_variables:>7.0f} "
+                     f"{r.median_ms:>8.3f}")
     for grid in sorted({r.grid for r in rows}):
         mine = [r for r in rows if r.grid == grid]
-        lines.append(f"grid {grid}: ms/solve grows as blocks^{growth_exponent([r.mean_blocks for r in mine], [r.median_ms for r in mine]):.2f}"
-                     f", contact points^{growth_exponent([r.mean_points for r in mine], [r.median_ms for r in mine]):.2f}")
+        large = [r for r in mine if r.mean_blocks >= LARGE_STRUCTURE]
+        lines.append(f"grid {grid}: ms/solve grows as {_stability_growth(mine)}" + (
+            f"; from {LARGE_STRUCTURE} blocks on as {_stability_growth(large)}" if len(large) > 1 else ""))
     return "\n".join(lines)
+
+
+def _stability_growth(rows: Sequence[StabilityRow]) -> str:
+    ms = [r.median_ms for r in rows]
+    return (f"blocks^{growth_exponent([r.mean_blocks for r in rows], ms):.2f}, "
+            f"contact points^{growth_exponent([r.mean_points for r in rows], ms):.2f}")
 
 
 def plot_stability(rows: Sequence[StabilityRow], path: Path) -> None:
@@ -227,12 +239,16 @@ def sac_table(rows: Sequence[SACRow], agent: str = "fast") -> str:
 def plot_sac(rows: Sequence[SACRow], path: Path) -> None:
     """ms per update against grid size."""
     fig, ax = _figure()
-    ax.plot([r.grid for r in rows], [r.ms_per_update for r in rows], marker="o")
+    grids = np.array([r.grid for r in rows], dtype=float)
+    ax.plot(grids, [r.ms_per_update for r in rows], marker="o", label="measured")
+    ax.plot(grids, rows[0].ms_per_update * (grids / grids[0]) ** 2, linestyle="--", color="grey",
+            label=f"∝ N², through grid {rows[0].grid}")
     for r in rows:
         ax.annotate(f"{r.parameters / 1e3:.0f}k params", (r.grid, r.ms_per_update), textcoords="offset points",
-                    xytext=(4, -12), fontsize=8)
-    ax.set(xlabel="grid size N", ylabel="ms per SAC update", title="SAC update (agent=fast) against grid size")
-    _finish(fig, ax, path, legend=False)
+                    xytext=(6, -4), fontsize=8)
+    ax.set(xlabel="grid size N", ylabel="ms per SAC update (median)",
+           title="SAC update (agent=fast) against grid size")
+    _finish(fig, ax, path)
 
 
 # ---------------------------------------------------------------------------------------- 3. forward RL
@@ -249,6 +265,11 @@ class ForwardRow:
     updates: int
     minutes: float
 
+    @property
+    def ms_per_transition(self) -> float:
+        """Wall-clock per collected transition, its updates and probes included."""
+        return 6e4 * self.minutes / self.transitions
+
 
 def train_config(grid: int, gap: int, budget: int, seed: int, eval_every: int, threads: int):
     """``conf/train.yaml`` for one gap of a grid, composed as ``launch/train.py`` would be with overrides.
@@ -256,8 +277,8 @@ def train_config(grid: int, gap: int, budget: int, seed: int, eval_every: int, t
     The replay buffer is sized to the budget: it never overflows either way, and a 300 000-row buffer of
     grid-35 observations would need about 12 GB.
     """
-    overrides = [f"sim.grid_size={grid}", f"sim.max_blocks={grid}", f"sim.gaps=[{gap}]", f"seed={seed}",
-                 f"threads={threads}", f"train.total_frames={budget}", f"train.eval_every={eval_every}",
+    overrides = [f"sim.grid_size={grid}", f"sim.max_blocks={scaled_task(grid).max_blocks}", f"sim.gaps=[{gap}]",
+                 f"seed={seed}", f"threads={threads}", f"train.total_frames={budget}", f"train.eval_every={eval_every}",
                  # A greedy policy on the report's layout builds one construction: one probe episode decides.
                  "train.eval_episodes=1", f"agent.sac.buffer_capacity={budget}"]
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
@@ -306,9 +327,11 @@ def _outcome(row: ForwardRow) -> str:
 def forward_table(rows: Sequence[ForwardRow]) -> str:
     """The forward-RL rows as text."""
     lines = ["Forward RL (agent=fast, reward θ*) on one gap: transitions until the greedy probe succeeds",
-             f"{'grid':>4} {'gap':>3} {'seed':>4} {'transitions to solve':>26} {'updates':>7} {'minutes':>7}"]
+             f"{'grid':>4} {'gap':>3} {'seed':>4} {'transitions to solve':>26} {'updates':>7} {'minutes':>7} "
+             f"{'ms/transition':>13}"]
     for r in rows:
-        lines.append(f"{r.grid:>4} {r.gap:>3} {r.seed:>4} {_outcome(r):>26} {r.updates:>7} {r.minutes:>7.1f}")
+        lines.append(f"{r.grid:>4} {r.gap:>3} {r.seed:>4} {_outcome(r):>26} {r.updates:>7} {r.minutes:>7.1f} "
+                     f"{r.ms_per_transition:>13.1f}")
     return "\n".join(lines)
 
 
@@ -374,7 +397,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--walks", type=int, default=30, help="random walks per grid (part 1)")
     parser.add_argument("--nodes", type=int, default=300, help="simulator steps per walk (part 1)")
     parser.add_argument("--updates", type=int, default=30, help="timed SAC updates per grid (part 2)")
-    parser.add_argument("--forward", nargs="+", default=["15:1-7", "25:4,8,12"], metavar="GRID:GAPS[@BUDGET]",
+    parser.add_argument("--forward", nargs="+", default=["15:1-7", "25:2,4,6,8,10,12"], metavar="GRID:GAPS[@BUDGET]",
                         help="trainings of part 3, one per gap, e.g. 15:1-7 25:4,8,12@10000")
     parser.add_argument("--budget", type=int, default=50_000,
                         help="transition budget of each training whose spec names none (part 3)")
