@@ -25,14 +25,15 @@ __all__ = ["task_settings", "make_agent", "make_env_factory", "make_ensemble", "
            "final_evaluation", "summary_line", "log_pictures", "log_run_artifacts", "check_resumed_config", "config_tags"]
 
 
-def make_agent(cfg: DictConfig) -> SACAgent:
-    """The SAC agent of the chosen ``agent`` preset."""
+def make_agent(cfg: DictConfig, device: str | None = None) -> SACAgent:
+    """The SAC agent of the chosen ``agent`` preset, on ``device`` (default: the config's ``device``)."""
     # Imported here so that the tracking helpers below load without torch and torchrl.
     from bridge.agents.networks import NetworkSpec
     from bridge.agents.sac import SACAgent, SACConfig
 
     network = NetworkSpec(**cfg.agent.network)
-    return SACAgent(NUM_PLANES, task_settings(cfg.sim).grid_size + 1, network, SACConfig(**cfg.agent.sac))
+    return SACAgent(NUM_PLANES, task_settings(cfg.sim).grid_size + 1, network, SACConfig(**cfg.agent.sac),
+                    device=device or cfg.get("device") or "cpu")
 
 
 def make_env_factory(cfg: DictConfig) -> Callable[[int, object], BridgeEnv]:
@@ -54,12 +55,15 @@ def make_ensemble(cfg: DictConfig, size: int) -> RewardEnsemble:
 
     from bridge.rlhf.reward_models import RewardEnsemble
 
-    return RewardEnsemble([instantiate(cfg.reward_model.model, seed=cfg.seed * 100 + i) for i in range(size)],
-                          bootstrap=cfg.reward_model.get("bootstrap"))
+    from bridge.devices import resolve_device
+
+    members = [instantiate(cfg.reward_model.model, seed=cfg.seed * 100 + i) for i in range(size)]
+    ensemble = RewardEnsemble(members, bootstrap=cfg.reward_model.get("bootstrap"))
+    return ensemble.to(resolve_device(cfg.get("device") or "cpu"))
 
 
 # Overrides that change where or how visibly a run goes, not what it computes: left out of the ``overrides`` tag.
-COSMETIC_KEYS = ("seed", "name", "progress", "threads", "resume", "mlflow")
+COSMETIC_KEYS = ("seed", "name", "progress", "threads", "device", "resume", "mlflow")
 
 
 def config_tags(cfg: DictConfig, entry_point: str) -> dict[str, str]:
@@ -205,8 +209,8 @@ def log_run_artifacts(tracker: MlflowRun, run_dir: Path, files: Mapping[str, str
             tracker.log_artifact(run_dir / name, folder)
 
 
-# Settings a resumed run may change: display, threads, and how long forward RL goes on.
-RESUMABLE_CHANGES = ("progress", "threads", "mlflow.", "report_row", "train.total_frames", "train.total_episodes",
+# Settings a resumed run may change: display, threads, the device, and how long forward RL goes on.
+RESUMABLE_CHANGES = ("progress", "threads", "device", "mlflow.", "report_row", "train.total_frames", "train.total_episodes",
                      "train.stop_at_success", "train.eval_every", "train.checkpoint_every")
 RUN_CONFIG = "run_config.yaml"
 

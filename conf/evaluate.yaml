@@ -9,6 +9,7 @@ defaults:
 run_dir: ???           # a run folder with a checkpoint/ (launch/train.py or launch/rlhf.py)
 seed: null             # null: the run's own seed (the protocol's episodes use their own seed stream)
 threads: 2
+device: auto             # where the networks run: cpu | cuda | cuda:<index> | auto (the GPU if torch sees one)
 mlflow: true           # log the figures and pictures into the run's MLflow run
 
 hydra:

@@ -17,6 +17,7 @@ defaults:
 seed: 0
 envs: 16
 threads: 2
+device: auto             # where the networks run: cpu | cuda | cuda:<index> | auto (the GPU if torch sees one)
 
 rlhf:
   policy_episodes: 1000       # SAC episodes per round

@@ -11,6 +11,7 @@ seed: 0
 envs: 16                 # sub-environments stepped together
 reward: linear           # linear (θ*, the report's Table 1) | modular (Vallat's variant)
 threads: 2               # torch threads
+device: auto             # where the networks run: cpu | cuda | cuda:<index> | auto (the GPU if torch sees one)
 
 train:
   total_frames: 300000   # environment transitions (both robots' actions)

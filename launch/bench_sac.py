@@ -1,8 +1,10 @@
-"""Benchmark of the learner: time per SAC update of the `paper` and default presets, and env steps/s.
+"""Benchmark of the learner: time per SAC update of the `paper` and default presets on every device, and env steps/s.
 
-    python launch/bench_sac.py [--updates 20] [--paper-updates 5] [--threads 2] [--envs 16]
+    python launch/bench_sac.py [--updates 20] [--paper-updates 5] [--threads 2] [--envs 16] [--devices cpu,cuda]
 
-Both presets are measured in one run, on replay data from random play, at their own batch sizes.
+Both presets are measured in one run, on replay data from random play, at their own batch sizes, on the CPU
+and on each GPU torch sees (``device=`` of the launchers). A GPU's time per update is measured after a
+synchronisation, so it is the update's and not only its launch.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from hydra import compose, initialize_config_dir
 import bridge.configs  # noqa: F401  (registers the sim schema that conf/sim is checked against)
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACAgent, SACConfig
+from bridge.devices import resolve_device
 from bridge.envs import BridgeEnv
 from bridge.envs.bridge_env import MaskedRandomPolicy
 from bridge.sim.observation import NUM_PLANES
@@ -31,19 +34,34 @@ def preset(name: str):
     return NetworkSpec(**cfg.agent.network), SACConfig(**cfg.agent.sac)
 
 
-def time_updates(name: str, data, updates: int) -> tuple[float, int, int]:
-    """Seconds per update of preset ``name``, its batch size and parameter count."""
+def time_updates(name: str, data, updates: int, device: str = "cpu") -> tuple[float, int, int]:
+    """Seconds per update of preset ``name`` on ``device``, its batch size and parameter count."""
     network, sac = preset(name)
     sac = SACConfig(**{**sac.__dict__, "buffer_capacity": data.numel(), "warmup": 1})
-    agent = SACAgent(NUM_PLANES, 16, network, sac)
+    agent = SACAgent(NUM_PLANES, 16, network, sac, device=device)
     agent.store(data)
-    agent.update()  # first-call overheads out of the timing
+    for _ in range(3):
+        agent.update()  # first-call overheads (and a GPU's kernel selection) out of the timing
+    synchronise(device)
     start = time.perf_counter()
     for _ in range(updates):
         agent.update()
+    synchronise(device)
     params = sum(p.numel() for p in agent.loss.actor_network_params.flatten_keys().values())
     params += sum(p.numel() for p in agent.loss.qvalue_network_params.flatten_keys().values())
     return (time.perf_counter() - start) / updates, sac.batch_size, params
+
+
+def synchronise(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize(device)
+
+
+def devices(requested: str | None) -> list[str]:
+    """The CPU and every GPU torch sees, or the ``--devices`` asked for."""
+    if requested:
+        return [resolve_device(d).type if d == "auto" else d for d in requested.split(",")]
+    return ["cpu"] + [f"cuda:{i}" for i in range(torch.cuda.device_count())]
 
 
 def env_steps_per_second(envs: int, steps: int) -> float:
@@ -61,18 +79,20 @@ def main() -> None:
     parser.add_argument("--paper-updates", type=int, default=5, help="timed updates of the paper preset")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--envs", type=int, default=16)
+    parser.add_argument("--devices", default=None, help="comma-separated (default: the CPU and every GPU)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     data = BridgeEnv(batch_size=(16,), seed=0).rollout(64, MaskedRandomPolicy(0), break_when_any_done=False)
     data = data.reshape(-1)
-    paper = time_updates("paper", data, args.paper_updates)
-    fast = time_updates("fast", data, args.updates)
+    print(f"SAC update, {args.threads} torch threads (CPU):")
+    print(f"{'device':<8} {'preset':<8} {'batch':>5} {'parameters':>10} {'ms/update':>10}")
+    for device in devices(args.devices):
+        paper = time_updates("paper", data, args.paper_updates, device)
+        fast = time_updates("fast", data, args.updates, device)
+        for name, (seconds, batch, params) in (("paper", paper), ("fast", fast)):
+            print(f"{device:<8} {name:<8} {batch:>5} {params:>10} {1e3 * seconds:>10.1f}", flush=True)
+        print(f"{device:<8} ratio paper/fast: {paper[0] / fast[0]:.1f}x per update")
     rate = env_steps_per_second(args.envs, 200)
-    print(f"SAC update, {args.threads} torch threads:")
-    print(f"{'preset':<8} {'batch':>5} {'parameters':>10} {'ms/update':>10}")
-    for name, (seconds, batch, params) in (("paper", paper), ("fast", fast)):
-        print(f"{name:<8} {batch:>5} {params:>10} {1e3 * seconds:>10.1f}")
-    print(f"ratio paper/fast: {paper[0] / fast[0]:.1f}x per update")
     print(f"\nbatched env, {args.envs} sub-environments, masked random play: {rate:.0f} env steps/s")
 
 

@@ -57,7 +57,7 @@ def main(cfg: DictConfig) -> None:
 
     torch.set_num_threads(cfg.threads)
     settings = task_settings(run_cfg.sim)
-    agent = make_agent(run_cfg)
+    agent = make_agent(run_cfg, device=cfg.device)
     state = load_checkpoint(run_dir / "checkpoint", agent)
     # Log at the run's last step so that these figures are what the run shows now (forward RL, RLHF).
     step = int((state.get("progress") or state.get("loop") or {}).get("frames", 0))

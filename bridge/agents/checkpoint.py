@@ -38,7 +38,7 @@ def load_checkpoint(path: Path, agent: SACAgent) -> dict | None:
     path = Path(path)
     for folder in (path, path.with_name(path.name + ".old")):
         if (folder / "checkpoint.pt").exists():
-            state = torch.load(folder / "checkpoint.pt", weights_only=False)
+            state = torch.load(folder / "checkpoint.pt", weights_only=False, map_location=agent.device)
             agent.load_state_dict(state.pop("agent"))
             agent.buffer.empty()
             agent.load_buffer(folder / "buffer")

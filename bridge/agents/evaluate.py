@@ -20,6 +20,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
+from bridge.devices import module_device
 from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, TaskSettings
 from bridge.sim.distribution import TaskDraw
 from bridge.sim.observation import observation_planes
@@ -73,13 +74,14 @@ class GapEvaluation:
 def policy_logits(actor) -> LogitsFn:
     """The logits function of a :func:`bridge.agents.sac.make_actor` actor."""
     net = actor.module[0].module if hasattr(actor, "module") else actor
+    device = module_device(net)  # the episodes are played on the CPU, the forward passes run on this
 
     def logits(observation: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         # Batch norm (agent=paper) must use its running statistics here, not this batch's.
         training = net.training
         net.eval()
         try:
-            return net(observation, mask)[0]
+            return net(observation.to(device), mask.to(device))[0].to(observation.device)
         finally:
             net.train(training)
 

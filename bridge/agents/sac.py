@@ -19,6 +19,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 from torchrl.objectives import DiscreteSACLoss, SoftUpdate
 
 from bridge.agents.networks import NetworkSpec, PolicyNet, QNet
+from bridge.devices import on_device_of, resolve_device
 from bridge.sim import NUM_DIRECTIONS
 from bridge.sim.observation import FRICTION_PLANE
 
@@ -201,12 +202,17 @@ class SACAgent:
     Args:
         in_planes: observation planes. grid: their side (``grid_size + 1``).
         network: network shape. cfg: SAC hyperparameters.
+        device: where the networks run and each sampled batch goes (``bridge.devices``); the replay buffer's
+            storage stays in host memory.
     """
 
-    def __init__(self, in_planes: int, grid: int, network: NetworkSpec, cfg: SACConfig):
+    def __init__(self, in_planes: int, grid: int, network: NetworkSpec, cfg: SACConfig,
+                 device: str | torch.device = "cpu"):
         self.cfg, self.network = cfg, network
+        self.device = resolve_device(device)
         self.actor = make_actor(in_planes, grid, network)
         self.loss = make_loss(self.actor, make_qnet(in_planes, grid, network), cfg, network.batch_norm)
+        self.loss.to(self.device)
         self.target_updater = SoftUpdate(self.loss, tau=cfg.tau)
         self.optimizers = make_optimizers(self.loss, cfg)
         self.buffer = make_replay_buffer(cfg.buffer_capacity, cfg.batch_size)
@@ -233,7 +239,7 @@ class SACAgent:
     def update(self) -> dict[str, float]:
         """One gradient step on actor, critics and α from a sampled batch, then a soft target update."""
         self.loss.train()
-        batch = expand(self.buffer.sample())
+        batch = expand(self.buffer.sample().to(self.device, non_blocking=True))
         losses = self.loss(batch)
         total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
         for optimizer in self.optimizers.values():
@@ -277,7 +283,7 @@ class SACAgent:
             part = storage[start : min(start + chunk, n)]
             kept = part.select(("next", "observation"), _friction_key(("next", "observation"))).clone()
             observation = expand(kept).get(("next", "observation"))
-            new = reward(part.get(("next", "features")), observation)
+            new = on_device_of(reward, part.get(("next", "features")), observation)
             rewards[start : start + new.shape[0]] = new.reshape(rewards[start : start + new.shape[0]].shape)
 
     def save_buffer(self, path: Path) -> None:

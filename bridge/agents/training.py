@@ -135,9 +135,12 @@ class ForwardTrainer:
         """
         cfg, p = self.cfg, self.progress
         env = self.make_env(self.seed + p.frames)  # a resumed run gets fresh, differently seeded episodes
+        # The policy on the agent's device, the environment and the collected batches on the CPU.
+        devices = {} if self.agent.device.type == "cpu" else {
+            "policy_device": self.agent.device, "env_device": env.device, "storing_device": "cpu"}
         collector = Collector(
             env, self.agent.actor, frames_per_batch=cfg.frames_per_batch, auto_register_policy_transforms=False,
-            total_frames=max(cfg.total_frames - p.frames, cfg.frames_per_batch),
+            total_frames=max(cfg.total_frames - p.frames, cfg.frames_per_batch), **devices,
         )
         start = time.perf_counter() - p.seconds
         try:

@@ -41,6 +41,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from bridge.devices import module_device, on_device_of
 from bridge.envs.rewards import THETA_STAR, LinearFeatureReward, RewardFn, make_reward
 from bridge.sim import NUM_DIRECTIONS, NUM_FEATURES, BridgeSim, StabilityCache, TaskSettings
 from bridge.sim.distribution import TRAIN, task_distribution
@@ -102,8 +103,8 @@ class BridgeEnv(EnvBase):
             reward = make_reward(reward)
         elif not callable(reward):
             raise ValueError(f"reward must be a callable, a reward name or None, got {type(reward).__name__}")
-        if isinstance(reward, torch.nn.Module):
-            reward = reward.to(self.device)
+        if isinstance(reward, torch.nn.Module) and module_device(reward).type == "cpu":
+            reward = reward.to(self.device)  # a model on another device (a GPU) stays there: see _step
         return reward
 
     def _make_specs(self, batch: torch.Size, size: int) -> None:
@@ -149,7 +150,7 @@ class BridgeEnv(EnvBase):
             self._observe(i)
         out = self._output()
         with torch.no_grad():
-            reward = self.reward_fn(out.get("features"), out.get("observation"))
+            reward = on_device_of(self.reward_fn, out.get("features"), out.get("observation"))
         if reward.numel() != self._num_envs:
             raise ValueError(
                 f"the reward function returned shape {tuple(reward.shape)}; expected one reward per "

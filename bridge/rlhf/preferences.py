@@ -135,6 +135,14 @@ class EpisodeBatch:
         return cls(torch.from_numpy(features), torch.from_numpy(mask), gamma ** torch.arange(length).float(),
                    observations)
 
+    def to(self, device: torch.device | str) -> "EpisodeBatch":
+        """The same batch on ``device`` (itself if it is there already)."""
+        if self.features.device == torch.device(device):
+            return self
+        move = lambda t: None if t is None else t.to(device)  # noqa: E731
+        return EpisodeBatch(move(self.features), move(self.mask), move(self.discounts), move(self.observations),
+                            move(self._discounted))
+
     def subset(self, index: torch.Tensor) -> "EpisodeBatch":
         """The episodes at ``index``."""
         obs = None if self.observations is None else self.observations[index]

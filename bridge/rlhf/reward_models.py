@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from bridge.agents.networks import NetworkSpec, make_encoder, make_mlp
+from bridge.devices import module_device
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, bradley_terry_loss
 from bridge.sim import FEATURE_NAMES, NUM_FEATURES, THETA_STAR, Feature
 from bridge.sim.observation import NUM_PLANES
@@ -102,7 +103,7 @@ class LinearRewardModel(RewardModel):
     @property
     def coefficients(self) -> np.ndarray:
         """w, in the order of the features."""
-        return self.w.detach().numpy().copy()
+        return self.w.detach().cpu().numpy().copy()
 
 
 class CNNRewardModel(RewardModel):
@@ -184,14 +185,20 @@ class RewardEnsemble(nn.Module):
     def needs_observations(self) -> bool:
         return self.members[0].needs_observations
 
+    @property
+    def device(self) -> torch.device:
+        """Where the members are (``ensemble.to(device)`` moves them; batches follow them there)."""
+        return module_device(self)
+
     def forward(self, features: torch.Tensor, next_observation: torch.Tensor | None = None) -> torch.Tensor:
         """The mean reward of the members (what the policy is trained on)."""
         return torch.stack([m(features, next_observation) for m in self.members]).mean(0)
 
     @torch.no_grad()
     def preference_probabilities(self, first: EpisodeBatch, second: EpisodeBatch) -> torch.Tensor:
-        """``P_i(first ≻ second)`` per member, shape ``(L, E)``."""
-        return torch.stack([torch.sigmoid(m.returns(first) - m.returns(second)) for m in self.members])
+        """``P_i(first ≻ second)`` per member, shape ``(L, E)``, on the CPU."""
+        first, second = first.to(self.device), second.to(self.device)
+        return torch.stack([torch.sigmoid(m.returns(first) - m.returns(second)) for m in self.members]).cpu()
 
     def preference_metrics(self, first: EpisodeBatch, second: EpisodeBatch, labels: torch.Tensor) -> dict[str, float]:
         """``accuracy``: how often the members' mean ``P(first ≻ second)`` is on the side of the hard ``labels``;
@@ -210,9 +217,10 @@ class RewardEnsemble(nn.Module):
         """
         if not comparisons:
             return float("nan")
-        first = EpisodeBatch.of([c.first for c in comparisons], gamma, self.needs_observations).precomputed()
-        second = EpisodeBatch.of([c.second for c in comparisons], gamma, self.needs_observations).precomputed()
-        labels = torch.tensor([c.label for c in comparisons], dtype=torch.float32)
+        device = self.device
+        first = EpisodeBatch.of([c.first for c in comparisons], gamma, self.needs_observations).to(device).precomputed()
+        second = EpisodeBatch.of([c.second for c in comparisons], gamma, self.needs_observations).to(device).precomputed()
+        labels = torch.tensor([c.label for c in comparisons], dtype=torch.float32, device=device)
         n = len(comparisons)
         batches = max(1, math.ceil(n / batch_size))
         if self._fits_linear_in_closed_form():
@@ -269,9 +277,9 @@ class RewardEnsemble(nn.Module):
         group = self.optimizers[0].param_groups[0]
         lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
         model = self.members[0]
-        losses = torch.zeros(len(params))
+        losses = torch.zeros(len(params), device=w.device)
         splits = np.array_split(np.arange(orders.shape[-1]), batches)
-        for epoch, order in enumerate(torch.from_numpy(orders)):
+        for epoch, order in enumerate(torch.from_numpy(orders).to(w.device)):
             for part in splits:
                 index = order[:, part]                                      # (L, b)
                 d, mu = difference[index], labels[index]                     # (L, b, 6), (L, b)
