@@ -64,7 +64,7 @@ def test_every_job_is_trained_like_general_with_one_ensemble_and_a_name_of_its_o
     assert set(job["final_eval"]) == {"report", "sampled", "layouts", "heldout"}
     query = instantiate(cfg.query)
     assert (query.ensemble_size or cfg.reward_model.ensemble_size) == 3  # launch/rlhf.py's ensemble: the same for all
-    assert cfg.reward_model.ensemble_size == 3 and cfg.reward_model.model._target_.endswith("LinearRewardModel")
+    assert query.ensemble_size == 3 and cfg.reward_model.model._target_.endswith("LinearRewardModel")
     loop = RLHFConfig(**cfg.rlhf)
     assert loop.reward_buffer >= max(BUDGETS)  # every label is fitted on
     assert loop.policy_episodes < 1000 and loop.final_episodes < 20000  # the reduced budget, below the defaults

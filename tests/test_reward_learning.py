@@ -353,3 +353,18 @@ def test_the_vectorised_linear_fit_takes_the_general_path_s_steps(comparisons, m
 def test_nadam_linear_members_keep_the_general_path():
     ensemble = RewardEnsemble([LinearRewardModel(optimizer="nadam")])
     assert not ensemble._fits_linear_in_closed_form()
+
+
+def test_random_queries_take_an_ensemble_size_like_the_other_strategies():
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    import bridge.configs  # noqa: F401
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
+        for query in ("random", "disagreement", "entropy", "info_gain"):
+            cfg = compose("rlhf", overrides=[f"query={query}", "query.ensemble_size=5"])
+            assert instantiate(cfg.query).ensemble_size == 5
+        assert instantiate(compose("rlhf", overrides=["query=random"]).query).ensemble_size is None
+    with pytest.raises(ValueError, match="query.ensemble_size must be ≥ 1"):
+        RandomQuery(ensemble_size=0)

@@ -68,7 +68,20 @@ class QueryStrategy:
 
 
 class RandomQuery(QueryStrategy):
-    """Uniform pairs without replacement (the original drew pairs independently, reusing episodes)."""
+    """Uniform pairs without replacement (the original drew pairs independently, reusing episodes).
+
+    Args:
+        ensemble_size: reward models to fit (``None``: ``reward_model.ensemble_size``); the pairs do not depend
+            on it, but a sweep can then set ``query.ensemble_size`` for every strategy alike.
+
+    Raises:
+        ValueError: for an ensemble size below 1.
+    """
+
+    def __init__(self, ensemble_size: int | None = None):
+        if ensemble_size is not None and ensemble_size < 1:
+            raise ValueError(f"query.ensemble_size must be ≥ 1 (or null: reward_model.ensemble_size), got {ensemble_size}")
+        self.ensemble_size = ensemble_size
 
     def select(self, episodes, n, ensemble, gamma, rng):
         pairs = self.candidates(len(episodes), rng)[:n]

@@ -6,9 +6,8 @@
 # 5 budgets × 4 strategies × 3 seeds = 60 jobs, trained like +experiment=general: random bridgeable layouts,
 # a quarter of each gap's held out and judged by the heldout protocol at the end.
 # A fair comparison: every strategy, random included, has the same ensemble of 3 linear reward models (each
-# fitting its own bootstrap resample; reward_model.ensemble_size, which the ensemble strategies' own
-# query.ensemble_size of 3 agrees with), and the policy is trained on the members' mean reward, so only the
-# choice of pairs differs. The ensemble strategies draw 2 × as many candidate episodes (query.oversampling);
+# fitting its own bootstrap resample; query.ensemble_size below), and the policy is trained on the members'
+# mean reward, so only the choice of pairs differs. The ensemble strategies draw 2 × as many candidate episodes (query.oversampling);
 # those only feed the choice of pairs, never the policy's replay buffer. Every fit uses every label gathered so
 # far (rlhf.reward_buffer = 400, the largest budget; the default loop fits on the last 100), so that a run of N
 # labels learns from N labels.
@@ -32,9 +31,8 @@ defaults:
   - _self_
 
 entry_point: rlhf
-reward_model:
-  ensemble_size: 3            # random's too (it has no query.ensemble_size of its own); the other strategies'
-                              # query.ensemble_size (3, conf/query/) sets theirs: change both together
+query:
+  ensemble_size: 3            # every strategy's, random's too: query.ensemble_size=5 changes them all
 schedule:
   rounds: 6                   # the same for every budget, so that only the number of labels differs (default 21)
 rlhf:
