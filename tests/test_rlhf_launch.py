@@ -26,6 +26,11 @@ def test_rlhf_logs_coefficients_per_round_and_the_final_evaluation(tmp_path):
     out, env = run(tmp_path, "query=disagreement", "feedback.mistake=0.1", "name=smoke")
     assert out.returncode == 0, out.stderr[-3000:]
     assert "comparisons" in out.stdout and "w = (" in out.stdout
+    sys.path.insert(0, str(ROOT / "launch"))
+    from bench_rlhf import SUMMARY  # what launch/bench_rlhf.py reads of a run's last lines
+
+    found = SUMMARY.search(out.stdout)
+    assert found and int(found["queries"]) == 12 and len(found["success"].split()) == 2
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=env["MLFLOW_TRACKING_URI"])
