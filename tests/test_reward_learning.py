@@ -16,7 +16,8 @@ from bridge.rlhf.feedback import SyntheticTeacher
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.preferences import Comparison, EpisodeBatch
 from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, InfoGainQuery, RandomQuery
-from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble, preference_variance
+from bridge.rlhf.reward_models import (CNNRewardModel, LinearRewardModel, RewardEnsemble, RewardModel,
+                                       preference_variance)
 from bridge.sim import FEATURE_NAMES, BridgeSim, Feature, StabilityCache, TaskSettings, play_random_episode
 from bridge.sim.episode import Episode
 from bridge.sim.observation import NUM_PLANES
@@ -368,3 +369,23 @@ def test_random_queries_take_an_ensemble_size_like_the_other_strategies():
         assert instantiate(compose("rlhf", overrides=["query=random"]).query).ensemble_size is None
     with pytest.raises(ValueError, match="query.ensemble_size must be ≥ 1"):
         RandomQuery(ensemble_size=0)
+
+
+def test_the_cnn_reads_only_real_transitions_and_gets_the_padded_batch_s_returns_and_gradients():
+    episodes = random_episodes(12, seed=5)
+    assert len({len(e) for e in episodes}) > 1  # padding to the longest episode happens
+    batch = EpisodeBatch.of(episodes, 0.9, with_observations=True)
+    model = CNNRewardModel(seed=0, network=TINY_CNN)
+    seen = []
+    model.encoder.register_forward_hook(lambda module, inputs, output: seen.append(inputs[0].shape[0]))
+    fast = model.returns(batch)
+    assert seen == [int(batch.mask.sum())] < [batch.mask.numel()]
+    padded = RewardModel.returns(model, batch)  # every padded step through the network, then masked
+    torch.testing.assert_close(fast, padded)
+    grads = []
+    for value in (fast, padded):
+        model.zero_grad()
+        value.sum().backward(retain_graph=True)
+        grads.append([p.grad.clone() for p in model.parameters()])
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b)

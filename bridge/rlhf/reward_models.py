@@ -154,6 +154,15 @@ class CNNRewardModel(RewardModel):
             encoded = torch.cat([encoded, step], dim=-1)
         return self.bound * torch.tanh(self.head(encoded).reshape(lead))
 
+    def returns(self, batch: EpisodeBatch) -> torch.Tensor:
+        # Only the real transitions go through the network: episodes are padded to the longest of the batch,
+        # often twice or three times the mean length, and a padded step's reward is masked out anyway (with
+        # batch norm, the padding would also have entered its statistics).
+        mask = batch.mask
+        rewards = self(batch.features[mask], batch.observations[mask])
+        per_step = torch.zeros(mask.shape, dtype=rewards.dtype, device=rewards.device).index_put((mask,), rewards)
+        return (per_step * batch.discounts).sum(-1)
+
     def make_optimizer(self) -> torch.optim.Optimizer:
         return torch.optim.NAdam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
 
