@@ -70,3 +70,39 @@ def test_towers_on_both_supports():
 
     sim = replay(3, [1, 1, 1, 3, 4, 2, 3, 3, 1, 1], TaskSettings(friction=0.35))
     assert sim.success and towers(sim) == [Tower("right", 0, 3), Tower("left", 7, 3)]
+
+
+
+def run_map(tmp_path, *overrides):
+    """launch/towers_map.py with Hydra overrides, its run directory ``tmp_path``; the finished process."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    return subprocess.run([sys.executable, "launch/towers_map.py", *overrides, f"hydra.run.dir={tmp_path}"],
+                          cwd=root, capture_output=True, text=True, timeout=300)
+
+
+def test_the_map_on_every_layout_has_a_row_per_layout_and_agrees_on_the_report_layout(tmp_path):
+    """layouts=all on μ 0.4, gap 3, at most 7 blocks: one cell per layout x = 4 … 14, and the report's one
+    (x = 14) is the cell of the report-layout map (7 blocks, a tower first)."""
+    import json
+
+    from bridge.sim import TaskSettings
+    from bridge.sim.search import layouts_of
+
+    tiny = ["frictions=[0.4]", "block_caps=[7]", "gaps=[3]"]
+    every, report = run_map(tmp_path / "all", *tiny, "layouts=all"), run_map(tmp_path / "report", *tiny)
+    assert every.returncode == 0 and report.returncode == 0, (every.stderr + report.stderr)[-2000:]
+    cells = json.loads((tmp_path / "all" / "towers_map_all.json").read_text())
+    assert [c["right_support_x"] for c in cells] == list(layouts_of(3, TaskSettings())) == list(range(4, 15))
+    [on_report] = json.loads((tmp_path / "report" / "towers_map.json").read_text())
+    assert cells[-1] == on_report and on_report["fewest"] == 7 and on_report["tower_needed"]
+    assert "| 7 | 0.4 | 3 |" in (tmp_path / "all" / "towers_map_all.md").read_text()
+    assert (tmp_path / "all" / "towers_map_all.png").exists()
+
+
+def test_the_map_refuses_an_unknown_layouts_setting(tmp_path):
+    out = run_map(tmp_path, "frictions=[0.4]", "block_caps=[7]", "gaps=[3]", "layouts=random")
+    assert out.returncode != 0 and "layouts must be one of all, report; got 'random'" in out.stderr
