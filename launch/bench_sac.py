@@ -1,9 +1,11 @@
 """Benchmark of the learner: time per SAC update of the `paper` and default presets on every device, and env steps/s.
 
     python launch/bench_sac.py [--updates 20] [--paper-updates 5] [--threads 2] [--envs 16] [--devices cpu,cuda]
+                               [--presets egocentric,small]
 
 Both presets are measured in one run, on replay data from random play, at their own batch sizes, on the CPU
-and on each GPU torch sees (``device=`` of the launchers). A GPU's time per update is measured after a
+and on each GPU torch sees (``device=`` of the launchers); ``--presets`` times more of ``conf/agent/`` beside them, at
+``--updates`` each, with their ratio to the default. A GPU's time per update is measured after a
 synchronisation, so it is the update's and not only its launch.
 """
 
@@ -80,6 +82,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--envs", type=int, default=16)
     parser.add_argument("--devices", default=None, help="comma-separated (default: the CPU and every GPU)")
+    parser.add_argument("--presets", default="", help="more agent presets to time beside the default, comma-separated")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     data = BridgeEnv(batch_size=(16,), seed=0).rollout(64, MaskedRandomPolicy(0), break_when_any_done=False)
@@ -92,6 +95,10 @@ def main() -> None:
         for name, (seconds, batch, params) in (("paper", paper), ("fast", fast)):
             print(f"{device:<8} {name:<8} {batch:>5} {params:>10} {1e3 * seconds:>10.1f}", flush=True)
         print(f"{device:<8} ratio paper/fast: {paper[0] / fast[0]:.1f}x per update")
+        for name in filter(None, args.presets.split(",")):
+            seconds, batch, params = time_updates(name, data, args.updates, device)
+            print(f"{device:<8} {name:<8} {batch:>5} {params:>10} {1e3 * seconds:>10.1f}  "
+                  f"({seconds / fast[0]:.2f}x the default)", flush=True)
     rate = env_steps_per_second(args.envs, 200)
     print(f"\nbatched env, {args.envs} sub-environments, masked random play: {rate:.0f} env steps/s")
 

@@ -2,6 +2,10 @@
 
 The report's network (annex A.2, Table 5) is ``conv_layers=5, channels=64, fc_layers=3, fc_width=64,
 batch_norm=True, dueling=True``: 1 + 4 convolutions of 3×3, stride 1, no padding (16 → 14 → 12 → 10 → 8 → 6).
+
+With ``view_radius`` set, the encoder first re-centres the planes on the block that the next action is placed
+against (:class:`EgocentricEncoder`): every layout of a gap is then the same picture, shifted, and what the fully
+connected layers learn on one layout holds on the others (docs/algorithm.md#the-egocentric-view).
 """
 
 from __future__ import annotations
@@ -12,6 +16,8 @@ import torch
 from torch import nn
 
 from bridge.sim import NUM_DIRECTIONS
+from bridge.sim import lattice as L
+from bridge.sim.observation import LAST_BLOCK_PLANES, REGION_PLANES, SUPPORT_PLANES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,6 +31,10 @@ class NetworkSpec:
         fc_width: width of each hidden layer.
         batch_norm: batch norm after every convolution.
         dueling: Q = V + A − mean(A) (Q networks only).
+        view_radius: ``None``: the encoder's output as it is, in grid coordinates (the report's). An integer R:
+            a (2R+1)×(2R+1) window of it centred on the block the next action is placed against, with one more
+            channel marking the grid (:class:`EgocentricEncoder`); R = the output's side − 1 (13 for one
+            convolution on the report's grid) sees all of it from anywhere.
     """
 
     conv_layers: int = 5
@@ -33,11 +43,67 @@ class NetworkSpec:
     fc_width: int = 64
     batch_norm: bool = True
     dueling: bool = True
+    view_radius: int | None = None
 
     def __post_init__(self):
         for name in ("conv_layers", "channels", "fc_layers", "fc_width"):
             if getattr(self, name) < (0 if name in ("conv_layers", "fc_layers") else 1):
                 raise ValueError(f"network.{name} must be ≥ {0 if name in ('conv_layers', 'fc_layers') else 1}")
+        if self.view_radius is not None and (type(self.view_radius) is not int or self.view_radius < 1):
+            raise ValueError(f"network.view_radius must be null (the whole grid, as it is) or an integer ≥ 1; "
+                             f"got {self.view_radius!r}")
+
+
+class EgocentricEncoder(nn.Module):
+    """Convolutions over the grid, then the window of their output centred on the anchor: the encoder of a
+    network with ``view_radius``.
+
+    The anchor is the block the next action places against: the last placed block (its lowest lattice
+    offset, read from planes 6–7), or before the first placement the virtual block under the right support
+    that the first action places from (found from the right support's cell: support planes 8–9 in region 1,
+    planes 12–13). The convolutions run on the grid as the plain encoder's do; since a convolution commutes
+    with a shift, cropping its output around the anchor gives what cropping the planes first would, at a
+    quarter of the cost. The window is ``(2R+1)×(2R+1)`` positions of the convolutions' output with the anchor
+    at the centre, zero outside the grid, plus one channel that is 1 on the grid and 0 outside. A layout that
+    shifts the supports along the grid therefore shifts nothing in the view but the grid's edges.
+
+    Args:
+        convolutions: the convolution stack (planes → feature map, shrinking each side by ``2·shrink``).
+        radius: R. shrink: how many 3×3 valid convolutions the stack has.
+    """
+
+    def __init__(self, convolutions: nn.Module, radius: int, shrink: int):
+        super().__init__()
+        self.convolutions, self.radius, self.shrink = convolutions, radius, shrink
+        dx, dy = L.DIRECTION_OFFSETS[L.FIRST_DIRECTION]
+        self.register_buffer("_first_from", torch.tensor([-1 - dx, -dy]), persistent=False)
+
+    def anchors(self, planes: torch.Tensor) -> torch.Tensor:
+        """Lattice index ``(x, y)`` of each observation's anchor, ``(B, 2)`` int64 (``planes``: ``(B, C, S, S)``)."""
+        side = planes.shape[-1]
+        last = (planes[:, LAST_BLOCK_PLANES] > 0).any(1)
+        right = ((planes[:, SUPPORT_PLANES] > 0) & (planes[:, REGION_PLANES] > 0.25)).any(1)
+        index = torch.arange(side, device=planes.device)
+
+        def lowest(cells: torch.Tensor) -> torch.Tensor:
+            x = torch.where(cells, index[:, None], side).flatten(1).amin(1)
+            y = torch.where(cells, index[None, :], side).flatten(1).amin(1)
+            return torch.stack([x, y], dim=1)
+
+        has_last = last.flatten(1).any(1, keepdim=True)
+        return torch.where(has_last, lowest(last), lowest(right) + self._first_from)
+
+    def forward(self, planes: torch.Tensor) -> torch.Tensor:
+        features = self.convolutions(planes)
+        batch, channels, side = features.shape[0], features.shape[1], features.shape[-1]
+        offsets = torch.arange(-self.radius, self.radius + 1, device=planes.device)
+        centre = self.anchors(planes) - self.shrink               # the anchor in the feature map's coordinates
+        x = centre[:, :1] + offsets                                 # (B, W) rows and columns of the window
+        y = centre[:, 1:] + offsets
+        inside = (((x >= 0) & (x < side))[:, :, None] & ((y >= 0) & (y < side))[:, None, :]).reshape(batch, 1, -1)
+        flat = (x.clamp(0, side - 1)[:, :, None] * side + y.clamp(0, side - 1)[:, None, :]).reshape(batch, 1, -1)
+        window = features.flatten(2).gather(2, flat.expand(batch, channels, -1)) * inside
+        return torch.cat([window, inside.to(window.dtype)], dim=1).flatten(1)  # flattened, like the plain encoder
 
 
 def make_encoder(in_planes: int, grid: int, spec: NetworkSpec) -> tuple[nn.Module, int]:
@@ -58,6 +124,9 @@ def make_encoder(in_planes: int, grid: int, spec: NetworkSpec) -> tuple[nn.Modul
             layers.append(nn.BatchNorm2d(spec.channels))
         layers.append(nn.ReLU())
         channels = spec.channels
+    if spec.view_radius is not None:
+        width = 2 * spec.view_radius + 1
+        return EgocentricEncoder(nn.Sequential(*layers), spec.view_radius, spec.conv_layers), (channels + 1) * width**2
     layers.append(nn.Flatten())
     side = grid - 2 * spec.conv_layers
     return nn.Sequential(*layers), channels * side * side
