@@ -17,7 +17,7 @@ from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.preferences import Comparison, EpisodeBatch
 from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, InfoGainQuery, RandomQuery
 from bridge.rlhf.reward_models import (CNNRewardModel, LinearRewardModel, RewardEnsemble, RewardModel,
-                                       preference_variance)
+                                       StepTable, preference_variance)
 from bridge.sim import FEATURE_NAMES, BridgeSim, Feature, StabilityCache, TaskSettings, play_random_episode
 from bridge.sim.episode import Episode
 from bridge.sim.observation import NUM_PLANES
@@ -389,3 +389,73 @@ def test_the_cnn_reads_only_real_transitions_and_gets_the_padded_batch_s_returns
         grads.append([p.grad.clone() for p in model.parameters()])
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b)
+
+
+# ------------------------------------------------------------------ the deduplicated CNN fit
+def repeated_steps(seed=5):
+    """Pairs whose steps repeat: each episode against itself with the other outcome (the same planes on both
+    sides but the last step), and again against other episodes."""
+    episodes = random_episodes(8, seed=seed)
+    return outcome_pairs(episodes, seed) + labelled(episodes[:4] + episodes[4:][::-1])
+
+
+def cnn_fits(pairs, network, n=2):
+    """The same members fitted by the deduplicated and by the per-subset path, and the rows each encoded.
+
+    At the presets' learning rate: the two paths add a repeated step's gradients in another order, and Adam
+    turns a rounding difference in a gradient near 0 into a difference of up to lr in its parameter."""
+    out = {}
+    for dedupe in (True, False):
+        ensemble = RewardEnsemble([CNNRewardModel(seed=i, network=network) for i in range(n)])
+        seen = []
+        for member in ensemble.members:
+            member.encoder.register_forward_hook(lambda module, inputs, output: seen.append(inputs[0].shape[0]))
+        rng = np.random.default_rng(3)
+        loss = ensemble.fit(pairs, 0.9, epochs=4, batch_size=4, rng=rng, dedupe=dedupe)
+        out[dedupe] = ensemble, loss, sum(seen), rng.random()  # the last: where the generator was left
+    return out
+
+
+def test_the_deduplicated_cnn_fit_gives_the_per_subset_fit_s_parameters_and_loss():
+    pairs = repeated_steps()
+    first, second = batches(pairs)
+    table = StepTable.of(first, second, CNNRewardModel(network=TINY_CNN).step_index)
+    assert len(table.features) < table.steps == int(first.mask.sum() + second.mask.sum())
+    fits = cnn_fits(pairs, TINY_CNN)
+    (fast, fast_loss, fast_rows, fast_draw), (plain, plain_loss, plain_rows, plain_draw) = fits[True], fits[False]
+    assert fast.members[0].rows_are_independent and fast_rows < plain_rows  # fewer rows through the network
+    assert fast_draw == plain_draw  # the same bootstrap samples and batch orders
+    assert fast_loss == pytest.approx(plain_loss, rel=1e-5, abs=1e-7)
+    for a, b in zip(fast.parameters(), plain.parameters()):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+    for a, b in zip(fast.optimizers, plain.optimizers):
+        for sa, sb in zip(a.state.values(), b.state.values()):
+            torch.testing.assert_close(sa["exp_avg"], sb["exp_avg"], atol=1e-5, rtol=1e-4)
+
+
+def test_the_step_table_s_returns_and_gradients_are_the_subsets():
+    pairs = repeated_steps(seed=6)
+    first, second = batches(pairs)
+    model = CNNRewardModel(seed=0, network=TINY_CNN)
+    index = torch.tensor([0, 3, 3, 9, 11])  # a pair twice, as a bootstrap resample has them
+    expected = (model.returns(first.subset(index)), model.returns(second.subset(index)))
+    for columns, together in ((model.step_index, True), (None, False)):
+        table = StepTable.of(first, second, columns)
+        got = table.returns(model, index, together)
+        grads = []
+        for value in (got, expected):
+            model.zero_grad()
+            (value[0] - 2 * value[1]).sum().backward(retain_graph=True)
+            grads.append([p.grad.clone() for p in model.parameters()])
+        for a, b in zip(got + tuple(grads[0]), expected + tuple(grads[1])):
+            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+
+
+def test_cnn_members_with_batch_norm_keep_their_two_passes_and_their_numbers():
+    network = {**TINY_CNN, "batch_norm": True}
+    fits = cnn_fits(repeated_steps(), network)
+    (fast, fast_loss, fast_rows, _), (plain, plain_loss, plain_rows, _) = fits[True], fits[False]
+    assert not fast.members[0].rows_are_independent
+    assert fast_rows == plain_rows and fast_loss == plain_loss  # every real step, each side its own pass
+    for a, b in zip(fast.state_dict().values(), plain.state_dict().values()):  # with batch norm's running stats
+        torch.testing.assert_close(a, b, atol=0, rtol=0)

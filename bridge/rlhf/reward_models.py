@@ -11,9 +11,10 @@ what the comparisons leave open rather than the noise of one optimum reached L t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -159,9 +160,15 @@ class CNNRewardModel(RewardModel):
         # often twice or three times the mean length, and a padded step's reward is masked out anyway (with
         # batch norm, the padding would also have entered its statistics).
         mask = batch.mask
-        rewards = self(batch.features[mask], batch.observations[mask])
-        per_step = torch.zeros(mask.shape, dtype=rewards.dtype, device=rewards.device).index_put((mask,), rewards)
-        return (per_step * batch.discounts).sum(-1)
+        return _discounted_returns(self(batch.features[mask], batch.observations[mask]), mask, batch.discounts)
+
+    @property
+    def rows_are_independent(self) -> bool:
+        """True if a transition's reward depends on that transition alone, in training too: no batch norm (whose
+        statistics mix the rows of a pass) and no dropout. Then a step that occurs twice needs one pass, and
+        both sides of a pair can share one (:class:`StepTable`)."""
+        return not any(isinstance(m, (nn.modules.batchnorm._BatchNorm, nn.modules.dropout._DropoutNd))
+                       for m in self.modules())
 
     def make_optimizer(self) -> torch.optim.Optimizer:
         return torch.optim.NAdam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
@@ -219,10 +226,19 @@ class RewardEnsemble(nn.Module):
         return metrics
 
     def fit(self, comparisons: Sequence[Comparison], gamma: float, epochs: int, batch_size: int,
-            rng: np.random.Generator) -> float:
+            rng: np.random.Generator, dedupe: bool = True) -> float:
         """Train every member on ``comparisons`` (Bradley–Terry, mini-batches); returns the last epoch's mean loss.
 
         Each member draws its bootstrap resample (if :attr:`bootstrap`) and sees it in its own shuffled order.
+
+        Args:
+            dedupe: CNN members read their mini-batches from a :class:`StepTable` built once per fit. Without
+                batch norm (:attr:`CNNRewardModel.rows_are_independent`), each distinct step of a mini-batch
+                goes through the network once, both sides of the pairs in one pass: the same loss and gradients
+                up to the order of float sums. With batch norm, two passes over every real step as before, only
+                gathered from the table: the same numbers. ``False``: every mini-batch as two
+                :meth:`RewardModel.returns` of its episodes (the straightforward path, which
+                ``launch/bench_reward_fit.py`` and the tests compare with).
         """
         if not comparisons:
             return float("nan")
@@ -239,22 +255,21 @@ class RewardEnsemble(nn.Module):
                 orders.append(np.stack([sample[rng.permutation(n)] for _ in range(epochs)]))
             return self._fit_linear(first.discounted_features - second.discounted_features, labels,
                                     np.stack(orders, axis=1), batches)
-        last = []
+        last, tables = [], {}
         for member, optimizer in zip(self.members, self.optimizers):
             sample = rng.integers(0, n, size=n) if self.bootstrap else np.arange(n)
+            batch_loss = _batch_loss(member, first, second, labels, tables if dedupe else None)
             member.train()
             for _ in range(epochs):
                 losses = []
                 for index in np.array_split(sample[rng.permutation(n)], batches):
-                    index = torch.from_numpy(index)
-                    loss = bradley_terry_loss(member.returns(first.subset(index)),
-                                              member.returns(second.subset(index)), labels[index])
+                    loss = batch_loss(torch.from_numpy(index))
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
                     optimizer.step()
                     member.after_step()
-                    losses.append(float(loss.detach()))
-            last.append(sum(losses) / len(losses))
+                    losses.append(loss.detach())  # read once the epoch is over: no device sync per step
+            last.append(sum(float(loss) for loss in losses) / len(losses))
             member.eval()
         return float(np.mean(last))
 
@@ -341,6 +356,102 @@ class RewardEnsemble(nn.Module):
     def load_optimizer_state(self, states: list[dict]) -> None:
         for o, s in zip(self.optimizers, states):
             o.load_state_dict(s)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepTable:
+    """The real transitions of a fit's comparisons as rows of one table, and the row of every step.
+
+    A fit passes over the same comparisons a thousand times, and many of their steps are the same transition:
+    the episodes of one task begin with the same first placements, and a policy late in training repeats
+    itself. Built once per fit, the table lets each mini-batch encode only the distinct rows it needs.
+
+    Attributes:
+        features: ``(U, 6)``. observations: ``(U, C, H, W)``: the rows.
+        rows: per side (the first episodes, the second), the row of every step, ``(E, T)`` (0 at padding).
+        masks, discounts: per side, the batch's (``EpisodeBatch.mask``, ``discounts``).
+        steps: the real steps of both sides (``U`` of them are distinct).
+    """
+
+    features: torch.Tensor
+    observations: torch.Tensor
+    rows: tuple[torch.Tensor, torch.Tensor]
+    masks: tuple[torch.Tensor, torch.Tensor]
+    discounts: tuple[torch.Tensor, torch.Tensor]
+    steps: int
+
+    @classmethod
+    def of(cls, first: EpisodeBatch, second: EpisodeBatch, columns: Sequence[int] | None) -> "StepTable":
+        """The table of both sides' real steps (with their next observations).
+
+        Args:
+            columns: the features that, beside the planes, make a row distinct (the model's step features);
+                ``None``: no deduplication, every real step its own row, in the order of ``batch[mask]``.
+        """
+        observations = torch.cat([first.observations[first.mask], second.observations[second.mask]])
+        features = torch.cat([first.features[first.mask], second.features[second.mask]])
+        steps = len(features)
+        if columns is None:
+            row = torch.arange(steps, device=features.device)
+        else:
+            key = torch.cat([observations.flatten(1), features[:, list(columns)].to(observations.dtype)], dim=1)
+            _, row = torch.unique(key, dim=0, return_inverse=True)
+            # Each distinct row taken from its first occurrence: the columns a model does not read may differ.
+            where = torch.full((int(row.max()) + 1,), steps, device=row.device)
+            where = where.scatter_reduce(0, row, torch.arange(steps, device=row.device), "amin")
+            observations, features = observations[where], features[where]
+        masks = (first.mask, second.mask)
+        rows = tuple(torch.zeros(mask.shape, dtype=torch.long, device=row.device).index_put((mask,), part)
+                     for mask, part in zip(masks, row.split([int(mask.sum()) for mask in masks])))
+        return cls(features, observations, rows, masks, (first.discounts, second.discounts), steps)
+
+    def returns(self, model: "CNNRewardModel", index: torch.Tensor,
+                together: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both sides' discounted returns of the pairs at ``index`` (``CNNRewardModel.returns`` of their subsets).
+
+        Args:
+            together: one pass over the distinct rows of both sides (only for rows that are independent,
+                :attr:`CNNRewardModel.rows_are_independent`); ``False``: a pass per side over every real step,
+                in the order of ``returns(batch.subset(index))``, so that batch norm sees what it saw there.
+        """
+        masks = [mask[index] for mask in self.masks]
+        rows = [row[index][mask] for row, mask in zip(self.rows, masks)]
+        if together:
+            needed, inverse = torch.unique(torch.cat(rows), return_inverse=True)
+            rewards = model(self.features[needed], self.observations[needed])[inverse].split([len(r) for r in rows])
+        else:
+            rewards = [model(self.features[r], self.observations[r]) for r in rows]
+        first, second = (_discounted_returns(*args) for args in zip(rewards, masks, self.discounts))
+        return first, second
+
+
+def _batch_loss(member: RewardModel, first: EpisodeBatch, second: EpisodeBatch, labels: torch.Tensor,
+                tables: dict | None) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The Bradley–Terry loss of the pairs at an index, for one member's fit.
+
+    Args:
+        tables: the fit's :class:`StepTable` by their columns (filled here, shared by the members), for CNN
+            members; ``None``: the straightforward path, two ``returns`` of the subsets.
+    """
+    if tables is None or not isinstance(member, CNNRewardModel):
+        return lambda index: bradley_terry_loss(member.returns(first.subset(index)),
+                                                member.returns(second.subset(index)), labels[index])
+    # Batch norm's statistics are those of each pass: one pass over the distinct rows of both sides would
+    # normalise by other means and variances (and update the running ones otherwise) than the two passes over
+    # every real step of the straightforward path. Such members (cnn_report) keep those two passes, only read
+    # from a table without deduplication: the same inputs in the same order, the same numbers.
+    together = member.rows_are_independent
+    columns = tuple(member.step_index) if together else None
+    if columns not in tables:
+        tables[columns] = StepTable.of(first, second, columns)
+    table = tables[columns]
+    return lambda index: bradley_terry_loss(*table.returns(member, index, together), labels[index])
+
+
+def _discounted_returns(rewards: torch.Tensor, mask: torch.Tensor, discounts: torch.Tensor) -> torch.Tensor:
+    """``Σ_t γ^t r̂_t`` per episode from the rewards of its real steps (``rewards`` in the order of ``mask``)."""
+    per_step = torch.zeros(mask.shape, dtype=rewards.dtype, device=rewards.device).index_put((mask,), rewards)
+    return (per_step * discounts).sum(-1)
 
 
 def _plain_adam(optimizer: torch.optim.Optimizer) -> bool:

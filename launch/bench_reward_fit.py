@@ -1,0 +1,127 @@
+"""Benchmark of one CNN reward fit: the straightforward per-subset path beside the deduplicated one, in one command.
+
+    python launch/bench_reward_fit.py                                   # 100 random-play pairs, reward_model=cnn
+    python launch/bench_reward_fit.py --log outputs/rlhf/<run>/preferences.jsonl   # a run's last 100 comparisons
+    python launch/bench_reward_fit.py --reward-model cnn_report --epochs 50         # the report's network (batch norm)
+
+Both fits are ``RewardEnsemble.fit`` as a round calls it (``rlhf.reward_epochs`` epochs over the last
+``rlhf.reward_buffer`` comparisons in batches of ``rlhf.reward_batch_size``), from the same initialisation and
+the same generator, once with ``dedupe=False`` (every mini-batch as two ``returns`` of its episodes) and once
+with the default path (:class:`bridge.rlhf.reward_models.StepTable`). It prints how many of the steps are
+distinct, over the whole fit and per mini-batch, the seconds of each fit and their ratio, and how far apart
+the two fits' parameters, losses and preference probabilities on the comparisons end up (Adam turns the
+rounding of a gradient near 0, which the two paths sum in another order, into a step of up to lr: parameters
+that hardly matter drift apart over the 4 000 steps, the probabilities hardly). Only the ratio of one invocation compares: the machine may be
+shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra import compose, initialize_config_dir
+
+from bridge.configs import task_settings
+from bridge.experiment import make_ensemble
+from bridge.rlhf.feedback import SyntheticTeacher
+from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
+from bridge.rlhf.reward_models import CNNRewardModel, RewardEnsemble, StepTable
+from bridge.sim import BridgeSim, StabilityCache, play_random_episode
+from bridge.sim.episode import Episode
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reward-model", default="cnn", help="conf/reward_model/<name>.yaml (default cnn)")
+    parser.add_argument("--log", type=Path, default=None,
+                        help="a run's preferences.jsonl: fit on its last comparisons (default: random-play pairs)")
+    parser.add_argument("--epochs", type=int, default=None, help="default: rlhf.reward_epochs (1000)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("overrides", nargs="*", help="more conf/rlhf.yaml overrides, e.g. reward_model.ensemble_size=3")
+    return parser.parse_args(argv)
+
+
+def random_comparisons(cfg, n: int, seed: int) -> list[Comparison]:
+    """``n`` pairs of random-play episodes on the task's gaps, labelled by the θ* teacher."""
+    settings, cache = task_settings(cfg.sim), StabilityCache()
+    rng, teacher = np.random.default_rng(seed), SyntheticTeacher(gamma=cfg.rlhf.gamma)
+
+    def episode() -> Episode:
+        sim = BridgeSim(int(rng.choice(settings.gaps)), settings, rng=rng, cache=cache)
+        play_random_episode(sim, rng)
+        return Episode.from_sim(sim)
+
+    out = []
+    for i in range(n):
+        a, b = episode(), episode()
+        out.append(Comparison(0, i, a, b, teacher.preference(a, b, rng), "synthetic", 0.0))
+    return out
+
+
+def duplication(ensemble: RewardEnsemble, comparisons: list[Comparison], gamma: float, epochs: int,
+                batch_size: int, seed: int) -> tuple[int, int, float]:
+    """Real steps of both sides, distinct ones, and the mean share of distinct steps in a mini-batch (of the
+    first member's order, drawn as the fit draws it)."""
+    member = ensemble.members[0]
+    first, second = (EpisodeBatch.of([getattr(c, side) for c in comparisons], gamma, True)
+                     for side in ("first", "second"))
+    table = StepTable.of(first, second, member.step_index)
+    n, rng = len(comparisons), np.random.default_rng(seed)
+    sample = rng.integers(0, n, size=n) if ensemble.bootstrap else np.arange(n)
+    shares = []
+    for _ in range(epochs):
+        for index in np.array_split(sample[rng.permutation(n)], max(1, -(-n // batch_size))):
+            index = torch.from_numpy(index)
+            rows = torch.cat([row[index][mask[index]] for row, mask in zip(table.rows, table.masks)])
+            shares.append(len(torch.unique(rows)) / len(rows))
+    return table.steps, len(table.features), float(np.mean(shares))
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
+        cfg = compose("rlhf", overrides=[f"reward_model={args.reward_model}", f"seed={args.seed}", "device=cpu",
+                                         *args.overrides])
+    rl = cfg.rlhf
+    epochs = args.epochs if args.epochs is not None else rl.reward_epochs
+    if args.log is not None:
+        comparisons, source = PreferenceLog(args.log).latest(rl.reward_buffer), str(args.log)
+    else:
+        comparisons, source = random_comparisons(cfg, rl.reward_buffer, args.seed), "random play"
+    ensemble = make_ensemble(cfg, cfg.reward_model.ensemble_size)
+    if not isinstance(ensemble.members[0], CNNRewardModel):
+        raise SystemExit(f"reward_model={args.reward_model} is not a CNN reward")
+    steps, distinct, share = duplication(ensemble, comparisons, rl.gamma, epochs, rl.reward_batch_size, args.seed)
+    print(f"{len(comparisons)} comparisons ({source}), reward_model={args.reward_model}, "
+          f"{len(ensemble.members)} member(s), rows independent: {ensemble.members[0].rows_are_independent}")
+    print(f"steps: {steps} real, {distinct} distinct ({1 - distinct / steps:.1%} duplicates); "
+          f"per mini-batch of {rl.reward_batch_size} pairs: {share:.1%} distinct on average")
+    fits = {}
+    for dedupe in (False, True):
+        fitted = make_ensemble(cfg, cfg.reward_model.ensemble_size)  # the same seeds: the same start
+        start = time.perf_counter()
+        loss = fitted.fit(comparisons, rl.gamma, epochs, rl.reward_batch_size, np.random.default_rng(args.seed),
+                          dedupe=dedupe)
+        fits[dedupe] = (time.perf_counter() - start, loss, fitted)
+        print(f"  dedupe={dedupe!s:<5}  {fits[dedupe][0]:7.2f} s per fit ({epochs} epochs), loss {loss:.6f}",
+              flush=True)
+    (old, old_loss, a), (new, new_loss, b) = fits[False], fits[True]
+    gap = max(float((p - q).abs().max()) for p, q in zip(a.state_dict().values(), b.state_dict().values()))
+    first, second = (EpisodeBatch.of([getattr(c, side) for c in comparisons], rl.gamma, True)
+                     for side in ("first", "second"))
+    p_old, p_new = (e.preference_probabilities(first, second) for e in (a, b))
+    print(f"new / old = {new / old:.3f} of the time ({old / new:.2f}x faster); "
+          f"max |Δ parameter| {gap:.2e}, |Δ loss| {abs(new_loss - old_loss):.2e}, "
+          f"max |Δ P(first ≻ second)| {float((p_new - p_old).abs().max()):.2e}")
+
+
+if __name__ == "__main__":
+    main()
