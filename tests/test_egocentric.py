@@ -80,3 +80,16 @@ def test_policy_and_q_networks_take_the_egocentric_view():
 def test_a_bad_view_radius_is_a_clear_error(radius):
     with pytest.raises(ValueError, match="network.view_radius must be null"):
         NetworkSpec(view_radius=radius)
+
+
+
+def test_a_window_clear_of_the_grids_edges_gives_the_same_action_values_on_every_layout():
+    narrow = NetworkSpec(**{**EGO.__dict__, "view_radius": 2})
+    policy, q = PolicyNet(NUM_PLANES, 16, narrow), QNet(NUM_PLANES, 16, narrow)
+    plain = PolicyNet(NUM_PLANES, 16, NetworkSpec(**{**EGO.__dict__, "view_radius": None}))
+    first, second = planes_of_episode(3, 9), planes_of_episode(3, 11)
+    mask = torch.ones(len(first), 6, dtype=torch.bool)
+    with torch.no_grad():
+        assert torch.equal(policy(first, mask)[0], policy(second, mask)[0])
+        assert torch.equal(q(first), q(second))
+        assert not torch.allclose(plain(first, mask)[0], plain(second, mask)[0])

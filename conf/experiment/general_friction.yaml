@@ -6,6 +6,7 @@ defaults:
   - /eval@final_eval.layouts: layouts
   - /eval@final_eval.heldout: heldout
   - /eval@final_eval.friction: friction
+  - override /agent: egocentric   # as +experiment=general: the view from the block it builds on
 
 sim:
   gap_position: random

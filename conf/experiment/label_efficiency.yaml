@@ -22,8 +22,11 @@
 # lightest, query=random schedule.total_queries=25, 2 min 43 s (97 s of CPU). Both final trainings stopped at
 # the probe; one that never reaches 0.95 trains all 3 000 episodes and takes longer. The 60 jobs: about 3 h
 # one at a time, about 1 h 30 min two at a time (hydra/launcher=workstation threads=1).
+# The study below was run with the default agent in grid coordinates (agent=fast), kept here so that its figures
+# hold; +experiment=general itself now uses agent=egocentric (add agent=egocentric to the command for it).
 defaults:
   - general
+  - override /agent: fast
   - override /reward_model: linear
   - override /feedback: synthetic
   - override /schedule: hyperbolic
