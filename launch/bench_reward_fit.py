@@ -3,16 +3,18 @@
     python launch/bench_reward_fit.py                                   # 100 random-play pairs, reward_model=cnn
     python launch/bench_reward_fit.py --log outputs/rlhf/<run>/preferences.jsonl   # a run's last 100 comparisons
     python launch/bench_reward_fit.py --reward-model cnn_report --epochs 50         # the report's network (batch norm)
+    python launch/bench_reward_fit.py --noise    # and a third fit: the per-subset path, each batch's pairs sorted
 
 Both fits are ``RewardEnsemble.fit`` as a round calls it (``rlhf.reward_epochs`` epochs over the last
 ``rlhf.reward_buffer`` comparisons in batches of ``rlhf.reward_batch_size``), from the same initialisation and
 the same generator, once with ``dedupe=False`` (every mini-batch as two ``returns`` of its episodes) and once
 with the default path (:class:`bridge.rlhf.reward_models.StepTable`). It prints how many of the steps are
 distinct, over the whole fit and per mini-batch, the seconds of each fit and their ratio, and how far apart
-the two fits' parameters, losses and preference probabilities on the comparisons end up (Adam turns the
-rounding of a gradient near 0, which the two paths sum in another order, into a step of up to lr: parameters
-that hardly matter drift apart over the 4 000 steps, the probabilities hardly). Only the ratio of one invocation compares: the machine may be
-shared.
+the two fits' parameters, losses and preference probabilities on the comparisons end up. The two paths add
+the same terms in another order; over thousands of Adam steps such rounding differences grow (a ReLU crossed
+at another step, a gradient near 0 that Adam scales up), and ``--noise`` shows how far the straightforward
+path drifts from itself for a change as innocent: the pairs of every mini-batch in another order. Only the
+ratio of one invocation compares: the machine may be shared.
 """
 
 from __future__ import annotations
@@ -44,6 +46,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--epochs", type=int, default=None, help="default: rlhf.reward_epochs (1000)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--noise", action="store_true",
+                        help="also fit the per-subset path with each mini-batch's pairs in another order: how far "
+                             "two equally valid fits drift apart by float rounding alone")
     parser.add_argument("overrides", nargs="*", help="more conf/rlhf.yaml overrides, e.g. reward_model.ensemble_size=3")
     return parser.parse_args(argv)
 
@@ -104,24 +109,42 @@ def main(argv: list[str] | None = None) -> None:
           f"{len(ensemble.members)} member(s), rows independent: {ensemble.members[0].rows_are_independent}")
     print(f"steps: {steps} real, {distinct} distinct ({1 - distinct / steps:.1%} duplicates); "
           f"per mini-batch of {rl.reward_batch_size} pairs: {share:.1%} distinct on average")
-    fits = {}
-    for dedupe in (False, True):
-        fitted = make_ensemble(cfg, cfg.reward_model.ensemble_size)  # the same seeds: the same start
-        start = time.perf_counter()
-        loss = fitted.fit(comparisons, rl.gamma, epochs, rl.reward_batch_size, np.random.default_rng(args.seed),
-                          dedupe=dedupe)
-        fits[dedupe] = (time.perf_counter() - start, loss, fitted)
-        print(f"  dedupe={dedupe!s:<5}  {fits[dedupe][0]:7.2f} s per fit ({epochs} epochs), loss {loss:.6f}",
-              flush=True)
-    (old, old_loss, a), (new, new_loss, b) = fits[False], fits[True]
-    gap = max(float((p - q).abs().max()) for p, q in zip(a.state_dict().values(), b.state_dict().values()))
     first, second = (EpisodeBatch.of([getattr(c, side) for c in comparisons], rl.gamma, True)
                      for side in ("first", "second"))
-    p_old, p_new = (e.preference_probabilities(first, second) for e in (a, b))
-    print(f"new / old = {new / old:.3f} of the time ({old / new:.2f}x faster); "
-          f"max |Δ parameter| {gap:.2e}, |Δ loss| {abs(new_loss - old_loss):.2e}, "
-          f"max |Δ P(first ≻ second)| {float((p_new - p_old).abs().max()):.2e}")
+    batches = max(1, -(-len(comparisons) // rl.reward_batch_size))
+    runs = [("per-subset (dedupe=False)", False, False), ("deduplicated (default)", True, False)]
+    if args.noise:
+        runs.append(("per-subset, pairs sorted", False, True))
+    fits = []
+    for name, dedupe, sort in runs:
+        fitted = make_ensemble(cfg, cfg.reward_model.ensemble_size)  # the same seeds: the same start
+        rng = np.random.default_rng(args.seed)
+        start = time.perf_counter()
+        loss = fitted.fit(comparisons, rl.gamma, epochs, rl.reward_batch_size,
+                          SortedBatches(rng, batches) if sort else rng, dedupe=dedupe)
+        seconds = time.perf_counter() - start
+        fits.append((seconds, loss, fitted, fitted.preference_probabilities(first, second)))
+        print(f"  {name:<27} {seconds:7.2f} s per fit ({epochs} epochs), loss {loss:.6f}", flush=True)
+    (old, old_loss, a, p_old) = fits[0]
+    for (name, _, _), (seconds, loss, b, p) in zip(runs[1:], fits[1:]):
+        gap = max(float((x - y).abs().max()) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+        print(f"{name} / per-subset = {seconds / old:.3f} of the time ({old / seconds:.2f}x faster); "
+              f"max |Δ parameter| {gap:.2e}, |Δ loss| {abs(loss - old_loss):.2e}, "
+              f"max |Δ P(first ≻ second)| {float((p - p_old).abs().max()):.2e}")
 
+
+class SortedBatches:
+    """A generator whose permutations have every mini-batch's part sorted: the fit sees the same batches, each
+    with its pairs in another order, which changes its float sums and nothing else (``--noise``)."""
+
+    def __init__(self, rng: np.random.Generator, batches: int):
+        self.rng, self.batches = rng, batches
+
+    def integers(self, *args, **kwargs):
+        return self.rng.integers(*args, **kwargs)
+
+    def permutation(self, n: int) -> np.ndarray:
+        return np.concatenate([np.sort(part) for part in np.array_split(self.rng.permutation(n), self.batches)])
 
 if __name__ == "__main__":
     main()
