@@ -3,8 +3,8 @@
 The report's network (annex A.2, Table 5) is ``conv_layers=5, channels=64, fc_layers=3, fc_width=64,
 batch_norm=True, dueling=True``: 1 + 4 convolutions of 3×3, stride 1, no padding (16 → 14 → 12 → 10 → 8 → 6).
 
-With ``view_radius`` set, the encoder first re-centres the planes on the block that the next action is placed
-against (:class:`EgocentricEncoder`): every layout of a gap is then the same picture, shifted, and what the fully
+With ``view_radius`` set, the encoder re-centres its convolutions' output on the block that the next action is
+placed against (:class:`EgocentricEncoder`): every layout of a gap is then the same picture, shifted, and what the fully
 connected layers learn on one layout holds on the others (docs/algorithm.md#the-egocentric-view).
 """
 
