@@ -95,15 +95,18 @@ class EgocentricEncoder(nn.Module):
 
     def forward(self, planes: torch.Tensor) -> torch.Tensor:
         features = self.convolutions(planes)
-        batch, channels, side = features.shape[0], features.shape[1], features.shape[-1]
+        batch, side = features.shape[0], features.shape[-1]
+        # One gather reads the window and the grid channel together: a channel of ones is the grid, and one zero
+        # position past the end of every flattened channel is where the window's cells outside the grid read from.
+        marked = torch.cat([features, features.new_ones(batch, 1, side, side)], dim=1).flatten(2)
+        marked = nn.functional.pad(marked, (0, 1))
         offsets = torch.arange(-self.radius, self.radius + 1, device=planes.device)
         centre = self.anchors(planes) - self.shrink               # the anchor in the feature map's coordinates
         x = centre[:, :1] + offsets                                 # (B, W) rows and columns of the window
         y = centre[:, 1:] + offsets
-        inside = (((x >= 0) & (x < side))[:, :, None] & ((y >= 0) & (y < side))[:, None, :]).reshape(batch, 1, -1)
-        flat = (x.clamp(0, side - 1)[:, :, None] * side + y.clamp(0, side - 1)[:, None, :]).reshape(batch, 1, -1)
-        window = features.flatten(2).gather(2, flat.expand(batch, channels, -1)) * inside
-        return torch.cat([window, inside.to(window.dtype)], dim=1).flatten(1)  # flattened, like the plain encoder
+        inside = ((x >= 0) & (x < side))[:, :, None] & ((y >= 0) & (y < side))[:, None, :]
+        flat = torch.where(inside, x[:, :, None] * side + y[:, None, :], side * side).reshape(batch, 1, -1)
+        return marked.gather(2, flat.expand(batch, marked.shape[1], -1)).flatten(1)  # flattened, like the plain encoder
 
 
 def make_encoder(in_planes: int, grid: int, spec: NetworkSpec) -> tuple[nn.Module, int]:
