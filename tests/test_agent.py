@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from bridge.agents.evaluate import evaluate, policy_logits
@@ -90,28 +91,51 @@ def test_lower_bound_clamps_the_critic_target():
         assert free.loss._compute_target(data).min() < -40.0
 
 
-def test_one_critic_pass_per_update_gives_the_losses_and_gradients_of_two():
-    """The actor loss reuses the critic loss's Q-values: the same numbers as torchrl's second, detached pass."""
-    data = random_transitions()
-    shared, plain = tiny_agent(), tiny_agent()
-    plain.loss.load_state_dict(shared.loss.state_dict())
-    plain.loss._vmap_qnetworkN0 = plain.loss._q_values  # torchrl's own: the critics evaluated twice
-    calls = []
-    counted = shared.loss._q_values
-    shared.loss._q_values = lambda td, params: calls.append(1) or counted(td, params)
-    batch = data[:32]
+BATCH_NORM_STATISTICS = ("running_mean", "running_var", "num_batches_tracked")
+
+
+@pytest.mark.parametrize("batch_norm", [False, True])
+@pytest.mark.parametrize("lower_bound", [-2.0, None])
+def test_direct_forward_gives_torchrl_losses_and_gradients(batch_norm, lower_bound):
+    """The direct forward is DiscreteSACLoss's: the same losses and gradients, bit for bit, with masked actions,
+    terminal transitions and the lower bound (rewards of −50 put most targets under it)."""
+    from bridge.agents.sac import compact, expand
+
+    spec = NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=16, batch_norm=batch_norm)
+    data = random_transitions(n_steps=30, envs=8)
+    data.set(("next", "reward"), torch.where(torch.rand(data.shape) < 0.3, -50.0, data.get(("next", "reward")).squeeze(-1))[:, None])
+    batch = expand(compact(data[:64].select(*SACAgent.stored_keys()).clone()))
+    assert batch.get(("next", "terminated")).any() and not batch.get("action_mask").all()
+    direct, reference = (SACAgent(NUM_PLANES, 16, spec, SACConfig(batch_size=64, target_lower_bound=lower_bound))
+                         for _ in range(2))
+    reference.loss.load_state_dict(direct.loss.state_dict())
     results = []
-    for agent in (shared, plain):
+    for forward, agent in ((direct.loss.forward, direct), (reference.loss.reference_forward, reference)):
         agent.loss.train()
-        losses = agent.loss(batch.clone())
+        losses = forward(batch.clone())
         (losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]).backward()
-        grads = [p.grad.clone() for p in agent.loss.parameters() if p.grad is not None]
-        results.append((losses, grads))
-    (shared_losses, shared_grads), (plain_losses, plain_grads) = results
-    assert len(calls) == 2  # the target critics and the critics, not a third detached pass
-    for key in ("loss_actor", "loss_qvalue", "loss_alpha"):
-        assert torch.equal(shared_losses[key], plain_losses[key])
-    assert len(shared_grads) == len(plain_grads) and all(torch.equal(a, b) for a, b in zip(shared_grads, plain_grads))
+        results.append((losses, [p.grad for p in agent.loss.parameters()], agent.loss.state_dict()))
+    (losses, grads, state), (expected, expected_grads, expected_state) = results
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"):
+        assert torch.equal(losses[key], expected[key]), key
+    assert sum(g is not None for g in grads) >= 6
+    assert all((a is None and b is None) or torch.equal(a, b) for a, b in zip(grads, expected_grads))
+    # torchrl evaluates the critics a second time, detached, for the actor loss; with batch norm in training mode
+    # that second pass moves the critics' running statistics once more. The direct forward evaluates them once.
+    for key, value in state.items():
+        if not (batch_norm and key.startswith("qvalue_network_params") and key.endswith(BATCH_NORM_STATISTICS)):
+            assert torch.equal(value, expected_state[key]), key
+    if batch_norm:
+        assert state["qvalue_network_params.module.encoder.1.num_batches_tracked"].tolist() == [1, 1]
+        assert expected_state["qvalue_network_params.module.encoder.1.num_batches_tracked"].tolist() == [2, 2]
+
+
+def test_direct_forward_refuses_networks_it_does_not_know():
+    from bridge.agents.sac import BoundedDiscreteSACLoss, make_actor
+
+    other = TensorDictModule(torch.nn.Linear(4, 6), in_keys=["observation"], out_keys=["action_value"])
+    with pytest.raises(TypeError, match="around one QNet"):
+        BoundedDiscreteSACLoss(make_actor(NUM_PLANES, 16, TINY), other, action_space="categorical", num_actions=6)
 
 
 def test_soft_target_update_moves_targets_towards_the_critics():

@@ -11,12 +11,14 @@ import dataclasses
 from pathlib import Path
 
 import torch
+from torch.func import functional_call
 from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModule
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import RandomSampler
 from torchrl.modules import MaskedCategorical, ProbabilisticActor
 from torchrl.objectives import DiscreteSACLoss, SoftUpdate
+from torchrl.objectives.utils import distance_loss
 
 from bridge.agents.networks import NetworkSpec, PolicyNet, QNet
 from bridge.devices import on_device_of, resolve_device
@@ -85,42 +87,75 @@ def make_qnet(in_planes: int, grid: int, spec: NetworkSpec) -> TensorDictModule:
 
 
 class BoundedDiscreteSACLoss(DiscreteSACLoss):
-    """``DiscreteSACLoss`` with the report's optional lower bound on the critic's target.
+    """``DiscreteSACLoss`` with the report's optional lower bound on the critic's target, and a direct forward.
 
     Every return of the task is at least the failure penalty, so clamping the target there removes a
     source of over-pessimistic bootstrapping early in training.
+
+    :meth:`forward` computes ``DiscreteSACLoss``'s three losses from the same parameters (torchrl's actor, its
+    twin critics and their delayed targets, log α, the TD(0) estimator's γ) on plain tensors. With networks this
+    small, half of torchrl's own forward is the per-operation cost of its TensorDict plumbing (swapping parameters
+    into modules, building intermediate TensorDicts, evaluating the critics a second time, detached, for the actor
+    loss); the direct forward computes each network once per input and is checked against torchrl's in the tests
+    (the same losses and gradients). :meth:`reference_forward` is torchrl's own.
     """
 
     def __init__(self, *args, target_lower_bound: float | None = None, **kwargs):
         super().__init__(*args, **kwargs)
         self.target_lower_bound = target_lower_bound
-        self._q_values = self._vmap_qnetworkN0
-        self._vmap_qnetworkN0 = self._shared_q_values
-        self._online = None  # (observation, detached Q-values) of the critic loss, for the actor loss
+        policies = [m for m in self.actor_network.modules() if isinstance(m, PolicyNet)]
+        critics = [m for m in self.qvalue_network.modules() if isinstance(m, QNet)]
+        if len(policies) != 1 or len(critics) != 1:
+            raise TypeError("BoundedDiscreteSACLoss needs an actor around one PolicyNet and a critic around one QNet")
+        self._policy_net, self._critic_net = policies[0], critics[0]
+        prefix = [n for n, m in self.qvalue_network.named_modules() if m is self._critic_net][0]
+        self._critic_prefix = f"{prefix}." if prefix else ""
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        try:
-            return super().forward(tensordict)
-        finally:
-            self._online = None
+    def reference_forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """torchrl's ``DiscreteSACLoss.forward`` (with the lower bound), which :meth:`forward` must equal."""
+        return super().forward(tensordict)
 
-    def _shared_q_values(self, tensordict: TensorDictBase, params) -> TensorDictBase:
-        """The twin critics' Q-values, computed once per update for the batch's observations.
+    def forward(self, tensordict: TensorDictBase) -> dict[str, torch.Tensor]:
+        """``loss_actor``, ``loss_qvalue``, ``loss_alpha`` (to sum and back-propagate), ``alpha`` and ``entropy``."""
+        observation, action = tensordict.get("observation"), tensordict.get("action")
+        after = tensordict.get("next")
+        alpha = self._alpha
+        # The same networks in the same order as torchrl's forward, so that batch norm's running statistics agree.
+        with torch.no_grad():
+            next_log_prob, next_prob = self._policy(after.get("observation"), after.get("action_mask"))
+            next_log_prob = torch.log(torch.where(next_prob == 0, 1e-8, next_prob))
+            next_q = self._critics(after.get("observation"), self.target_qvalue_network_params)
+            next_value = (next_prob * (next_q.min(0)[0] - alpha * next_log_prob)).sum(-1, keepdim=True)
+            not_terminated = (~after.get("terminated")).int()
+            target = (after.get("reward") + self.value_estimator.gamma * not_terminated * next_value).squeeze(-1)
+            if self.target_lower_bound is not None:
+                target = target.clamp_min(self.target_lower_bound)
+        q = self._critics(observation, self.qvalue_network_params)
+        chosen = q.gather(-1, action.expand(q.shape[0], *action.shape).unsqueeze(-1)).squeeze(-1)
+        loss_qvalue = distance_loss(chosen, target.expand_as(chosen), loss_function=self.loss_function).sum(0).mean()
+        log_prob, prob = self._policy(observation, tensordict.get("action_mask"))
+        loss_actor = (prob * (alpha * log_prob - q.detach().min(0)[0])).sum(-1).mean()
+        negative_entropy = (log_prob * prob).sum(-1).detach()
+        loss_alpha = (-self.log_alpha * (negative_entropy + self.target_entropy)).mean()
+        return {"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, "loss_alpha": loss_alpha,
+                "alpha": alpha, "entropy": -negative_entropy.mean()}
 
-        ``DiscreteSACLoss`` evaluates the critics on the same observations twice: with their parameters in the
-        critic loss, and with the same parameters detached in the actor loss. The actor loss takes no gradient
-        through the critics, so the critic loss's values, detached, are the same numbers: the second pass is
-        skipped (a quarter of the forward convolutions of an update).
-        """
-        observation = tensordict.get("observation")
-        online = self._online
-        if online is not None and online[0] is observation and params is not self.qvalue_network_params:
-            return tensordict.empty().expand(online[1].shape[0], *tensordict.batch_size).clone().set(
-                "action_value", online[1])
-        out = self._q_values(tensordict, params)
-        if params is self.qvalue_network_params:
-            self._online = (observation, out.get("action_value").detach())
-        return out
+    def _policy(self, observation: torch.Tensor, action_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised log-probabilities and probabilities of the masked policy (``MaskedCategorical``'s)."""
+        logits, safe = self._policy_net(observation, action_mask)
+        masked = logits.masked_fill(~safe, MASKED_LOGIT)
+        log_prob = masked - masked.logsumexp(-1, keepdim=True)  # as torch's Categorical normalises them
+        return log_prob, log_prob.softmax(-1)
+
+    def _critics(self, observation: torch.Tensor, params) -> torch.Tensor:
+        """Q-values of every critic, ``(num_qvalue_nets, B, 6)``: vmapped, or one after the other with batch norm."""
+        n = len(self._critic_prefix)
+        stacked = {k[n:]: v for k, v in params.flatten_keys(".").items()}
+        if self.deactivate_vmap:
+            return torch.stack([
+                functional_call(self._critic_net, {k: v[i] for k, v in stacked.items()}, (observation,))
+                for i in range(self.num_qvalue_nets)])
+        return torch.vmap(lambda p: functional_call(self._critic_net, p, (observation,)))(stacked)
 
     def _compute_target(self, tensordict: TensorDictBase) -> torch.Tensor:
         target = super()._compute_target(tensordict)
