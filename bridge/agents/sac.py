@@ -11,9 +11,9 @@ import dataclasses
 from pathlib import Path
 
 import torch
-from torch.func import functional_call
 from tensordict import TensorDictBase
 from tensordict.nn import InteractionType, TensorDictModule
+from torch.func import functional_call
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import RandomSampler
 from torchrl.modules import MaskedCategorical, ProbabilisticActor
@@ -120,16 +120,15 @@ class BoundedDiscreteSACLoss(DiscreteSACLoss):
         observation, action = tensordict.get("observation"), tensordict.get("action")
         after = tensordict.get("next")
         alpha = self._alpha
-        # The same networks in the same order as torchrl's forward, so that batch norm's running statistics agree.
+        # The networks in torchrl's order, so that the actor's and the target critics' batch-norm statistics agree.
         with torch.no_grad():
             next_log_prob, next_prob = self._policy(after.get("observation"), after.get("action_mask"))
             next_log_prob = torch.log(torch.where(next_prob == 0, 1e-8, next_prob))
             next_q = self._critics(after.get("observation"), self.target_qvalue_network_params)
             next_value = (next_prob * (next_q.min(0)[0] - alpha * next_log_prob)).sum(-1, keepdim=True)
             not_terminated = (~after.get("terminated")).int()
-            target = (after.get("reward") + self.value_estimator.gamma * not_terminated * next_value).squeeze(-1)
-            if self.target_lower_bound is not None:
-                target = target.clamp_min(self.target_lower_bound)
+            target = self._bounded(
+                (after.get("reward") + self.value_estimator.gamma * not_terminated * next_value).squeeze(-1))
         q = self._critics(observation, self.qvalue_network_params)
         chosen = q.gather(-1, action.expand(q.shape[0], *action.shape).unsqueeze(-1)).squeeze(-1)
         loss_qvalue = distance_loss(chosen, target.expand_as(chosen), loss_function=self.loss_function).sum(0).mean()
@@ -158,10 +157,11 @@ class BoundedDiscreteSACLoss(DiscreteSACLoss):
         return torch.vmap(lambda p: functional_call(self._critic_net, p, (observation,)))(stacked)
 
     def _compute_target(self, tensordict: TensorDictBase) -> torch.Tensor:
-        target = super()._compute_target(tensordict)
-        if self.target_lower_bound is None:
-            return target
-        return target.clamp_min(self.target_lower_bound)
+        return self._bounded(super()._compute_target(tensordict))
+
+    def _bounded(self, target: torch.Tensor) -> torch.Tensor:
+        """The critic's target clamped from below at ``target_lower_bound`` (unchanged if it is ``None``)."""
+        return target if self.target_lower_bound is None else target.clamp_min(self.target_lower_bound)
 
 
 def make_loss(actor: ProbabilisticActor, qnet: TensorDictModule, cfg: SACConfig, batch_norm: bool) -> BoundedDiscreteSACLoss:
