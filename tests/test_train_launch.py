@@ -153,3 +153,21 @@ def test_an_exception_closes_the_mlflow_run_as_failed_or_killed(tmp_path, mlflow
         with run.marking_failures():
             raise error()
     assert run.client.get_run(run.run_id).info.status == status
+
+
+def test_jobs_started_together_on_a_new_database_all_open_their_runs(tmp_path):
+    """Without the store's lock, one of two jobs opening a new sqlite store at once failed while MLflow created
+    its tables (reproduced in three tries of three)."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    script = ("import sys; from pathlib import Path; from bridge.tracking import MlflowRun; "
+              "MlflowRun('together', Path(sys.argv[1]), sys.argv[2]); print('opened')")
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+    jobs = [subprocess.Popen([sys.executable, "-c", script, str(tmp_path / f"job{i}"), uri], env=env, cwd=ROOT,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(3)]
+    results = [job.communicate(timeout=180) for job in jobs]
+    assert [job.returncode for job in jobs] == [0, 0, 0], [err[-800:] for _, err in results]
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    experiment = client.get_experiment_by_name("together")
+    assert len(client.search_runs([experiment.experiment_id])) == 3

@@ -60,6 +60,30 @@ def resolve_tracking_uri(configured: str | None, outputs: Path = Path("outputs")
     return configured or default_tracking_uri(Path(outputs).resolve())
 
 
+@contextlib.contextmanager
+def store_lock(tracking_uri: str):
+    """Hold an exclusive lock on ``<database>.lock`` beside a sqlite store (a no-op for a server).
+
+    MLflow creates and migrates a sqlite database's tables when a client first opens it, and looks an experiment
+    up before creating it; two jobs that do either at once fail (``table already exists``, ``duplicate column``,
+    ``experiment already exists``). Opening the store and finding the experiment under this lock makes them take
+    turns.
+    """
+    if not tracking_uri.startswith("sqlite:///"):
+        yield
+        return
+    import fcntl
+
+    database = Path(tracking_uri[len("sqlite:///"):])
+    database.parent.mkdir(parents=True, exist_ok=True)
+    with open(database.with_name(database.name + ".lock"), "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     """``{"a": {"b": 1}}`` → ``{"a.b": "1"}``: a resolved config as MLflow parameters."""
     flat = {}
@@ -105,13 +129,14 @@ class MlflowRun:
     ):
         from mlflow.tracking import MlflowClient
 
-        self.client = MlflowClient(tracking_uri=tracking_uri)
         self.tracking_uri = tracking_uri
         self.run_dir, self.flush_every = Path(run_dir), flush_every
         self.summary: str | None = None
         self.latest: dict[str, float] = {}
         self._described = False
-        self.experiment_id = self._experiment(experiment, tracking_uri)
+        with store_lock(tracking_uri):  # jobs started together on a new database would race to create its tables
+            self.client = MlflowClient(tracking_uri=tracking_uri)
+            self.experiment_id = self._experiment(experiment, tracking_uri)
         id_file = self.run_dir / RUN_ID_FILE
         self.resumed = id_file.exists()
         self.previous_status: str | None = None  # a continued run's status before this process opened it
