@@ -60,6 +60,16 @@ def test_the_table2_presets_compose_for_their_entry_points():
     assert table2.hydra.callbacks.mlflow_sweep._target_ == "bridge.tracking.sweep.MlflowSweepCallback"
 
 
+def test_the_person_cnn_presets_are_the_cnn_reward_taught_by_the_person_on_held_out_layouts():
+    for preset, friction, gaps in (("person_cnn", 0.7, [1, 2, 3, 4, 5, 6, 7]), ("person_cnn_towers", 0.4, [1, 2, 3, 4, 5])):
+        cfg = compose_hydra("rlhf", [f"+experiment={preset}", "seed=2"], "rlhf")
+        assert cfg.feedback._target_.endswith("PersonLikeTeacher")
+        assert cfg.reward_model.model._target_.endswith("CNNRewardModel")
+        assert cfg.reward_model.model.network.view_radius == 13 and cfg.agent.name == "egocentric"
+        assert cfg.sim.friction == friction and list(cfg.sim.gaps) == gaps and cfg.sim.gap_position == "random"
+        assert set(cfg.final_eval) >= {"heldout", "layouts"} and cfg.name == f"person_cnn-mu{friction}-seed2"
+
+
 def test_the_launcher_presets_compose():
     local = compose_hydra("rlhf", ["hydra/launcher=workstation"], "rlhf").hydra.launcher
     assert local._target_.endswith("JoblibLauncher") and local.n_jobs == 2

@@ -1,0 +1,13 @@
+# @package _global_
+# Learning without hand-made features: the CPU-friendly CNN reward looking from the block just placed
+# (reward_model=cnn_egocentric), taught by the person-like teacher (feedback=person: it judges what the two
+# constructions look like, never the six features), on +experiment=general's held-out layouts. At μ 0.7 on
+# gaps 1–7; +experiment=person_cnn_towers is the same at μ 0.4, where gaps 3–5 need towers. Over seeds:
+#   python launch/rlhf.py -m +experiment=person_cnn seed=0,1,2 hydra/launcher=workstation threads=1
+defaults:
+  - general
+  - override /feedback: person
+  - override /reward_model: cnn_egocentric
+
+entry_point: rlhf
+name: person_cnn-mu${sim.friction}-seed${seed}
