@@ -88,7 +88,8 @@ def store(tmp_path_factory):
                  {"seed": seed, "final/return_mean": r, "final/success_mean": s}, start=10 + seed)
     make_run(client, forward, "forward-running", FORWARD, {"seed": 7}, status="RUNNING", start=20)
     for seed, (r, s) in enumerate(zip(LINEAR_RETURN, LINEAR_SUCCESS)):
-        metrics = {"seed": seed, "final/return_mean": r, "final/success_mean": s, "final/cosine_theta": 0.9}
+        metrics = {"seed": seed, "final/return_mean": r, "final/success_mean": s, "final/cosine_theta": 0.9,
+                   "final/success_gap3": s, "final/heldout/success_gap3": s, "final/heldout/distinct_gap3": 2}
         metrics.update({f"final/w_{f}": w for f, w in zip(FEATURES, LINEAR_W[seed])})
         make_run(client, rlhf, f"linear-seed{seed}", LINEAR, metrics, rounds=5, restart=250, parent=parent, start=30)
     for seed, (r, s) in enumerate(zip(CNN_RETURN, CNN_SUCCESS)):
@@ -401,3 +402,38 @@ def test_table2_shows_the_exact_optimum_and_the_heldout_protocol_beside_the_repo
     assert "| exact optimum under θ* | held-out success |" in text
     assert "| forward RL (θ*), random layouts | 2 | 6.05 ± 0.05 | – | 1.00 ± 0.00 | – | 6.16 ± 0.00 | 0.93 ± 0.07 |" in text
     assert "| forward RL (θ*) | 2 | 6.05 ± 0.05 | 6.03 | 1.00 ± 0.00 | 1.00 | – | – |" in text
+
+
+def test_success_per_gap_is_a_table_per_protocol_with_what_each_rate_rests_on(tmp_path):
+    from bridge.study.rows import ReportConfiguration
+    from bridge.study.tables import markdown_success_per_gap, success_per_gap
+    from bridge.tracking.runs import RunRecord
+
+    def run(seed, metrics):
+        return RunRecord(f"id{seed}", f"person-seed{seed}", "FINISHED", seed, {"seed": str(seed)}, metrics)
+
+    heldout = [{"final/heldout/success_gap1": 1.0, "final/heldout/success_gap6": s6, "final/heldout/distinct_gap1": 3,
+                "final/heldout/distinct_gap6": 1, "final/success_gap1": 1.0, "final/sampled/success_gap1": 0.7 + s6 / 10,
+                "final/friction/mu0.4/success_gap1": 0.5}
+               for s6 in (1.0, 0.0, 1.0)]
+    person = ReportConfiguration({}, [run(i, m) for i, m in enumerate(heldout)], label="RLHF CNN, person")
+    other = ReportConfiguration({}, [run(9, {"final/success_gap1": 0.0, "final/success_gap2": 1.0})], label="other")
+    tables = {t.protocol: t for t in success_per_gap([person, other])}
+    assert list(tables) == ["report", "heldout", "sampled", "friction/mu0.4"]
+    assert tables["report"].gaps == [1, 2] and [r.label for r in tables["report"].rows] == ["RLHF CNN, person", "other"]
+    assert [r.label for r in tables["heldout"].rows] == ["RLHF CNN, person"] and tables["heldout"].gaps == [1, 6]
+    row = tables["heldout"].rows[0]
+    assert row.success[6].n == 3 and row.success[6].mean == pytest.approx(2 / 3)
+    assert row.success[6].se == pytest.approx(se([1.0, 0.0, 1.0])) and row.distinct == {1: 3, 6: 1}
+    text = markdown_success_per_gap(tables["heldout"])
+    assert "| configuration | seeds | gap 1 | gap 6 |" in text
+    assert f"| RLHF CNN, person | 3 | 1.00 ± 0.00 (3) | 0.67 ± {se([1.0, 0.0, 1.0]):.2f} (1) |" in text
+    assert "| other | 1 | 0.00 ± – | 1.00 ± – |" in markdown_success_per_gap(tables["report"])
+
+
+def test_the_report_shows_success_per_gap_under_each_protocol_its_runs_logged(report):
+    text = report.files[0].read_text()
+    assert [t.protocol for t in report.success_per_gap] == ["report", "heldout"]
+    assert "### Success per gap under protocol `heldout`" in text and "(greedy actions)" in text
+    rows = {r.label: r for r in report.success_per_gap[1].rows}
+    assert list(rows) == ["RLHF linear"] and rows["RLHF linear"].success[3].mean == pytest.approx(np.mean(LINEAR_SUCCESS))

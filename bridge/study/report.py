@@ -13,8 +13,8 @@ from bridge.study.figures import plot_figure8, plot_figure9, plot_label_efficien
 from bridge.study.label_efficiency import LABELS_KEY, Line, label_efficiency, markdown_label_efficiency, split_studies
 from bridge.study.rows import PROJECT_ROOT, ReportConfiguration, report_configurations
 from bridge.study.tables import (
-    RETURN, SUCCESS, Table2Row, Table3Row, markdown_configurations, markdown_differences, markdown_table2,
-    markdown_table3, table2, table3,
+    RETURN, SUCCESS, GapSuccessTable, Table2Row, Table3Row, markdown_configurations, markdown_differences,
+    markdown_success_per_gap, markdown_table2, markdown_table3, success_per_gap, table2, table3,
 )
 from bridge.tracking.runs import ReportError, Selection, publishable_uri
 
@@ -33,6 +33,7 @@ class Report:
     files: list[Path]
     notes: list[str]
     label_efficiency: list[Line] = dataclasses.field(default_factory=list)
+    success_per_gap: list[GapSuccessTable] = dataclasses.field(default_factory=list)
 
 
 def write_report(client, selection: Selection, out_dir: Path, round_metric: str = ROUND_METRIC) -> Report:
@@ -59,7 +60,7 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
         notes.append(f"{sum(map(len, studies))} run(s) of a label-efficiency study (several {LABELS_KEY} for one "
                      "query strategy) are in its own section, not in Tables 2–3 and Figures 8–9.")
     configs = report_configurations(others, notes, params)
-    t2, t3 = table2(configs, notes), table3(configs, notes)
+    t2, t3, per_gap = table2(configs, notes), table3(configs, notes), success_per_gap(configs)
     f8 = round_curves(client, configs, round_metric)
     gaps = logged_gaps(others)
     f9 = [(c.label, curves) for c in configs if (curves := training_curves(client, c, gaps))]
@@ -80,7 +81,7 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
     ]
     files = []
     if others:
-        sections += _replication_sections(configs, t2, t3, f8, f9, round_metric, out_dir, files)
+        sections += _replication_sections(configs, t2, t3, per_gap, f8, f9, round_metric, out_dir, files)
     if lines:
         sections += _label_efficiency_sections(lines, out_dir, files)
     if others:
@@ -92,17 +93,27 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
     for parent in selection.parents:
         for path in files:
             client.log_artifact(parent, str(path), "report")
-    return Report(configs, t2, t3, f8, f9, files, notes, lines)
+    return Report(configs, t2, t3, f8, f9, files, notes, lines, per_gap)
 
 
 def _replication_sections(configs: list[ReportConfiguration], t2: list[Table2Row], t3: list[Table3Row],
-                          f8: list[Curve], f9: list[tuple[str, list[Curve]]], round_metric: str, out_dir: Path,
-                          files: list[Path]) -> list[str]:
-    """Tables 2 and 3, the settings off the report's, Figures 8 and 9 (drawn into ``out_dir``, added to
-    ``files``), as Markdown sections."""
+                          per_gap: list[GapSuccessTable], f8: list[Curve], f9: list[tuple[str, list[Curve]]],
+                          round_metric: str, out_dir: Path, files: list[Path]) -> list[str]:
+    """Tables 2 and 3, the success per gap of every protocol, the settings off the report's, Figures 8 and 9
+    (drawn into ``out_dir``, added to ``files``), as Markdown sections."""
     sections = [
         "## Table 2: average return under θ* and greedy success rate (final evaluation, mean over gaps)",
         markdown_table2(t2) if t2 else f"No run logged {RETURN} or {SUCCESS}.",
+    ]
+    for table in per_gap:
+        name = "the report's protocol" if table.protocol == "report" else f"protocol `{table.protocol}`"
+        actions = "sampled" if table.protocol.split("/")[0] == "sampled" else "greedy"
+        rests_on = ("; in brackets, the distinct constructions (episodes) one seed's rate rests on"
+                    if any(r.distinct for r in table.rows) else "")
+        sections += [f"### Success per gap under {name}",
+                     f"Success rate of the final evaluation ({actions} actions), mean ± SE over seeds{rests_on}.",
+                     markdown_success_per_gap(table)]
+    sections += [
         "## Table 3: learned linear coefficients",
         markdown_table3(t3, {c.label: c.row for c in configs}) if t3 else "No run logged final/w_* (no linear reward).",
     ]

@@ -5,6 +5,7 @@ and the list of what each † configuration set otherwise than the report."""
 from __future__ import annotations
 
 import dataclasses
+import re
 from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
@@ -20,6 +21,11 @@ OPTIMUM, HELDOUT_SUCCESS = "final/optimum_mean", "final/heldout/success_mean"
 WEIGHT_PREFIX, COSINE = "final/w_", "final/cosine_theta"
 INITIAL_PREFIX, INITIAL_COSINE = "initial/w_", "initial/cosine_theta"  # logged before round 0's fit
 DAGGER = " †"
+# A protocol's greedy success on one gap: final/success_gap<g> (the report's protocol), final/<protocol>/…
+# (and final/<protocol>/<condition>/… for a protocol with conditions), beside the distinct constructions it saw.
+GAP_SUCCESS = re.compile(r"^final/(?:(?P<protocol>.+)/)?success_gap(?P<gap>\d+)$")
+REPORT_PROTOCOL = "report"
+PROTOCOL_ORDER = ("report", "heldout", "layouts", "sampled")
 
 
 @dataclasses.dataclass
@@ -45,6 +51,74 @@ class Table3Row(NamedTuple):
     initial: list[Estimate] | None = None
     initial_cosine: Estimate | None = None
     modified: bool = False
+
+
+@dataclasses.dataclass
+class GapSuccessRow:
+    """One configuration's greedy success per gap under one protocol, and the distinct constructions (episodes)
+    a seed's rate rests on, where its runs logged them."""
+
+    label: str
+    success: dict[int, Estimate]
+    distinct: dict[int, float]
+    modified: bool = False
+
+
+@dataclasses.dataclass
+class GapSuccessTable:
+    """Greedy success per gap under one protocol, one row per configuration that logged it."""
+
+    protocol: str
+    gaps: list[int]
+    rows: list[GapSuccessRow]
+
+
+def _protocol_key(protocol: str) -> tuple[int, str]:
+    base = protocol.split("/")[0]
+    return (PROTOCOL_ORDER.index(base) if base in PROTOCOL_ORDER else len(PROTOCOL_ORDER), protocol)
+
+
+def success_per_gap(configs: Sequence[ReportConfiguration]) -> list[GapSuccessTable]:
+    """For every protocol some run's final evaluation logged, each configuration's success per gap, mean ± SE
+    over its seeds: the report's protocol first, then ``heldout``, ``layouts``, ``sampled`` and the others."""
+    found: dict[str, set[int]] = {}
+    for c in configs:
+        for r in c.runs:
+            for metric in r.metrics:
+                if match := GAP_SUCCESS.match(metric):
+                    found.setdefault(match["protocol"] or REPORT_PROTOCOL, set()).add(int(match["gap"]))
+    tables = []
+    for protocol in sorted(found, key=_protocol_key):
+        prefix = "final/" if protocol == REPORT_PROTOCOL else f"final/{protocol}/"
+        gaps, rows = sorted(found[protocol]), []
+        for c in configs:
+            success = {g: estimate(r.metrics[m] for r in c.runs if (m := f"{prefix}success_gap{g}") in r.metrics)
+                       for g in gaps}
+            if not any(e.n for e in success.values()):
+                continue
+            distinct = {g: estimate(r.metrics[m] for r in c.runs if (m := f"{prefix}distinct_gap{g}") in r.metrics)
+                        for g in gaps}
+            rows.append(GapSuccessRow(c.label, success, {g: e.mean for g, e in distinct.items() if e.n}, c.modified))
+        tables.append(GapSuccessTable(protocol, gaps, rows))
+    return tables
+
+
+def markdown_success_per_gap(table: GapSuccessTable) -> str:
+    """One protocol's table: a row per configuration, mean ± SE over seeds per gap, and in brackets the distinct
+    constructions of a seed that each rate rests on (a mean over seeds where they differ)."""
+    lines = ["| configuration | seeds | " + " | ".join(f"gap {g}" for g in table.gaps) + " |",
+             "|---|---|" + "---|" * len(table.gaps)]
+    for r in table.rows:
+        cells = []
+        for g in table.gaps:
+            cell = str(r.success[g])
+            if g in r.distinct:
+                n = r.distinct[g]
+                cell += f" ({n:.0f})" if float(n).is_integer() else f" ({n:.1f})"
+            cells.append(cell)
+        seeds = max(e.n for e in r.success.values())
+        lines.append(f"| {r.label}{DAGGER if r.modified else ''} | {seeds} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def _values(config: ReportConfiguration, metric: str, missing: dict[str, list[str]]) -> list[float]:
