@@ -13,7 +13,7 @@ from omegaconf import DictConfig
 
 from bridge.configs import task_settings
 from bridge.sim.observation import NUM_PLANES
-from bridge.tracking import MlflowRun, resolve_tracking_uri
+from bridge.tracking import MlflowRun, preemption, resolve_tracking_uri
 from bridge.tracking.sweep import sweep_parent_run_id, sweep_tags
 
 if TYPE_CHECKING:
@@ -108,7 +108,9 @@ def make_tracker(cfg: DictConfig, run_dir: Path, entry_point: str) -> MlflowRun:
 
     Besides the config's tags, the run gets MLflow's source tags (the script, the commit and whether the tree
     was dirty, the user), system metrics, and a description: what was run, to which
-    :func:`final_evaluation` adds the result. A continued run keeps the description it has until then.
+    :func:`final_evaluation` adds the result. A continued run keeps the description it has until then. From
+    here on a SIGTERM interrupts the job as Ctrl-C does (:func:`bridge.tracking.preemption.interrupt_on_sigterm`,
+    outside Slurm), so that a killed job's run is closed as KILLED.
     """
     from omegaconf import OmegaConf
 
@@ -128,6 +130,7 @@ def make_tracker(cfg: DictConfig, run_dir: Path, entry_point: str) -> MlflowRun:
         tracker.client.delete_tag(tracker.run_id, "overrides")  # written empty before this version
     if NOTE_TAG not in existing:
         tracker.describe("The run is in progress; its result is added when it finishes.")
+    preemption.interrupt_on_sigterm()
     return tracker
 
 

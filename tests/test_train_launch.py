@@ -102,18 +102,23 @@ def evaluate_command(run_dir, env, *overrides):
                           env=env, capture_output=True, text=True, timeout=600, cwd=ROOT)
 
 
-def test_a_killed_run_resumes_with_the_same_command_and_mlflow_run(tmp_path, mlflow_env):
+@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_a_killed_run_resumes_with_the_same_command_and_mlflow_run(tmp_path, mlflow_env, signum):
     run_dir = tmp_path / "run"
+    name = f"killed-{signal.Signals(signum).name}"
     cmd = train_command(run_dir, "train.total_frames=1536", "train.eval_every=0", "train.checkpoint_every=128",
-                        "train.stop_at_success=null", "name=killed")
+                        "train.stop_at_success=null", f"name={name}")
     proc = subprocess.Popen(cmd, env=mlflow_env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     checkpoint = run_dir / "checkpoint" / "checkpoint.pt"
     deadline = time.time() + 300
     while not checkpoint.exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.2)
     assert checkpoint.exists(), "no checkpoint was written"
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    proc.send_signal(signum)
+    assert proc.wait(timeout=120) != 0
+    if signum == signal.SIGTERM:  # unwound as Ctrl-C is: the run is closed, not left RUNNING
+        client, runs = runs_of(mlflow_env)
+        assert [r.info.status for r in runs if r.info.run_name == name] == ["KILLED"]
 
     import torch
 
@@ -123,7 +128,7 @@ def test_a_killed_run_resumes_with_the_same_command_and_mlflow_run(tmp_path, mlf
     assert out.returncode == 0, out.stderr[-3000:]
     assert f"resuming {run_dir.resolve()} at {saved} transitions" in out.stdout + out.stderr
     client, runs = runs_of(mlflow_env)
-    killed = [r for r in runs if r.info.run_name == "killed"]
+    killed = [r for r in runs if r.info.run_name == name]
     assert len(killed) == 1  # the same MLflow run continued
     run = killed[0]
     assert run.info.status == "FINISHED" and run.data.metrics["final/frames"] == 1536

@@ -25,7 +25,10 @@ its restart count has gone up: the job checkpoints and exits. A job Slurm is end
 hard time limit) is not requeued, or it would outlive its cancellation: it checkpoints, its MLflow run is marked
 KILLED and the launcher reports it.
 
-Outside a Slurm job started by that launcher nothing is installed and :func:`stop_requested` stays False.
+Outside a Slurm job started by that launcher :func:`stop_requested` stays False, and :func:`interrupt_on_sigterm`
+makes a SIGTERM (``kill``, ``timeout``, a service manager stopping the machine) end the job as Ctrl-C does: its
+MLflow run is closed as KILLED rather than left RUNNING, and the same command continues it from its last
+checkpoint.
 """
 
 from __future__ import annotations
@@ -125,6 +128,31 @@ def install() -> Preemption | None:
     for signum in (warning, signal.SIGTERM):
         signal.signal(signum, _current.request)
     return _current
+
+
+def interrupt_on_sigterm() -> bool:
+    """Outside a Slurm job of the launcher, raise ``KeyboardInterrupt`` on SIGTERM, as Ctrl-C does.
+
+    Python's default for SIGTERM ends the process at once, without unwinding it: nothing closes the job's MLflow
+    run, which stays RUNNING in the UI forever. Raised as an interrupt instead, the entry point's
+    ``marking_failures`` marks it KILLED on the way out. A handler someone else installed (submitit's, this
+    module's :func:`install`) is left in place, and so is everything off the main thread (which cannot set one).
+
+    Returns:
+        True if the handler was installed.
+    """
+    import threading
+
+    if _current is not None or threading.current_thread() is not threading.main_thread():
+        return False
+    if signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, _interrupt):
+        return False
+    signal.signal(signal.SIGTERM, _interrupt)
+    return True
+
+
+def _interrupt(signum: int, frame: Any = None) -> None:
+    raise KeyboardInterrupt(f"{signal.Signals(signum).name} received")
 
 
 def stop_requested() -> bool:
