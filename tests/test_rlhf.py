@@ -296,6 +296,32 @@ def test_killed_mid_round_the_loop_resumes_loses_no_comparison_and_ends_like_an_
     assert resumed.state.frames == uninterrupted.state.frames
 
 
+class RecordingTracker:
+    def __init__(self):
+        self.logged = []
+
+    def log_metrics(self, metrics, step):
+        self.logged.append((step, dict(metrics)))
+
+    def flush(self):
+        pass
+
+
+def test_every_round_logs_its_wall_clock_per_stage(tmp_path):
+    loop = tiny_loop(tmp_path, rounds=2)
+    loop.tracker = RecordingTracker()
+    loop.run()
+    stages = ("generate", "query", "label", "reward_fit", "relabel", "policy", "evaluation")
+    rounds = [(step, m) for step, m in loop.tracker.logged if "time/round_s" in m]
+    assert [step for step, _ in rounds] == [0, 1]
+    for _, metrics in rounds:
+        seconds = [metrics[f"time/{stage}_s"] for stage in stages]
+        assert all(s > 0 for s in seconds)
+        assert sum(seconds) <= metrics["time/round_s"] < sum(seconds) + 1.0  # the stages are the round
+    final = [m for step, m in loop.tracker.logged if "time/final_policy_s" in m]
+    assert len(final) == 1 and final[0]["time/final_policy_s"] > 0 and final[0]["final/queries"] == 8
+
+
 def test_a_cnn_reward_model_is_seeded_without_reseeding_torch():
     network = {"conv_layers": 1, "channels": 4, "fc_layers": 1, "fc_width": 8, "batch_norm": False}
     torch.manual_seed(123)

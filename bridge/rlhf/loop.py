@@ -11,8 +11,10 @@ round's policy improvement with its reward already fitted.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
+import time
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -128,6 +130,15 @@ class RLHFLoop:
         self.state = LoopState()
         self.cache = new_cache(settings)
         self.heldout = self._heldout_pairs()
+        self.seconds: dict[str, float] = {}  # the current round's wall-clock per stage (``time/<stage>_s``)
+
+    @contextlib.contextmanager
+    def _timed(self, stage: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - start
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> None:
@@ -146,13 +157,23 @@ class RLHFLoop:
         """One round: generate, pair, label, fit, relabel, improve the policy; then checkpoint.
 
         A round that was stopped during its policy improvement continues there (its comparisons are logged).
+        Besides what :meth:`round_metrics` measures, the round logs its wall-clock per stage, in seconds:
+        ``time/generate_s``, ``time/query_s``, ``time/label_s`` (a person's labelling time, for ``human``),
+        ``time/reward_fit_s``, ``time/relabel_s``, ``time/policy_s``, ``time/evaluation_s`` and ``time/round_s``
+        (the stages of a round resumed mid-policy are those of this process only).
         """
+        self.seconds = {}
+        start = time.perf_counter()
         if self.state.stopped is not None and self.state.stopped["stage"] == k:
             loss, answered = self.state.stopped["loss"], [c for c in self.preferences.comparisons if c.round == k]
         else:
             loss, answered = self.learn_reward(k)
-        self.improve_policy(self.cfg.policy_episodes, seed=round_seed(self.seed, k), stage=k, loss=loss)
-        metrics = self.round_metrics(k, loss, n_answered=len(answered))
+        with self._timed("policy"):
+            self.improve_policy(self.cfg.policy_episodes, seed=round_seed(self.seed, k), stage=k, loss=loss)
+        with self._timed("evaluation"):
+            metrics = self.round_metrics(k, loss, n_answered=len(answered))
+        metrics.update({f"time/{stage}_s": seconds for stage, seconds in self.seconds.items()})
+        metrics["time/round_s"] = time.perf_counter() - start
         self.tracker.log_metrics(metrics, step=k)
         self.state.next_round = k + 1
         self.save_checkpoint()
@@ -167,17 +188,22 @@ class RLHFLoop:
         if k == 0 and (initial := self.ensemble.coefficient_metrics()):  # Table 3's initial coefficients
             self.tracker.log_metrics({f"initial/{name}": v for name, v in initial.items()}, step=0)
         n = self.counts[k]
-        episodes = self.generate(self.query.episodes_needed(n), seed=round_seed(self.seed, k))
-        pairs = self.query.select(episodes, n, self.ensemble, self.cfg.gamma, rng)
-        answered = self.feedback.label(k, [(episodes[i], episodes[j]) for i, j in pairs], rng)
+        with self._timed("generate"):
+            episodes = self.generate(self.query.episodes_needed(n), seed=round_seed(self.seed, k))
+        with self._timed("query"):
+            pairs = self.query.select(episodes, n, self.ensemble, self.cfg.gamma, rng)
+        with self._timed("label"):
+            answered = self.feedback.label(k, [(episodes[i], episodes[j]) for i, j in pairs], rng)
         self.preferences.add(answered)
         self.feedback.acknowledge(answered)
-        loss = self.ensemble.fit(self.preferences.latest(self.cfg.reward_buffer), self.cfg.gamma,
-                                 self.cfg.reward_epochs, self.cfg.reward_batch_size, rng)
-        if self.cfg.relabel:
-            self.agent.relabel(self.ensemble)
-        else:
-            self.agent.buffer.empty()
+        with self._timed("reward_fit"):
+            loss = self.ensemble.fit(self.preferences.latest(self.cfg.reward_buffer), self.cfg.gamma,
+                                     self.cfg.reward_epochs, self.cfg.reward_batch_size, rng)
+        with self._timed("relabel"):
+            if self.cfg.relabel:
+                self.agent.relabel(self.ensemble)
+            else:
+                self.agent.buffer.empty()
         return loss, answered
 
     def generate(self, count: int, seed: int) -> list[Episode]:
@@ -223,14 +249,18 @@ class RLHFLoop:
         return trainer
 
     def finish(self) -> None:
-        """Train on the final reward (stopped by its own probe); log the final reward and the counts."""
+        """Train on the final reward (stopped by its own probe); log the final reward, the counts and that
+        training's wall-clock (``time/final_policy_s``)."""
+        metrics = {}
         if not self.state.finished:
+            start = time.perf_counter()
             self.improve_policy(self.cfg.final_episodes, seed=round_seed(self.seed, len(self.counts)),
                                 stop_at_success=self.cfg.final_stop_at_success,
                                 eval_every=self.cfg.final_eval_every, eval_episodes=1, stage=len(self.counts))
+            metrics["time/final_policy_s"] = time.perf_counter() - start  # this process's share, if resumed
             self.state.finished = True
             self.save_checkpoint()
-        metrics = {f"final/{k}": v for k, v in self.reward_metrics().items()}
+        metrics.update({f"final/{k}": v for k, v in self.reward_metrics().items()})
         metrics.update({"final/frames": self.state.frames, "final/episodes": self.state.episodes,
                         "final/queries": len(self.preferences)})
         self.tracker.log_metrics(metrics, step=len(self.counts))
