@@ -41,6 +41,25 @@ def test_the_anchor_is_the_virtual_first_block_then_the_last_placed_block():
     assert anchors == expected
 
 
+def test_the_anchor_is_the_lowest_row_and_the_lowest_column_of_the_marked_cells_on_any_planes():
+    """Against the definition written out cell by cell, on random planes: some with no last block (then the right
+    support's cells, shifted to the virtual first block), some with nothing marked at all (``side``)."""
+    from bridge.sim.observation import LAST_BLOCK_PLANES, REGION_PLANES, SUPPORT_PLANES
+
+    encoder, _ = make_encoder(NUM_PLANES, 16, EGO)
+    generator = torch.Generator().manual_seed(0)
+    planes = (torch.rand(200, NUM_PLANES, 16, 16, generator=generator) < 0.03).float()
+    planes[:80, LAST_BLOCK_PLANES] = 0
+    planes[:20] = 0
+    first_from = encoder._first_from.tolist()
+    for b, got in enumerate(encoder.anchors(planes).tolist()):
+        last = (planes[b, LAST_BLOCK_PLANES] > 0).any(0)
+        cells = last if last.any() else ((planes[b, SUPPORT_PLANES] > 0) & (planes[b, REGION_PLANES] > 0.25)).any(0)
+        xs, ys = torch.nonzero(cells, as_tuple=True)
+        lowest = [int(xs.min()) if len(xs) else 16, int(ys.min()) if len(ys) else 16]
+        assert got == (lowest if last.any() else [lowest[0] + first_from[0], lowest[1] + first_from[1]]), b
+
+
 def test_two_layouts_of_a_gap_look_the_same_wherever_both_are_on_the_grid():
     encoder, size = make_encoder(NUM_PLANES, 16, EGO)
     width = 2 * EGO.view_radius + 1

@@ -79,19 +79,22 @@ class EgocentricEncoder(nn.Module):
         self.register_buffer("_first_from", torch.tensor([-1 - dx, -dy]), persistent=False)
 
     def anchors(self, planes: torch.Tensor) -> torch.Tensor:
-        """Lattice index ``(x, y)`` of each observation's anchor, ``(B, 2)`` int64 (``planes``: ``(B, C, S, S)``)."""
+        """Lattice index ``(x, y)`` of each observation's anchor, ``(B, 2)`` int64 (``planes``: ``(B, C, S, S)``).
+
+        The lowest x of the cells marked and, apart, their lowest y, both for the last block's planes and for the
+        right support's cells (``side`` where there is none): the first row and the first column that hold one.
+        """
         side = planes.shape[-1]
-        last = (planes[:, LAST_BLOCK_PLANES] > 0).any(1)
-        right = ((planes[:, SUPPORT_PLANES] > 0) & (planes[:, REGION_PLANES] > 0.25)).any(1)
-        index = torch.arange(side, device=planes.device)
+        last = planes[:, LAST_BLOCK_PLANES].amax(1) > 0
+        right = (planes[:, SUPPORT_PLANES] * (planes[:, REGION_PLANES] > 0.25)).amax(1) > 0
+        cells = torch.stack([last, right])                           # (2, B, S, S): both in one pass
 
-        def lowest(cells: torch.Tensor) -> torch.Tensor:
-            x = torch.where(cells, index[:, None], side).flatten(1).amin(1)
-            y = torch.where(cells, index[None, :], side).flatten(1).amin(1)
-            return torch.stack([x, y], dim=1)
+        def first(hit: torch.Tensor) -> torch.Tensor:               # (..., S) → the first True, else side
+            return torch.where(hit.any(-1), hit.to(torch.uint8).argmax(-1), side)
 
+        x, y = first(cells.any(3)), first(cells.any(2))              # (2, B) each
         has_last = last.flatten(1).any(1, keepdim=True)
-        return torch.where(has_last, lowest(last), lowest(right) + self._first_from)
+        return torch.where(has_last, torch.stack([x[0], y[0]], 1), torch.stack([x[1], y[1]], 1) + self._first_from)
 
     def forward(self, planes: torch.Tensor) -> torch.Tensor:
         features = self.convolutions(planes)
