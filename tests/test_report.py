@@ -437,3 +437,20 @@ def test_the_report_shows_success_per_gap_under_each_protocol_its_runs_logged(re
     assert "### Success per gap under protocol `heldout`" in text and "(greedy actions)" in text
     rows = {r.label: r for r in report.success_per_gap[1].rows}
     assert list(rows) == ["RLHF linear"] and rows["RLHF linear"].success[3].mean == pytest.approx(np.mean(LINEAR_SUCCESS))
+
+
+def test_configurations_told_apart_by_an_override_are_labelled_by_it_once():
+    from bridge.study.rows import report_configurations
+    from bridge.tracking.runs import RunRecord
+
+    def run(i, friction, seed, with_key_tags=True):
+        tags = {**FORWARD, "seed": str(seed), "overrides": f"sim.friction={friction}"}
+        if with_key_tags:
+            tags["sim.friction"] = str(friction)
+        return RunRecord(f"r{i}", f"run{i}", "FINISHED", i, tags, {"final/success_mean": 1.0})
+
+    configs = report_configurations([run(0, 0.4, 0), run(1, 0.4, 1), run(2, 0.3, 0)])
+    assert sorted(c.label for c in configs) == ["forward RL (θ*) (sim.friction=0.3)", "forward RL (θ*) (sim.friction=0.4)"]
+    older = report_configurations([run(0, 0.4, 0, False), run(1, 0.3, 0, False)])  # only the overrides line
+    assert sorted(c.label for c in older) == ["forward RL (θ*) (overrides=sim.friction=0.3)",
+                                              "forward RL (θ*) (overrides=sim.friction=0.4)"]

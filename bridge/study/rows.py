@@ -150,6 +150,9 @@ def _label(configs: list[ReportConfiguration]) -> None:
     for name, same in names.items():
         keys = sorted({k for c in same for k in c.tags})
         differing = [k for k in keys if len({c.tags.get(k) for c in same}) > 1]
+        # Each override is a tag of its own too: where those tell the configurations apart, the whole
+        # ``overrides`` line would only say it again (runs from before those tags have only the line).
+        differing = [k for k in differing if k != "overrides"] or differing
         for c in same:
             extra = ", ".join(f"{k.removeprefix('choice.')}={c.tags.get(k, '–') or '–'}" for k in differing)
             c.label = f"{name} ({extra})" if extra else name
