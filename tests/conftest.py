@@ -16,3 +16,22 @@ os.environ.setdefault("BRIDGE_CACHE_DIR", tempfile.mkdtemp(prefix="bridge-layout
 def rng():
     """A fresh seeded generator per test."""
     return np.random.default_rng(12345)
+
+
+class RecordingTracker:
+    """A tracker that keeps every ``log_metrics`` call, as ``(step, metrics)``."""
+
+    def __init__(self):
+        self.logged = []
+
+    def log_metrics(self, metrics, step):
+        self.logged.append((step, dict(metrics)))
+
+    def flush(self):
+        pass
+
+
+@pytest.fixture
+def recorder():
+    """A fresh :class:`RecordingTracker`."""
+    return RecordingTracker()

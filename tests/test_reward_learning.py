@@ -213,18 +213,7 @@ def test_the_cnn_presets_are_named_for_what_they_are_and_not_the_policys(choice,
 
 
 # ------------------------------------------------------------------ §1, §4: the loop logs spread and the start
-class Recorder:
-    def __init__(self):
-        self.logged = []
-
-    def log_metrics(self, metrics, step):
-        self.logged.append((step, dict(metrics)))
-
-    def flush(self):
-        pass
-
-
-def test_the_loop_logs_the_initial_coefficients_and_the_members_spread(tmp_path):
+def test_the_loop_logs_the_initial_coefficients_and_the_members_spread(tmp_path, recorder):
     torch.manual_seed(0)
     settings = TaskSettings(gaps=(1, 2))
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
@@ -233,7 +222,6 @@ def test_the_loop_logs_the_initial_coefficients_and_the_members_spread(tmp_path)
     initial = ensemble.coefficients
     cfg = RLHFConfig(policy_episodes=8, reward_epochs=10, reward_batch_size=4, final_episodes=8,
                      final_stop_at_success=None, final_eval_every=0, eval_episodes=1, heldout_pairs=10)
-    recorder = Recorder()
     loop = RLHFLoop(agent, ensemble, DisagreementQuery(ensemble_size=3), SyntheticTeacher(), [4, 4],
                     lambda seed, reward: BridgeEnv(batch_size=(4,), settings=settings, reward=reward, seed=seed),
                     cfg, settings, run_dir=tmp_path, tracker=recorder, seed=3)

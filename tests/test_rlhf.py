@@ -296,20 +296,9 @@ def test_killed_mid_round_the_loop_resumes_loses_no_comparison_and_ends_like_an_
     assert resumed.state.frames == uninterrupted.state.frames
 
 
-class RecordingTracker:
-    def __init__(self):
-        self.logged = []
-
-    def log_metrics(self, metrics, step):
-        self.logged.append((step, dict(metrics)))
-
-    def flush(self):
-        pass
-
-
-def test_every_round_logs_its_wall_clock_per_stage(tmp_path):
+def test_every_round_logs_its_wall_clock_per_stage(tmp_path, recorder):
     loop = tiny_loop(tmp_path, rounds=2)
-    loop.tracker = RecordingTracker()
+    loop.tracker = recorder
     loop.run()
     stages = ("generate", "query", "label", "reward_fit", "relabel", "policy", "evaluation")
     rounds = [(step, m) for step, m in loop.tracker.logged if "time/round_s" in m]

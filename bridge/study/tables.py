@@ -21,7 +21,7 @@ OPTIMUM, HELDOUT_SUCCESS = "final/optimum_mean", "final/heldout/success_mean"
 WEIGHT_PREFIX, COSINE = "final/w_", "final/cosine_theta"
 INITIAL_PREFIX, INITIAL_COSINE = "initial/w_", "initial/cosine_theta"  # logged before round 0's fit
 DAGGER = " †"
-# A protocol's greedy success on one gap: final/success_gap<g> (the report's protocol), final/<protocol>/…
+# A protocol's success on one gap: final/success_gap<g> (the report's protocol), final/<protocol>/…
 # (and final/<protocol>/<condition>/… for a protocol with conditions), beside the distinct constructions it saw.
 GAP_SUCCESS = re.compile(r"^final/(?:(?P<protocol>.+)/)?success_gap(?P<gap>\d+)$")
 REPORT_PROTOCOL = "report"
@@ -55,7 +55,7 @@ class Table3Row(NamedTuple):
 
 @dataclasses.dataclass
 class GapSuccessRow:
-    """One configuration's greedy success per gap under one protocol, and the distinct constructions (episodes)
+    """One configuration's success per gap under one protocol, and the distinct constructions (episodes)
     a seed's rate rests on, where its runs logged them."""
 
     label: str
@@ -66,7 +66,7 @@ class GapSuccessRow:
 
 @dataclasses.dataclass
 class GapSuccessTable:
-    """Greedy success per gap under one protocol, one row per configuration that logged it."""
+    """Success per gap under one protocol (greedy, or sampled for ``sampled``), one row per configuration that logged it."""
 
     protocol: str
     gaps: list[int]

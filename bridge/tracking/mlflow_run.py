@@ -60,6 +60,12 @@ def resolve_tracking_uri(configured: str | None, outputs: Path = Path("outputs")
     return configured or default_tracking_uri(Path(outputs).resolve())
 
 
+def sqlite_path(tracking_uri: str) -> Path | None:
+    """The database file of a ``sqlite:///`` store, or ``None`` for any other store."""
+    prefix = "sqlite:///"
+    return Path(tracking_uri[len(prefix):]) if tracking_uri.startswith(prefix) else None
+
+
 @contextlib.contextmanager
 def store_lock(tracking_uri: str):
     """Hold an exclusive lock on ``<database>.lock`` beside a sqlite store (a no-op for a server).
@@ -69,12 +75,12 @@ def store_lock(tracking_uri: str):
     ``experiment already exists``). Opening the store and finding the experiment under this lock makes them take
     turns.
     """
-    if not tracking_uri.startswith("sqlite:///"):
+    database = sqlite_path(tracking_uri)
+    if database is None:
         yield
         return
     import fcntl
 
-    database = Path(tracking_uri[len("sqlite:///"):])
     database.parent.mkdir(parents=True, exist_ok=True)
     with open(database.with_name(database.name + ".lock"), "a") as handle:
         fcntl.flock(handle, fcntl.LOCK_EX)
@@ -164,9 +170,9 @@ class MlflowRun:
             if found.tags.get(EXPERIMENT_KIND_TAG) is None:  # made before the kind was set
                 self.client.set_experiment_tag(found.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
             return found.experiment_id
-        location = None
-        if tracking_uri.startswith("sqlite:///"):
-            location = (Path(tracking_uri[len("sqlite:///"):]).parent / "mlartifacts" / name).resolve().as_uri()
+        location, database = None, sqlite_path(tracking_uri)
+        if database is not None:
+            location = (database.parent / "mlartifacts" / name).resolve().as_uri()
         return self.client.create_experiment(name, artifact_location=location,
                                              tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND})
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Mapping, Sequence
 from urllib.parse import urlsplit, urlunsplit
 
+from bridge.tracking.mlflow_run import sqlite_path
 from bridge.tracking.sweep import PARENT_ROLE
 
 
@@ -69,8 +70,9 @@ def open_client(tracking_uri: str):
     """
     from mlflow.tracking import MlflowClient
 
-    if tracking_uri.startswith("sqlite:///") and not Path(tracking_uri[len("sqlite:///"):]).exists():
-        raise ReportError(f"no MLflow database at {tracking_uri[len('sqlite:///'):]}: run an experiment first, "
+    database = sqlite_path(tracking_uri)
+    if database is not None and not database.exists():
+        raise ReportError(f"no MLflow database at {database}: run an experiment first, "
                           "or point --tracking-uri (or $MLFLOW_TRACKING_URI) at the store the runs went to")
     return MlflowClient(tracking_uri=tracking_uri)
 
