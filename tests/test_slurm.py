@@ -118,14 +118,14 @@ def test_a_stopped_forward_run_checkpoints_between_updates_and_resumes_to_the_sa
     assert resumed.agent.num_updates == whole.agent.num_updates  # no update lost or doubled by the stop
 
 
-def rlhf_loop(run_dir, tracker, should_stop=None, on_round=None):
+def rlhf_loop(run_dir, tracker, should_stop=None, on_round=None, overrides=()):
     from hydra.utils import instantiate
 
     from bridge.experiment import make_agent, make_ensemble, make_env_factory, task_settings
     from bridge.rlhf.loop import RLHFConfig, RLHFLoop
     from bridge.rlhf.schedule import query_schedule
 
-    cfg = compose("rlhf", RLHF_TINY)
+    cfg = compose("rlhf", [*RLHF_TINY, *overrides])
     counts = query_schedule(cfg.schedule.total_queries, cfg.schedule.rounds, cfg.schedule.initial_fraction,
                             cfg.schedule.kind)
     return RLHFLoop(make_agent(cfg), make_ensemble(cfg, cfg.reward_model.ensemble_size), instantiate(cfg.query),
@@ -159,6 +159,36 @@ def test_a_stopped_rlhf_round_is_checkpointed_mid_round_and_continues_without_as
     assert [step for step, _ in tracker.metrics["reward/loss"]] == [1, 2]
     assert resumed.state.finished and resumed.state.stopped is None
     assert resumed.state.episodes >= 12 * 4  # three rounds and the final training, 12 episodes at least each
+
+
+def test_an_rlhf_run_killed_in_its_final_training_resumes_from_that_training_s_last_checkpoint(tmp_path):
+    overrides = ["rlhf.final_episodes=60", "rlhf.checkpoint_every=64"]  # 64 transitions: every batch
+
+    class Killed(Exception):
+        pass
+
+    def crash_after_a_final_checkpoint():  # dies like a killed process: no stop, no checkpoint of its own
+        if first.state.stopped is not None and first.state.stopped["stage"] == len(first.counts):
+            raise Killed
+        return False
+
+    first = rlhf_loop(tmp_path, Recorder(), should_stop=crash_after_a_final_checkpoint, overrides=overrides)
+    with pytest.raises(Killed):
+        first.run()
+    before = first.state.episodes  # the rounds' episodes: the final training's are added when it ends
+    frames_before = first.state.frames
+
+    tracker = Recorder()
+    resumed = rlhf_loop(tmp_path, tracker, overrides=overrides)
+    assert resumed.load_checkpoint() and resumed.state.next_round == len(resumed.counts)
+    saved = resumed.state.stopped["progress"]
+    assert resumed.state.stopped["stage"] == len(resumed.counts) and saved["frames"] >= 64 and saved["episodes"] > 0
+    resumed.run()
+    first_batch = min(step for step, _ in tracker.metrics["train/updates"])
+    assert first_batch == frames_before + saved["frames"] + 64  # its first batch follows the saved ones
+    final_episodes = resumed.state.episodes - before
+    assert resumed.state.finished and resumed.state.stopped is None
+    assert 60 <= final_episodes < 60 + 64  # its budget spent once (≤ 64 episodes a batch of 64 transitions)
 
 
 # ---------------------------------------------------------------------------------------------- pre-emption

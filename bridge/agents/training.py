@@ -103,6 +103,9 @@ class ForwardTrainer:
         should_stop: asked between SAC updates and batches; when it returns True the trainer checkpoints and
             raises :class:`TrainingStopped`. A flag set by a signal handler, so that a signal never interrupts
             torchrl mid-update (see ``bridge/tracking/preemption.py``).
+        save: writes the checkpoint instead of the trainer's own file (given the trainer), for a caller whose
+            checkpoint holds more than the agent (the RLHF loop's); with it, checkpoints are written as with a
+            ``checkpoint_path``.
     """
 
     def __init__(
@@ -116,6 +119,7 @@ class ForwardTrainer:
         seed: int = 0,
         on_evaluation: Callable[[dict[int, GapEvaluation], Progress], None] | None = None,
         should_stop: Callable[[], bool] | None = None,
+        save: Callable[["ForwardTrainer"], None] | None = None,
     ):
         self.agent, self.make_env, self.cfg = agent, make_env, cfg
         self.settings, self.seed = settings, seed
@@ -123,6 +127,7 @@ class ForwardTrainer:
         self.checkpoint_path = checkpoint_path
         self.on_evaluation = on_evaluation
         self.should_stop = should_stop or (lambda: False)
+        self.save = save
         self.progress = Progress()
         self.recent = {g: collections.deque(maxlen=cfg.success_window) for g in settings.gaps}
 
@@ -168,12 +173,12 @@ class ForwardTrainer:
                     cfg.total_episodes is not None and p.episodes >= cfg.total_episodes
                 )
                 if stop and not spent:  # a spent budget finishes instead; the probe waits for the resumed run
-                    if self.checkpoint_path:
+                    if self.checkpointing:
                         self.save_checkpoint()
                     raise TrainingStopped(p)
                 if cfg.eval_every and p.frames - p.last_eval >= cfg.eval_every:
                     self.evaluate_now()
-                if self.checkpoint_path and p.frames - p.last_checkpoint >= cfg.checkpoint_every:
+                if self.checkpointing and p.frames - p.last_checkpoint >= cfg.checkpoint_every:
                     self.save_checkpoint()
                 if p.solved or spent:
                     break
@@ -181,7 +186,7 @@ class ForwardTrainer:
             collector.shutdown()
         if evaluate_at_end and p.last_eval != p.frames:
             self.evaluate_now()
-        if self.checkpoint_path:
+        if self.checkpoint_path:  # a caller's ``save`` writes its own checkpoint once the training is over
             self.save_checkpoint()
         return p
 
@@ -219,10 +224,17 @@ class ForwardTrainer:
         return results
 
     # ------------------------------------------------------------------ checkpoints
+    @property
+    def checkpointing(self) -> bool:
+        return self.checkpoint_path is not None or self.save is not None
+
     def save_checkpoint(self) -> None:
         """Agent, optimisers, replay buffer and progress (see :mod:`bridge.agents.checkpoint`)."""
         self.tracker.flush()  # what MLflow shows never runs behind the checkpoint a resumed run starts from
         self.progress.last_checkpoint = self.progress.frames
+        if self.save is not None:
+            self.save(self)
+            return
         save_checkpoint(self.checkpoint_path, self.agent, {
             "progress": dataclasses.asdict(self.progress), "recent": {g: list(q) for g, q in self.recent.items()},
             "torch_rng": torch.get_rng_state(),

@@ -55,6 +55,8 @@ class RLHFConfig:
         final_episodes: SAC episodes on the final reward after the last round (20 000).
         final_stop_at_success: stop that training once greedy success reaches this on every gap.
         final_eval_every: transitions between greedy evaluations in the final training.
+        checkpoint_every: transitions between checkpoints inside a policy improvement, so that a run killed
+            in the final training (hours at low friction) loses no more than this.
         eval_episodes: sampled episodes per gap in each round's evaluation.
         heldout_pairs: random-play pairs labelled by θ* on which preference accuracy is measured.
         gamma: discount of returns in preferences (the agent's γ).
@@ -68,6 +70,7 @@ class RLHFConfig:
     final_episodes: int = 20_000
     final_stop_at_success: float | None = 0.95
     final_eval_every: int = 10_000
+    checkpoint_every: int = 10_000
     eval_episodes: int = 20
     heldout_pairs: int = 200
     gamma: float = 0.9
@@ -223,30 +226,35 @@ class RLHFLoop:
         checkpointed with its progress (and the round's reward ``loss``), and the same stage resumed continues it.
         """
         cfg = TrainConfig(total_frames=10**9, total_episodes=episodes, frames_per_batch=64, eval_every=eval_every,
-                          eval_episodes=eval_episodes, checkpoint_every=10**12, stop_at_success=stop_at_success)
+                          eval_episodes=eval_episodes, checkpoint_every=self.cfg.checkpoint_every,
+                          stop_at_success=stop_at_success)
+
+        def save(trainer: ForwardTrainer) -> None:  # the loop's checkpoint, with this training's progress
+            self.state.stopped = {"stage": stage, "loss": loss, "progress": dataclasses.asdict(trainer.progress),
+                                  "recent": {g: list(q) for g, q in trainer.recent.items()},
+                                  "torch_rng": torch.get_rng_state()}
+            self.save_checkpoint()
+            log.info("checkpoint of %s at %d episodes", self._stage_name(stage), trainer.progress.episodes)
+
         trainer = ForwardTrainer(self.agent, lambda s: self.make_env(s, self.ensemble), cfg, self.settings,
                                  tracker=OffsetTracker(self.tracker, self.state.frames, self.state.episodes),
-                                 seed=seed, should_stop=self.should_stop)
+                                 seed=seed, should_stop=self.should_stop, save=save)
         stopped = self.state.stopped
         if stopped is not None and stopped["stage"] == stage:
             trainer.progress = Progress(**stopped["progress"])
             for g, values in stopped["recent"].items():
                 trainer.recent[g].extend(values)
             torch.set_rng_state(stopped["torch_rng"])
-            log.info("continuing the policy improvement of %s at %d episodes",
-                     f"round {stage}" if stage < len(self.counts) else "the final training", trainer.progress.episodes)
-        try:
-            trainer.run(evaluate_at_end=stop_at_success is not None)
-        except TrainingStopped:
-            self.state.stopped = {"stage": stage, "loss": loss, "progress": dataclasses.asdict(trainer.progress),
-                                  "recent": {g: list(q) for g, q in trainer.recent.items()},
-                                  "torch_rng": torch.get_rng_state()}
-            self.save_checkpoint()
-            raise
+            log.info("continuing the policy improvement of %s at %d episodes", self._stage_name(stage),
+                     trainer.progress.episodes)
+        trainer.run(evaluate_at_end=stop_at_success is not None)  # stopped, it raises after its checkpoint
         self.state.stopped = None
         self.state.frames += trainer.progress.frames
         self.state.episodes += trainer.progress.episodes
         return trainer
+
+    def _stage_name(self, stage: int | None) -> str:
+        return f"round {stage}" if stage is not None and stage < len(self.counts) else "the final training"
 
     def finish(self) -> None:
         """Train on the final reward (stopped by its own probe); log the final reward, the counts and that
