@@ -212,8 +212,9 @@ def log_run_artifacts(tracker: MlflowRun, run_dir: Path, files: Mapping[str, str
             tracker.log_artifact(run_dir / name, folder)
 
 
-# Settings a resumed run may change: display, threads, the device, how long forward RL goes on, how often to checkpoint.
-RESUMABLE_CHANGES = ("progress", "threads", "device", "mlflow.", "report_row", "train.total_frames", "train.total_episodes",
+# Settings a resumed run may change: display, threads, the device, how long forward RL goes on, how often to
+# checkpoint, and the preset's guard on its entry point (a run started before a preset had one goes on).
+RESUMABLE_CHANGES = ("progress", "threads", "device", "mlflow.", "report_row", "entry_point", "train.total_frames", "train.total_episodes",
                      "train.stop_at_success", "train.eval_every", "train.checkpoint_every", "rlhf.checkpoint_every")
 RUN_CONFIG = "run_config.yaml"
 
