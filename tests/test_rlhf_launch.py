@@ -95,3 +95,9 @@ def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(t
     sources = {line.split('"source": "')[1].split('"')[0]
                for line in (tmp_path / "run" / "preferences.jsonl").read_text().splitlines()}
     assert sources == {"person-like"}
+    audit = subprocess.run([sys.executable, str(ROOT / "launch" / "audit_reward.py"), str(tmp_path / "run")],
+                           capture_output=True, text=True, timeout=600, cwd=ROOT)  # is it the reward or the policy?
+    assert audit.returncode == 0, audit.stderr[-3000:]
+    lines = audit.stdout.splitlines()
+    assert any(line.startswith("train ") for line in lines) and any(line.startswith("heldout ") for line in lines)
+    assert "bridgeable layouts; on" in lines[-1]

@@ -1,0 +1,109 @@
+"""Is it the reward or the policy? A learned reward judged against the exact search, layout by layout.
+
+Where a policy trained on a learned reward fails a bridgeable task, either the reward ranks a bridge below what
+the policy built (the reward is wrong there, and the policy did its job), or it ranks the bridge higher and the
+policy did not find it. :func:`audit_reward` plays the greedy policy on every layout of the task's gaps, rebuilds
+the search's fewest-block bridge of the same layout (:mod:`bridge.sim.search`), and scores both under the
+learned reward and under θ*.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from bridge.agents.evaluate import LogitsFn, play_episodes
+from bridge.rlhf.preferences import EpisodeBatch
+from bridge.rlhf.reward_models import RewardEnsemble
+from bridge.sim import THETA_STAR, TaskSettings
+from bridge.sim.distribution import PARTS, TaskDraw, task_distribution
+from bridge.sim.episode import Episode
+from bridge.sim.search import solve_layout
+
+
+@dataclasses.dataclass(frozen=True)
+class LayoutAudit:
+    """One layout: what the policy built, the search's fewest-block bridge, and both returns under each reward.
+
+    Attributes:
+        part: ``"train"`` or ``"heldout"``. gap, right_support_x: the task.
+        policy_success, policy_blocks: the greedy policy's episode.
+        fewest_blocks: the search's bridge.
+        policy_learned, fewest_learned: discounted returns under the learned reward.
+        policy_theta, fewest_theta: the same under θ*.
+        same: the policy built exactly the search's bridge (the same directions).
+    """
+
+    part: str
+    gap: int
+    right_support_x: int
+    policy_success: bool
+    policy_blocks: int
+    fewest_blocks: int
+    policy_learned: float
+    fewest_learned: float
+    policy_theta: float
+    fewest_theta: float
+    same: bool
+
+    @property
+    def reward_prefers_policy(self) -> bool:
+        """What the policy built is another construction, and the learned reward scores it at least as high."""
+        return not self.same and self.policy_learned >= self.fewest_learned
+
+
+def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSettings, gamma: float,
+                 parts: Sequence[str] = PARTS, theta: Sequence[float] = THETA_STAR) -> list[LayoutAudit]:
+    """Every bridgeable layout of every gap of ``settings`` (at its μ), in ``parts`` of its task distribution.
+
+    Args:
+        logits_fn: the policy (:func:`bridge.agents.evaluate.policy_logits`), played greedily.
+        reward: the learned reward; its members' mean is what the policy was trained on, so a return under it
+            is the mean of the members' returns.
+        gamma: the discount of the returns (the run's ``rlhf.gamma``).
+
+    Raises:
+        ValueError: for a part that is not ``"train"`` or ``"heldout"``.
+    """
+    unknown = [p for p in parts if p not in PARTS]
+    if unknown:
+        raise ValueError(f"unknown part(s) {unknown}; allowed: {', '.join(PARTS)}")
+    distribution, theta = task_distribution(settings), np.asarray(theta, dtype=np.float64)
+    tasks = [(part, TaskDraw(gap, x, settings.friction)) for part in parts for gap in settings.gaps
+             for x in distribution.layouts(gap, part)]
+    played = play_episodes(logits_fn, [task for _, task in tasks], greedy=True, settings=settings)
+    rows = []
+    for (part, task), sim in zip(tasks, played):
+        solution = solve_layout(task.gap, settings, task.right_support_x, theta=None)
+        if not solution.solvable:  # a distribution keeps only bridgeable layouts; a search that gave up is left out
+            continue
+        bridge = solution.replay()
+        episodes = [Episode.from_sim(sim), Episode.from_sim(bridge)]
+        batch = EpisodeBatch.of(episodes, gamma, with_observations=reward.needs_observations).to(reward.device)
+        with torch.no_grad():
+            learned = torch.stack([m.returns(batch) for m in reward.members]).mean(0).tolist()
+        rows.append(LayoutAudit(part, task.gap, task.right_support_x, bool(sim.success), sim.num_blocks,
+                                bridge.num_blocks, learned[0], learned[1],
+                                episodes[0].discounted_return(theta, gamma), episodes[1].discounted_return(theta, gamma),
+                                sim.directions == bridge.directions))
+    return rows
+
+
+def format_audit(rows: Sequence[LayoutAudit]) -> str:
+    """One line per layout, then, over the layouts the policy failed, how often the reward is to blame."""
+    lines = ["part     gap  x   policy: bridged blocks learned   θ*  | fewest bridge: blocks learned   θ*  | "
+             "learned reward prefers"]
+    for r in rows:
+        lines.append(f"{r.part:8s} {r.gap:3d} {r.right_support_x:2d}   {'yes' if r.policy_success else 'no':>6s} "
+                     f"{r.policy_blocks:6d} {r.policy_learned:7.2f} {r.policy_theta:5.2f} | {r.fewest_blocks:14d} "
+                     f"{r.fewest_learned:7.2f} {r.fewest_theta:5.2f} | "
+                     f"{'(the same)' if r.same else 'the policy' if r.reward_prefers_policy else 'the bridge'}")
+    failed = [r for r in rows if not r.policy_success]
+    blamed = sum(r.reward_prefers_policy for r in failed)
+    lines.append(f"the policy failed {len(failed)} of {len(rows)} bridgeable layouts; on {blamed} of them the "
+                 f"learned reward scores its failure at least as high as the search's bridge (the reward is wrong "
+                 f"there), on {len(failed) - blamed} it prefers the bridge (the policy did not find it)")
+    return "\n".join(lines)

@@ -1,0 +1,59 @@
+"""The reward audit: a learned reward's returns of the policy's construction and of the search's bridge."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bridge.agents.evaluate import policy_logits
+from bridge.agents.networks import NetworkSpec
+from bridge.agents.sac import SACAgent, SACConfig
+from bridge.rlhf.audit import audit_reward, format_audit
+from bridge.rlhf.reward_models import LinearRewardModel, RewardEnsemble
+from bridge.sim import THETA_STAR, TaskSettings
+from bridge.sim.observation import NUM_PLANES
+
+SETTINGS = TaskSettings(gaps=(1, 2, 3), gap_position="random", heldout_fraction=0.25)
+
+
+def linear(w) -> RewardEnsemble:
+    model = LinearRewardModel(normalisation="none")
+    with torch.no_grad():
+        model.w.copy_(torch.as_tensor(w, dtype=torch.float32))
+    return RewardEnsemble([model])
+
+
+@pytest.fixture(scope="module")
+def policy():
+    torch.manual_seed(0)  # an untrained policy: it bridges some layouts and fails others
+    agent = SACAgent(NUM_PLANES, SETTINGS.grid_size + 1, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=8),
+                     SACConfig())
+    return policy_logits(agent.actor)
+
+
+def test_under_theta_star_the_learned_returns_are_theta_star_s_on_every_bridgeable_layout(policy):
+    rows = audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9)
+    assert {r.part for r in rows} == {"train", "heldout"} and {r.gap for r in rows} == {1, 2, 3}
+    for r in rows:
+        assert r.policy_learned == pytest.approx(r.policy_theta, abs=1e-4)
+        assert r.fewest_learned == pytest.approx(r.fewest_theta, abs=1e-4)
+        assert r.fewest_blocks == (3 if r.gap <= 2 else 5)  # the search's fewest at μ 0.7 on gaps 1–3
+    assert any(not r.policy_success for r in rows), "the untrained policy should fail somewhere"
+    assert "the policy failed" in format_audit(rows)
+
+
+def test_a_reward_turned_upside_down_prefers_what_theta_star_ranks_lower(policy):
+    rows = audit_reward(policy, linear(-np.asarray(THETA_STAR)), SETTINGS, gamma=0.9, parts=["train"])
+    assert {r.part for r in rows} == {"train"}
+    different = [r for r in rows if not r.same]
+    assert different
+    for r in different:
+        assert r.reward_prefers_policy == (r.policy_theta <= r.fewest_theta + 1e-6)
+    failed = [r for r in rows if not r.policy_success]
+    assert all(r.reward_prefers_policy for r in failed if r.policy_theta < r.fewest_theta)
+
+
+def test_an_unknown_part_is_refused_with_the_allowed_ones(policy):
+    with pytest.raises(ValueError, match="allowed: train, heldout"):
+        audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9, parts=["test"])
