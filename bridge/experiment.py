@@ -216,6 +216,8 @@ def log_run_artifacts(tracker: MlflowRun, run_dir: Path, files: Mapping[str, str
 # checkpoint, and the preset's guard on its entry point (a run started before a preset had one goes on).
 RESUMABLE_CHANGES = ("progress", "threads", "device", "mlflow.", "report_row", "entry_point", "train.total_frames", "train.total_episodes",
                      "train.stop_at_success", "train.eval_every", "train.checkpoint_every", "rlhf.checkpoint_every")
+# Settings added after runs were started, with the value those runs had without the key: such a run goes on.
+ADDED_SETTINGS = {"reward_model.model.outcome": "joined"}
 RUN_CONFIG = "run_config.yaml"
 
 
@@ -240,6 +242,9 @@ def check_resumed_config(cfg: DictConfig, run_dir: Path) -> None:
         OmegaConf.save(OmegaConf.create(current), path)
         return
     started = {k: str(v) for k, v in OmegaConf.to_container(OmegaConf.load(path)).items()}
+    for key, value in ADDED_SETTINGS.items():
+        if key not in started and key in current and any(k.startswith(key.rsplit(".", 1)[0] + ".") for k in started):
+            started[key] = value
     changed = sorted(k for k in set(started) | set(current)
                      if started.get(k) != current.get(k) and not k.startswith(RESUMABLE_CHANGES))
     if changed:

@@ -171,12 +171,14 @@ def accuracy(ensemble, pairs):
     return ensemble.preference_metrics(*batches(pairs), torch.tensor([c.label for c in pairs]))["accuracy"]
 
 
-def test_the_cnn_learns_success_and_failure_that_the_planes_alone_do_not_show():
+@pytest.mark.parametrize("outcome", CNNRewardModel.OUTCOMES)
+def test_the_cnn_learns_success_and_failure_that_the_planes_alone_do_not_show(outcome):
     episodes = random_episodes(24, seed=3)
     train, test = outcome_pairs(episodes[:16], seed=0), outcome_pairs(episodes[16:], seed=1)
     results = {}
     for step_features in (("success", "failure"), ()):
-        ensemble = RewardEnsemble([CNNRewardModel(seed=0, network=TINY_CNN, lr=3e-3, step_features=step_features)])
+        ensemble = RewardEnsemble([CNNRewardModel(seed=0, network=TINY_CNN, lr=3e-3, step_features=step_features,
+                                                  outcome=outcome)])
         before = accuracy(ensemble, test)
         ensemble.fit(train, 0.9, epochs=60, batch_size=8, rng=np.random.default_rng(0))
         results[step_features] = (before, accuracy(ensemble, test), ensemble.preference_probabilities(*batches(test)))
@@ -184,6 +186,21 @@ def test_the_cnn_learns_success_and_failure_that_the_planes_alone_do_not_show():
     assert after == 1.0 and after > before
     # The planes alone: identical planes, equal returns, P = 0.5 on every pair whatever the fit.
     torch.testing.assert_close(results[()][2], torch.full((1, len(test)), 0.5))
+
+
+def test_an_added_outcome_is_worth_the_same_on_every_picture_and_a_joined_one_is_not():
+    batch = EpisodeBatch.of(random_episodes(6, seed=4), 0.9, with_observations=True)
+    features, observations = batch.features[batch.mask], batch.observations[batch.mask]
+    won, lost = features.clone(), features.clone()
+    won[:, Feature.SUCCESS], won[:, Feature.FAILURE] = 1.0, 0.0
+    lost[:, Feature.SUCCESS], lost[:, Feature.FAILURE] = 0.0, 1.0
+    added = CNNRewardModel(seed=0, network=TINY_CNN, outcome="added")
+    with torch.no_grad():
+        added.outcome_weight.copy_(torch.tensor([2.0, -3.0]))
+        gain = added(won, observations) - added(lost, observations)
+        torch.testing.assert_close(gain, torch.full_like(gain, 5.0))
+        joined = CNNRewardModel(seed=0, network=TINY_CNN)
+        assert float((joined(won, observations) - joined(lost, observations)).std()) > 1e-3
 
 
 def test_the_cnn_reads_the_step_features_in_every_layout_the_loop_uses():
@@ -273,6 +290,7 @@ def test_bootstrap_on_one_model_is_ignored_with_a_warning(comparisons):
     (lambda: LinearRewardModel(optimizer="sgd"), r"reward_model\.model\.optimizer 'sgd'; allowed: adam, nadam"),
     (lambda: CNNRewardModel(network=TINY_CNN, step_features=["win"]),
      r"step_features: unknown feature\(s\) 'win'; allowed: action, closer"),
+    (lambda: CNNRewardModel(network=TINY_CNN, outcome="sum"), r"outcome: 'sum' is not one of joined, added"),
     (lambda: DisagreementQuery(oversampling=0.5), r"query\.oversampling must be ≥ 1"),
 ])
 def test_bad_reward_settings_name_the_key_and_what_is_allowed(make, match):

@@ -79,6 +79,20 @@ def test_a_run_folder_refuses_to_continue_with_other_settings(tmp_path):
         check_resumed_config(OmegaConf.merge(cfg, {"schedule": {"rounds": 7}}), tmp_path)
 
 
+def test_a_run_started_before_a_setting_existed_goes_on_with_the_value_it_had(tmp_path):
+    import pytest
+    from omegaconf import OmegaConf
+
+    from bridge.experiment import check_resumed_config
+
+    before = OmegaConf.create({"seed": 0, "reward_model": {"model": {"lr": 3e-5}}})
+    check_resumed_config(before, tmp_path)
+    (tmp_path / "checkpoint").mkdir()
+    check_resumed_config(OmegaConf.merge(before, {"reward_model": {"model": {"outcome": "joined"}}}), tmp_path)
+    with pytest.raises(ValueError, match=r"reward_model.model.outcome: joined → added"):
+        check_resumed_config(OmegaConf.merge(before, {"reward_model": {"model": {"outcome": "added"}}}), tmp_path)
+
+
 def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(tmp_path):
     out, env = run(tmp_path, "feedback=person", "sim.gap_position=random", "sim.heldout_fraction=0.25",
                    "+eval@final_eval.heldout=heldout", "name=person")

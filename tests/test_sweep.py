@@ -68,6 +68,8 @@ def test_the_person_cnn_presets_are_the_cnn_reward_taught_by_the_person_on_held_
         assert cfg.reward_model.model.network.view_radius == 13 and cfg.agent.name == "egocentric"
         assert cfg.sim.friction == friction and list(cfg.sim.gaps) == gaps and cfg.sim.gap_position == "random"
         assert set(cfg.final_eval) >= {"heldout", "layouts"} and cfg.name == f"person_cnn-mu{friction}-seed2"
+        # a success worth the same on every layout, fitted on every label
+        assert cfg.reward_model.model.outcome == "added" and cfg.rlhf.reward_buffer >= cfg.schedule.total_queries
 
 
 def test_the_launcher_presets_compose():

@@ -112,37 +112,51 @@ class CNNRewardModel(RewardModel):
 
     A convolutional encoder reads the planes after the transition (planes 6–7 mark the block just placed, so
     the action shows in them); the transition's ``step_features`` (by default success and failure, which the
-    planes cannot show: a collapse or a finished bridge ends the episode) join the encoder's output before the
-    fully connected layers. The output is bounded, ``bound·tanh(·)`` (the original: 5.40·tanh).
+    planes cannot show: a collapse or a finished bridge ends the episode) enter in one of two ways:
+
+    - ``outcome="joined"``: they join the encoder's output before the fully connected layers, and the output is
+      bounded, ``bound·tanh(head(planes, features))`` (the original: 5.40·tanh). What a success is worth is
+      then learned anew for every picture of it.
+    - ``outcome="added"``: ``bound·tanh(head(planes)) + w·features``, with ``w`` one learned weight per feature
+      (starting at 0): a success is worth the same on every layout, whatever the picture.
 
     Args:
         seed: seed of the initialisation (torch's global generator is left as it was).
         network: encoder and layer sizes (``conf/reward_model/cnn_small.yaml``, ``cnn_report.yaml``).
         lr, weight_decay: NAdam settings.
         grid_size: the task's grid (the planes are ``grid_size + 1`` wide). bound: the largest reward.
-        step_features: names of the features (``bridge.sim.FEATURE_NAMES``) the head reads beside the planes;
+        step_features: names of the features (``bridge.sim.FEATURE_NAMES``) the reward reads beside the planes;
             empty: the state after the transition only.
+        outcome: how they enter, ``"joined"`` or ``"added"`` (above).
 
     Raises:
-        ValueError: for a name that is not a feature.
+        ValueError: for a name that is not a feature, or another ``outcome``.
     """
+
+    OUTCOMES = ("joined", "added")
 
     needs_observations = True
 
     def __init__(self, seed: int = 0, network: dict | NetworkSpec | None = None, lr: float = 3e-5,
                  weight_decay: float = 1e-4, grid_size: int = 15, bound: float = THETA_NORM,
-                 step_features: Sequence[str] = ("success", "failure")):
+                 step_features: Sequence[str] = ("success", "failure"), outcome: str = "joined"):
         super().__init__()
         unknown = [name for name in step_features if name not in FEATURE_NAMES]
         if unknown:
             raise ValueError(f"reward_model.model.step_features: unknown feature(s) {', '.join(map(repr, unknown))}; "
                              f"allowed: {', '.join(FEATURE_NAMES)}")
+        if outcome not in self.OUTCOMES:
+            raise ValueError(f"reward_model.model.outcome: {outcome!r} is not one of {', '.join(self.OUTCOMES)}")
         spec = network if isinstance(network, NetworkSpec) else NetworkSpec(**(network or {}))
         self.step_index = [int(Feature[name.upper()]) for name in step_features]
+        self.outcome = outcome
+        joined = len(self.step_index) if outcome == "joined" else 0
         with torch.random.fork_rng(devices=[]):  # seeded layers, without reseeding the caller's generator
             torch.manual_seed(seed)
             self.encoder, size = make_encoder(NUM_PLANES, grid_size + 1, spec)
-            self.head = make_mlp(size + len(self.step_index), spec, 1)
+            self.head = make_mlp(size + joined, spec, 1)
+        if outcome == "added":
+            self.outcome_weight = nn.Parameter(torch.zeros(len(self.step_index)))
         self.lr, self.weight_decay, self.bound = lr, weight_decay, bound
 
     def forward(self, features: torch.Tensor, next_observation: torch.Tensor | None = None) -> torch.Tensor:
@@ -150,10 +164,12 @@ class CNNRewardModel(RewardModel):
             raise ValueError("the CNN reward model reads the next observation; none was given")
         lead = next_observation.shape[:-3]
         encoded = self.encoder(next_observation.reshape((-1,) + next_observation.shape[-3:]))
-        if self.step_index:
-            step = features.reshape(-1, features.shape[-1])[:, self.step_index].to(encoded.dtype)
-            encoded = torch.cat([encoded, step], dim=-1)
-        return self.bound * torch.tanh(self.head(encoded).reshape(lead))
+        if not self.step_index:
+            return self.bound * torch.tanh(self.head(encoded).reshape(lead))
+        step = features.reshape(-1, features.shape[-1])[:, self.step_index].to(encoded.dtype)
+        if self.outcome == "added":
+            return (self.bound * torch.tanh(self.head(encoded)).squeeze(-1) + step @ self.outcome_weight).reshape(lead)
+        return self.bound * torch.tanh(self.head(torch.cat([encoded, step], dim=-1)).reshape(lead))
 
     def returns(self, batch: EpisodeBatch) -> torch.Tensor:
         # Only the real transitions go through the network: episodes are padded to the longest of the batch,

@@ -11,3 +11,15 @@ defaults:
 
 entry_point: rlhf
 name: person_cnn-mu${sim.friction}-seed${seed}
+
+# What a success is worth is one learned weight, the same on every layout (reward_model.model.outcome=added),
+# and every fit uses every label so far: on one run's 400 labels, a reward fitted like the default loop (the
+# last 100, success joined with the picture) ranked the fewest-block bridge below the policy's collapsed span
+# on 6 of the 9 layouts that run failed; fitted this way on its first 300 labels, on none (docs/towers/). The
+# fits' cost: 250 epochs over up to 400 labels, no more than the default's 1000 over 100 in any round.
+reward_model:
+  model:
+    outcome: added
+rlhf:
+  reward_buffer: 400          # ≥ schedule.total_queries: every label counts (the default loop: the last 100)
+  reward_epochs: 250

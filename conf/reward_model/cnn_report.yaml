@@ -13,6 +13,7 @@ model:
     fc_width: 64
     batch_norm: true
   step_features: [success, failure]
+  outcome: joined
   grid_size: ${sim.grid_size}
   lr: 3.0e-5              # NAdam, the report's
   weight_decay: 1.0e-4
