@@ -1,13 +1,21 @@
 """Is it the reward or the policy? A finished RLHF run's learned reward judged against the exact search.
 
     python launch/audit_reward.py outputs/rlhf/<name>                 # every layout, training and held-out
-    python launch/audit_reward.py outputs/rlhf/<name> --part train
+    python launch/audit_reward.py outputs/rlhf/<name> --part train --sampled 4
+    python launch/audit_reward.py outputs/rlhf/<name> --refit first:300 reward_model.model.outcome=added
 
 On every bridgeable layout of the run's gaps, the run's greedy policy plays once and the search rebuilds the
 fewest-block bridge of the same layout; both are scored under the learned reward (the run's
 ``reward_model.pt``) and under θ*. Where the policy failed and the learned reward still scores its construction
 at least as high as the bridge, the reward is what is wrong there; where it prefers the bridge, the policy did
-not find it. Prints one line per layout and that count.
+not find it. Prints one line per layout and that count. ``--sampled N`` also plays N sampled episodes on every
+layout and counts the failures among them that the learned reward scores at least as high as the bridge.
+
+``--refit LABELS`` asks what another fit would have learned from the same labels: instead of the run's
+``reward_model.pt``, a fresh reward of the run's reward model (with the ``key=value`` overrides that follow,
+e.g. ``reward_model.model.outcome=added rlhf.reward_epochs=333``) is fitted on those of the run's
+``preferences.jsonl`` (``first:N``, ``last:N`` or ``all``), ``rlhf.reward_epochs`` epochs in batches of
+``rlhf.reward_batch_size``, and audited against the run's policy; the labels it did not see measure its accuracy.
 """
 
 from __future__ import annotations
@@ -26,8 +34,75 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("run_dir", type=Path, help="a finished launch/rlhf.py run folder (outputs/rlhf/<name>)")
     parser.add_argument("--part", choices=["train", "heldout", "all"], default="all",
                         help="the layouts training saw, those it never saw, or both")
+    parser.add_argument("--sampled", type=int, default=0, metavar="N",
+                        help="also play N sampled episodes on every layout (default 0)")
+    parser.add_argument("--refit", metavar="LABELS", type=label_selection, default=None,
+                        help="first:N, last:N or all: audit a fresh reward fitted on these labels of the run")
+    parser.add_argument("overrides", nargs="*", metavar="key=value",
+                        help="with --refit: settings of the fresh reward and its fit (the run's otherwise)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the refit and of the sampled episodes")
     parser.add_argument("--threads", type=int, default=1)
-    return parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)
+    if args.overrides and args.refit is None:
+        parser.error("key=value overrides change a refit: add --refit first:N|last:N|all")
+    return args
+
+
+def label_selection(text: str) -> tuple[str, int | None]:
+    """``first:N``, ``last:N`` or ``all``."""
+    if text == "all":
+        return "all", None
+    which, _, n = text.partition(":")
+    if which not in ("first", "last") or not n.isdigit() or int(n) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected first:N, last:N or all (N ≥ 1)")
+    return which, int(n)
+
+
+def with_overrides(cfg, overrides: list[str]):
+    """The run's config with ``key=value`` overrides (values read as YAML); a key it does not have is refused,
+    except the settings added since runs were started."""
+    import yaml
+    from omegaconf import OmegaConf
+
+    from bridge.experiment import ADDED_SETTINGS
+
+    cfg = cfg.copy()
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            sys.exit(f"error: {item!r} is not key=value")
+        absent = object()
+        if OmegaConf.select(cfg, key, default=absent) is absent and key not in ADDED_SETTINGS:
+            sys.exit(f"error: the run's config has no {key}")
+        OmegaConf.update(cfg, key, yaml.safe_load(value), force_add=True)
+    return cfg
+
+
+def refit(cfg, comparisons: list, selection: tuple[str, int | None], seed: int):
+    """A fresh reward fitted on the selected comparisons, and the accuracy on the others (ties left out)."""
+    import numpy as np
+
+    from bridge.experiment import make_ensemble
+    from bridge.rlhf.preferences import EpisodeBatch
+
+    which, n = selection
+    if n is not None and n > len(comparisons):
+        sys.exit(f"error: --refit {which}:{n}, but the run has {len(comparisons)} labels")
+    if which == "all":
+        seen, unseen = comparisons, []
+    elif which == "first":
+        seen, unseen = comparisons[:n], comparisons[n:]
+    else:
+        seen, unseen = comparisons[-n:], comparisons[:-n]
+    ensemble = make_ensemble(cfg, cfg.reward_model.ensemble_size)
+    ensemble.fit(seen, cfg.rlhf.gamma, cfg.rlhf.reward_epochs, cfg.rlhf.reward_batch_size, np.random.default_rng(seed))
+    decided = [c for c in unseen if c.label != 0.5]
+    if not decided:
+        return ensemble, len(seen), None
+    first, second = (EpisodeBatch.of([getattr(c, side) for c in decided], cfg.rlhf.gamma, ensemble.needs_observations)
+                     for side in ("first", "second"))
+    accuracy = ensemble.preference_metrics(first, second, torch.tensor([c.label for c in decided]))["accuracy"]
+    return ensemble, len(seen), (accuracy, len(decided))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -48,11 +123,25 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(f"error: {run_dir} has no reward_model.pt: the run has not finished (launch/rlhf.py writes it last)")
     agent = make_agent(cfg, device="cpu")
     load_checkpoint(run_dir / "checkpoint", agent)
-    ensemble = make_ensemble(cfg, cfg.reward_model.ensemble_size)
-    ensemble.load_state_dict(torch.load(run_dir / "reward_model.pt", map_location="cpu"))
+    if args.refit is None:
+        ensemble = make_ensemble(cfg, cfg.reward_model.ensemble_size)
+        ensemble.load_state_dict(torch.load(run_dir / "reward_model.pt", map_location="cpu"))
+        title = f"{run_dir.name}, its learned reward"
+    else:
+        from bridge.rlhf.preferences import PreferenceLog
+
+        if not (run_dir / "preferences.jsonl").is_file():
+            sys.exit(f"error: {run_dir} has no preferences.jsonl: nothing to refit on")
+        refit_cfg = with_overrides(cfg, args.overrides)
+        ensemble, seen, accuracy = refit(refit_cfg, PreferenceLog(run_dir / "preferences.jsonl").comparisons,
+                                         args.refit, args.seed)
+        title = (f"{run_dir.name}, a reward refitted on {seen} of its labels ({':'.join(map(str, filter(None, args.refit)))}"
+                 f"{', ' + ' '.join(args.overrides) if args.overrides else ''}), {refit_cfg.rlhf.reward_epochs} epochs"
+                 + (f"; accuracy on the {accuracy[1]} other decided labels {accuracy[0]:.2f}" if accuracy else ""))
     parts = PARTS if args.part == "all" else (args.part,)
-    rows = audit_reward(policy_logits(agent.actor), ensemble, task_settings(cfg.sim), cfg.rlhf.gamma, parts=parts)
-    print(f"{run_dir.name}:\n{format_audit(rows)}")
+    rows = audit_reward(policy_logits(agent.actor), ensemble, task_settings(cfg.sim), cfg.rlhf.gamma, parts=parts,
+                        sampled=args.sampled, seed=args.seed)
+    print(f"{title}:\n{format_audit(rows)}")
 
 
 if __name__ == "__main__":

@@ -57,3 +57,16 @@ def test_a_reward_turned_upside_down_prefers_what_theta_star_ranks_lower(policy)
 def test_an_unknown_part_is_refused_with_the_allowed_ones(policy):
     with pytest.raises(ValueError, match="allowed: train, heldout"):
         audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9, parts=["test"])
+
+
+def test_sampled_failures_are_ranked_against_the_bridge_by_the_learned_reward(policy):
+    upright = audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9, parts=["train"], sampled=2, seed=3)
+    flipped = audit_reward(policy, linear(-np.asarray(THETA_STAR)), SETTINGS, gamma=0.9, parts=["train"], sampled=2,
+                           seed=3)
+    assert sum(r.sampled_failed for r in upright) > 0
+    for a, b in zip(upright, flipped):  # the same sampled episodes: each failure is above the bridge under one
+        assert a.sampled_failed == b.sampled_failed <= 2
+        assert a.sampled_ranked_above + b.sampled_ranked_above >= a.sampled_failed
+    assert sum(r.sampled_ranked_above for r in upright) < sum(r.sampled_ranked_above for r in flipped)
+    assert "sampled episodes:" in format_audit(upright)
+    assert all(r.sampled_failed == 0 for r in audit_reward(policy, linear(THETA_STAR), SETTINGS, 0.9, parts=["train"]))

@@ -115,3 +115,15 @@ def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(t
     lines = audit.stdout.splitlines()
     assert any(line.startswith("train ") for line in lines) and any(line.startswith("heldout ") for line in lines)
     assert "bridgeable layouts; on" in lines[-1]
+    script = [sys.executable, str(ROOT / "launch" / "audit_reward.py"), str(tmp_path / "run")]
+    refit = subprocess.run(script + ["--refit", "first:8", "--sampled", "2", "rlhf.reward_epochs=5"],
+                           capture_output=True, text=True, timeout=600, cwd=ROOT)  # what would another fit learn?
+    assert refit.returncode == 0, refit.stderr[-3000:]
+    assert "a reward refitted on 8 of its labels (first:8, rlhf.reward_epochs=5), 5 epochs" in refit.stdout
+    assert len(refit.stdout.splitlines()) == len(lines) + (1 if "sampled episodes:" in refit.stdout else 0)
+    for bad, message in ((["--refit", "first:8", "reward_model.model.nope=1"], "the run's config has no reward_model.model.nope"),
+                         (["rlhf.reward_epochs=5"], "overrides change a refit: add --refit"),
+                         (["--refit", "first:99"], "--refit first:99, but the run has 12 labels"),
+                         (["--refit", "middle:3"], "expected first:N, last:N or all")):
+        out = subprocess.run(script + bad, capture_output=True, text=True, timeout=600, cwd=ROOT)
+        assert out.returncode != 0 and message in out.stderr, (bad, out.stderr[-2000:])

@@ -4,7 +4,8 @@ Where a policy trained on a learned reward fails a bridgeable task, either the r
 the policy built (the reward is wrong there, and the policy did its job), or it ranks the bridge higher and the
 policy did not find it. :func:`audit_reward` plays the greedy policy on every layout of the task's gaps, rebuilds
 the search's fewest-block bridge of the same layout (:mod:`bridge.sim.search`), and scores both under the
-learned reward and under θ*.
+learned reward and under θ*. It can also play sampled episodes on every layout: more failures, from the
+distribution the policy was trained on, each ranked against the layout's bridge.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ class LayoutAudit:
         policy_learned, fewest_learned: discounted returns under the learned reward.
         policy_theta, fewest_theta: the same under θ*.
         same: the policy built exactly the search's bridge (the same directions).
+        sampled_failed: of the sampled episodes played on the layout, those that failed.
+        sampled_ranked_above: of those, the ones the learned reward scores at least as high as the bridge.
     """
 
     part: str
@@ -48,6 +51,8 @@ class LayoutAudit:
     policy_theta: float
     fewest_theta: float
     same: bool
+    sampled_failed: int = 0
+    sampled_ranked_above: int = 0
 
     @property
     def reward_prefers_policy(self) -> bool:
@@ -56,7 +61,8 @@ class LayoutAudit:
 
 
 def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSettings, gamma: float,
-                 parts: Sequence[str] = PARTS, theta: Sequence[float] = THETA_STAR) -> list[LayoutAudit]:
+                 parts: Sequence[str] = PARTS, theta: Sequence[float] = THETA_STAR, sampled: int = 0,
+                 seed: int = 0) -> list[LayoutAudit]:
     """Every bridgeable layout of every gap of ``settings`` (at its μ), in ``parts`` of its task distribution.
 
     Args:
@@ -64,6 +70,7 @@ def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSett
         reward: the learned reward; its members' mean is what the policy was trained on, so a return under it
             is the mean of the members' returns.
         gamma: the discount of the returns (the run's ``rlhf.gamma``).
+        sampled: sampled (not greedy) episodes of the policy to play on every layout as well, seeded by ``seed``.
 
     Raises:
         ValueError: for a part that is not ``"train"`` or ``"heldout"``.
@@ -74,21 +81,25 @@ def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSett
     distribution, theta = task_distribution(settings), np.asarray(theta, dtype=np.float64)
     tasks = [(part, TaskDraw(gap, x, settings.friction)) for part in parts for gap in settings.gaps
              for x in distribution.layouts(gap, part)]
-    played = play_episodes(logits_fn, [task for _, task in tasks], greedy=True, settings=settings)
+    layouts = [task for _, task in tasks]
+    played = play_episodes(logits_fn, layouts, greedy=True, settings=settings)
+    samples = [play_episodes(logits_fn, layouts, greedy=False, seed=seed + k, settings=settings) for k in range(sampled)]
     rows = []
-    for (part, task), sim in zip(tasks, played):
+    for i, ((part, task), sim) in enumerate(zip(tasks, played)):
         solution = solve_layout(task.gap, settings, task.right_support_x, theta=None)
         if not solution.solvable:  # a distribution keeps only bridgeable layouts; a search that gave up is left out
             continue
         bridge = solution.replay()
-        episodes = [Episode.from_sim(sim), Episode.from_sim(bridge)]
+        failures = [Episode.from_sim(s[i]) for s in samples if not s[i].success]
+        episodes = [Episode.from_sim(sim), Episode.from_sim(bridge)] + failures
         batch = EpisodeBatch.of(episodes, gamma, with_observations=reward.needs_observations).to(reward.device)
         with torch.no_grad():
             learned = torch.stack([m.returns(batch) for m in reward.members]).mean(0).tolist()
         rows.append(LayoutAudit(part, task.gap, task.right_support_x, bool(sim.success), sim.num_blocks,
                                 bridge.num_blocks, learned[0], learned[1],
                                 episodes[0].discounted_return(theta, gamma), episodes[1].discounted_return(theta, gamma),
-                                sim.directions == bridge.directions))
+                                sim.directions == bridge.directions, len(failures),
+                                sum(r >= learned[1] for r in learned[2:])))
     return rows
 
 
@@ -106,4 +117,11 @@ def format_audit(rows: Sequence[LayoutAudit]) -> str:
     lines.append(f"the policy failed {len(failed)} of {len(rows)} bridgeable layouts; on {blamed} of them the "
                  f"learned reward scores its failure at least as high as the search's bridge (the reward is wrong "
                  f"there), on {len(failed) - blamed} it prefers the bridge (the policy did not find it)")
+    sampled_failed = sum(r.sampled_failed for r in rows)
+    if sampled_failed:
+        above = sum(r.sampled_ranked_above for r in rows)
+        where = sorted({(r.gap, r.right_support_x) for r in rows if r.sampled_ranked_above})
+        lines.append(f"sampled episodes: {sampled_failed} failed; the learned reward scores {above} of them at least as "
+                     f"high as the layout's bridge" + (f" (gap, x: {', '.join(f'{g} {x}' for g, x in where)})"
+                                                       if where else ""))
     return "\n".join(lines)
