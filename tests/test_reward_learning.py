@@ -182,8 +182,14 @@ def test_the_cnn_learns_success_and_failure_that_the_planes_alone_do_not_show(ou
         before = accuracy(ensemble, test)
         ensemble.fit(train, 0.9, epochs=60, batch_size=8, rng=np.random.default_rng(0))
         results[step_features] = (before, accuracy(ensemble, test), ensemble.preference_probabilities(*batches(test)))
+        if step_features:
+            ensemble_with_outcome = ensemble
     before, after, _ = results[("success", "failure")]
     assert after == 1.0 and after > before
+    if outcome == "added":  # what a success and a failure are worth, as MLflow shows them per round
+        worth = ensemble_with_outcome.coefficient_metrics()
+        assert set(worth) == {"outcome_success", "outcome_failure"}
+        assert worth["outcome_success"] > 0 > worth["outcome_failure"]
     # The planes alone: identical planes, equal returns, P = 0.5 on every pair whatever the fit.
     torch.testing.assert_close(results[()][2], torch.full((1, len(test)), 0.5))
 

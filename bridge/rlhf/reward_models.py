@@ -354,10 +354,15 @@ class RewardEnsemble(nn.Module):
     def coefficient_metrics(self) -> dict[str, float]:
         """``w_<feature>`` (the members' mean), the cosine of that mean with θ* (plain and demeaned) and, for an
         ensemble, ``member_std_<feature>``: the members' spread (standard deviation over members, ddof 0).
-        Empty for non-linear models."""
+        For CNN members with ``outcome="added"``, ``outcome_<feature>``: what a success or a failure is worth
+        (the members' mean weight). Empty for other models."""
         members = self.member_coefficients
         if members is None:
-            return {}
+            first = self.members[0]
+            if getattr(first, "outcome", None) != "added":
+                return {}
+            weights = torch.stack([m.outcome_weight.detach() for m in self.members]).mean(0).cpu()
+            return {f"outcome_{FEATURE_NAMES[i]}": float(v) for i, v in zip(first.step_index, weights)}
         w, theta = members.mean(0), np.array(THETA_STAR)
         metrics = {f"w_{name}": float(v) for name, v in zip(FEATURE_NAMES, w)}
         metrics["cosine_theta"] = cosine(w, theta)
