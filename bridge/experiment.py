@@ -217,7 +217,7 @@ def log_run_artifacts(tracker: MlflowRun, run_dir: Path, files: Mapping[str, str
 RESUMABLE_CHANGES = ("progress", "threads", "device", "mlflow.", "report_row", "entry_point", "train.total_frames", "train.total_episodes",
                      "train.stop_at_success", "train.eval_every", "train.checkpoint_every", "rlhf.checkpoint_every")
 # Settings added after runs were started, with the value those runs had without the key: such a run goes on.
-ADDED_SETTINGS = {"reward_model.model.outcome": "joined"}
+ADDED_SETTINGS = {"reward_model.model.outcome": "joined", "reward_model.model.outcome_lr": "None"}
 RUN_CONFIG = "run_config.yaml"
 
 

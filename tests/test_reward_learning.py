@@ -209,6 +209,17 @@ def test_an_added_outcome_is_worth_the_same_on_every_picture_and_a_joined_one_is
         assert float((joined(won, observations) - joined(lost, observations)).std()) > 1e-3
 
 
+def test_the_added_weights_learn_at_their_own_rate():
+    pairs = outcome_pairs(random_episodes(8, seed=5), seed=0)
+    moved = {}
+    for outcome_lr in (None, 1e-2):
+        ensemble = RewardEnsemble([CNNRewardModel(seed=0, network=TINY_CNN, outcome="added", outcome_lr=outcome_lr)])
+        ensemble.fit(pairs, 0.9, epochs=5, batch_size=4, rng=np.random.default_rng(0))
+        moved[outcome_lr] = float(ensemble.members[0].outcome_weight.detach().abs().max())
+    # NAdam moves a weight by about its learning rate a step: 10 steps at 3e-5, then at 1e-2
+    assert moved[None] < 10 * 3e-5 * 1.5 and moved[1e-2] > 100 * moved[None]
+
+
 def test_the_cnn_reads_the_step_features_in_every_layout_the_loop_uses():
     model = CNNRewardModel(seed=0, network=TINY_CNN)
     batch = EpisodeBatch.of(random_episodes(3, seed=4), 0.9, with_observations=True)

@@ -128,6 +128,8 @@ class CNNRewardModel(RewardModel):
         step_features: names of the features (``bridge.sim.FEATURE_NAMES``) the reward reads beside the planes;
             empty: the state after the transition only.
         outcome: how they enter, ``"joined"`` or ``"added"`` (above).
+        outcome_lr: the learning rate of the added weights (``None``: ``lr``). At the network's 3e-5 they move
+            by at most about 3e-5 a step, a few tenths over a whole run.
 
     Raises:
         ValueError: for a name that is not a feature, or another ``outcome``.
@@ -139,7 +141,8 @@ class CNNRewardModel(RewardModel):
 
     def __init__(self, seed: int = 0, network: dict | NetworkSpec | None = None, lr: float = 3e-5,
                  weight_decay: float = 1e-4, grid_size: int = 15, bound: float = THETA_NORM,
-                 step_features: Sequence[str] = ("success", "failure"), outcome: str = "joined"):
+                 step_features: Sequence[str] = ("success", "failure"), outcome: str = "joined",
+                 outcome_lr: float | None = None):
         super().__init__()
         unknown = [name for name in step_features if name not in FEATURE_NAMES]
         if unknown:
@@ -158,6 +161,7 @@ class CNNRewardModel(RewardModel):
         if outcome == "added":
             self.outcome_weight = nn.Parameter(torch.zeros(len(self.step_index)))
         self.lr, self.weight_decay, self.bound = lr, weight_decay, bound
+        self.outcome_lr = lr if outcome_lr is None else outcome_lr
 
     def forward(self, features: torch.Tensor, next_observation: torch.Tensor | None = None) -> torch.Tensor:
         if next_observation is None:
@@ -187,7 +191,11 @@ class CNNRewardModel(RewardModel):
                        for m in self.modules())
 
     def make_optimizer(self) -> torch.optim.Optimizer:
-        return torch.optim.NAdam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        if self.outcome != "added" or self.outcome_lr == self.lr:
+            return torch.optim.NAdam(self.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+        network = [p for name, p in self.named_parameters() if name != "outcome_weight"]
+        return torch.optim.NAdam([{"params": network}, {"params": [self.outcome_weight], "lr": self.outcome_lr}],
+                                 lr=self.lr, weight_decay=self.weight_decay)
 
 
 class RewardEnsemble(nn.Module):

@@ -14,6 +14,7 @@ model:
     batch_norm: true
   step_features: [success, failure]
   outcome: joined
+  outcome_lr: null
   grid_size: ${sim.grid_size}
   lr: 3.0e-5              # NAdam, the report's
   weight_decay: 1.0e-4

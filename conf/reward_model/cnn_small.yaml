@@ -14,6 +14,7 @@ model:
   step_features: [success, failure]  # features of the step read beside the planes ([]: the planes only)
   outcome: joined         # how they enter: joined (with the encoder's output, into the head) | added (a learned
                           # weight each, added to the picture's bounded reward: worth the same on every layout)
+  outcome_lr: null        # the added weights' learning rate (null: lr's)
   grid_size: ${sim.grid_size}
   lr: 3.0e-5              # NAdam, the report's. Measured on 100 random-play comparisons, one round's fit: held-out
                           # accuracy 0.46 → 0.88 (0.86 at 1e-3, which overfits: loss 0.02 against 0.06)
