@@ -70,6 +70,7 @@ def test_the_person_cnn_presets_are_the_cnn_reward_taught_by_the_person_on_held_
         assert set(cfg.final_eval) >= {"heldout", "layouts"} and cfg.name == f"person_cnn-mu{friction}-seed2"
         # a success worth the same on every layout, fitted on every label
         assert cfg.reward_model.model.outcome == "added" and cfg.rlhf.reward_buffer >= cfg.schedule.total_queries
+        assert cfg.reward_model.model.outcome_lr > cfg.reward_model.model.lr
 
 
 def test_the_launcher_presets_compose():

@@ -13,14 +13,16 @@ entry_point: rlhf
 name: person_cnn-mu${sim.friction}-seed${seed}
 
 # What a success is worth is one learned weight, the same on every layout (reward_model.model.outcome=added),
-# and every fit uses every label so far. On two μ 0.4 runs' labels, the reward fitted like the default loop
-# (the last 100, 1000 epochs, success joined with the picture) ranked the policy's failure at or above the
-# fewest-block bridge on 6 of 9 and 25 of 31 of the layouts those runs failed; refitted on their first 300
-# labels for 333 epochs, on 3 and 8, and with the added outcome on 0 and 8 (launch/audit_reward.py --refit;
-# docs/towers/). The fits' cost: 250 epochs over up to 400 labels, no more than 1000 over 100 in any round.
+# learning at the linear reward's rate, and every fit uses every label so far. On two μ 0.4 runs' labels, the
+# reward fitted like the default loop (the last 100, 1000 epochs, success joined with the picture) ranked the
+# policy's failure at or above the fewest-block bridge on 6 of 9 and 25 of 31 of the layouts those runs
+# failed; refitted on their first 300 labels for 333 epochs, on 3 and 8; with the added outcome, on 0 and 8;
+# and with its weights at 1e-2, on 0 and 3 (launch/audit_reward.py --refit; docs/towers/). The fits' cost:
+# 250 epochs over up to 400 labels, no more than 1000 over 100 in any round.
 reward_model:
   model:
     outcome: added
+    outcome_lr: 1.0e-2
 rlhf:
   reward_buffer: 400          # ≥ schedule.total_queries: every label counts (the default loop: the last 100)
   reward_epochs: 250
