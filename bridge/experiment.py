@@ -243,7 +243,7 @@ def check_resumed_config(cfg: DictConfig, run_dir: Path) -> None:
         return
     started = {k: str(v) for k, v in OmegaConf.to_container(OmegaConf.load(path)).items()}
     for key, value in ADDED_SETTINGS.items():
-        if key not in started and key in current and any(k.startswith(key.rsplit(".", 1)[0] + ".") for k in started):
+        if key not in started and key in current:
             started[key] = value
     changed = sorted(k for k in set(started) | set(current)
                      if started.get(k) != current.get(k) and not k.startswith(RESUMABLE_CHANGES))

@@ -21,6 +21,7 @@ e.g. ``reward_model.model.outcome=added rlhf.reward_epochs=333``) is fitted on t
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 from pathlib import Path
 
@@ -66,7 +67,7 @@ def with_overrides(cfg, overrides: list[str]):
 
     from bridge.experiment import ADDED_SETTINGS
 
-    cfg = cfg.copy()
+    cfg = copy.deepcopy(cfg)  # the run's own config stays as it was
     for item in overrides:
         key, sep, value = item.partition("=")
         if not sep:
