@@ -11,12 +11,14 @@ from bridge.agents.sac import SACAgent, SACConfig
 from bridge.envs import BridgeEnv, LinearFeatureReward
 from bridge.envs.bridge_env import MaskedRandomPolicy
 from bridge.rlhf.feedback import SyntheticTeacher
-from bridge.rlhf.loop import RLHFConfig, RLHFLoop
+from bridge.agents.evaluate import play_episodes, policy_logits
+from bridge.rlhf.loop import RLHFConfig, RLHFLoop, round_seed
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog, bradley_terry_loss
 from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, RandomQuery
 from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble, cosine
 from bridge.rlhf.schedule import query_schedule
 from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, TaskSettings, play_random_episode
+from bridge.sim.distribution import task_distribution
 from bridge.sim.episode import Episode
 from bridge.sim.observation import NUM_PLANES
 
@@ -257,7 +259,7 @@ def test_relabel_shows_a_reward_model_the_observation_as_it_was_including_fricti
 
 
 # ------------------------------------------------------------------ the loop
-def tiny_loop(run_dir, rounds=3):
+def tiny_loop(run_dir, rounds=3, settings=GAPS_1_2):
     torch.manual_seed(0)
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
                      SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
@@ -266,8 +268,8 @@ def tiny_loop(run_dir, rounds=3):
                      final_stop_at_success=None, final_eval_every=0, eval_episodes=2,
                      heldout_pairs=10)
     return RLHFLoop(agent, ensemble, RandomQuery(), SyntheticTeacher(), [4] * rounds,
-                    lambda seed, reward: BridgeEnv(batch_size=(4,), settings=GAPS_1_2, reward=reward, seed=seed),
-                    cfg, GAPS_1_2, run_dir=run_dir, seed=7)
+                    lambda seed, reward: BridgeEnv(batch_size=(4,), settings=settings, reward=reward, seed=seed),
+                    cfg, settings, run_dir=run_dir, seed=7)
 
 
 def test_killed_mid_round_the_loop_resumes_loses_no_comparison_and_ends_like_an_uninterrupted_run(tmp_path):
@@ -294,6 +296,28 @@ def test_killed_mid_round_the_loop_resumes_loses_no_comparison_and_ends_like_an_
         [(c.round, c.index, c.label, c.first.directions) for c in b]
     np.testing.assert_allclose(resumed.ensemble.coefficients, uninterrupted.ensemble.coefficients, rtol=1e-5)
     assert resumed.state.frames == uninterrupted.state.frames
+
+
+def test_the_episodes_to_query_cover_every_training_layout_and_no_held_out_one(tmp_path):
+    settings = TaskSettings(friction=0.4, gaps=(1, 2, 3, 4, 5), gap_position="random", heldout_fraction=0.25,
+                            max_blocks=15)
+    loop = tiny_loop(tmp_path, settings=settings)
+    distribution = task_distribution(settings)
+    for k in range(2):
+        seen = {}
+        for e in loop.generate(400, seed=round_seed(loop.seed, k)):
+            seen.setdefault(e.gap, set()).add(e.right_support_x)
+        # each gap's layouts come from the draw, not from the gap's own draw: every training layout appears
+        assert {g: sorted(xs) for g, xs in seen.items()} == \
+            {g: sorted(distribution.layouts(g, "train")) for g in settings.gaps}
+
+
+def test_on_the_reports_task_the_episodes_to_query_are_those_of_bare_gaps(tmp_path):
+    loop = tiny_loop(tmp_path)
+    gaps = np.random.default_rng(11).choice(GAPS_1_2.gaps, size=30)
+    bare = play_episodes(policy_logits(loop.agent.actor), gaps, greedy=False, seed=11, settings=GAPS_1_2)
+    assert [(e.gap, e.directions) for e in loop.generate(30, seed=11)] == \
+        [(s.gap, tuple(s.directions)) for s in bare]
 
 
 def test_every_round_logs_its_wall_clock_per_stage(tmp_path, recorder):

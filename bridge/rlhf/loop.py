@@ -30,6 +30,7 @@ from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
 from bridge.rlhf.queries import QueryStrategy
 from bridge.rlhf.reward_models import RewardEnsemble
 from bridge.sim import BridgeSim, TaskSettings, play_random_episode
+from bridge.sim.distribution import task_distribution
 from bridge.sim.episode import Episode
 from bridge.sim.stability_cache import new_cache
 
@@ -210,10 +211,14 @@ class RLHFLoop:
         return loss, answered
 
     def generate(self, count: int, seed: int) -> list[Episode]:
-        """``count`` episodes of the sampled policy, gaps drawn uniformly."""
+        """``count`` episodes of the sampled policy on training tasks: gaps uniformly, then each gap's layout
+        and μ from the same generator (so every training layout is queried; the report's one task per gap
+        draws nothing more, and its episodes are those of a bare gap)."""
         rng = np.random.default_rng(seed)
         gaps = rng.choice(self.settings.gaps, size=count)
-        sims = play_episodes(policy_logits(self.agent.actor), gaps, greedy=False, seed=seed,
+        distribution = task_distribution(self.settings)
+        tasks = [distribution.draw(rng, gap=int(g)) for g in gaps]
+        sims = play_episodes(policy_logits(self.agent.actor), tasks, greedy=False, seed=seed,
                              settings=self.settings, cache=self.cache)
         return [Episode.from_sim(sim) for sim in sims]
 
