@@ -8,8 +8,10 @@ On every bridgeable layout of the run's gaps, the run's greedy policy plays once
 fewest-block bridge of the same layout; both are scored under the learned reward (the run's
 ``reward_model.pt``) and under θ*. Where the policy failed and the learned reward still scores its construction
 at least as high as the bridge, the reward is what is wrong there; where it prefers the bridge, the policy did
-not find it. Prints one line per layout and that count. ``--sampled N`` also plays N sampled episodes on every
-layout and counts the failures among them that the learned reward scores at least as high as the bridge.
+not find it. Prints one line per layout, with how many episodes of the reward's labels were played on it (a
+layout no label showed is one the reward was never taught), and those counts. ``--sampled N`` also plays N
+sampled episodes on every layout and counts the failures among them that the learned reward scores at least
+as high as the bridge.
 
 ``--refit LABELS`` asks what another fit would have learned from the same labels: instead of the run's
 ``reward_model.pt``, a fresh reward of the run's reward model (with the ``key=value`` overrides that follow,
@@ -99,11 +101,11 @@ def refit(cfg, comparisons: list, selection: tuple[str, int | None], seed: int):
     ensemble.fit(seen, cfg.rlhf.gamma, cfg.rlhf.reward_epochs, cfg.rlhf.reward_batch_size, np.random.default_rng(seed))
     decided = [c for c in unseen if c.label != 0.5]
     if not decided:
-        return ensemble, len(seen), None
+        return ensemble, seen, None
     first, second = (EpisodeBatch.of([getattr(c, side) for c in decided], cfg.rlhf.gamma, ensemble.needs_observations)
                      for side in ("first", "second"))
     accuracy = ensemble.preference_metrics(first, second, torch.tensor([c.label for c in decided]))["accuracy"]
-    return ensemble, len(seen), (accuracy, len(decided))
+    return ensemble, seen, (accuracy, len(decided))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -111,7 +113,8 @@ def main(argv: list[str] | None = None) -> None:
     from bridge.agents.checkpoint import load_checkpoint
     from bridge.agents.evaluate import policy_logits
     from bridge.experiment import make_agent, make_ensemble, task_settings
-    from bridge.rlhf.audit import audit_reward, format_audit
+    from bridge.rlhf.audit import audit_reward, format_audit, labelled_layouts
+    from bridge.rlhf.preferences import PreferenceLog
     from bridge.sim.distribution import PARTS
 
     torch.set_num_threads(args.threads)
@@ -124,24 +127,25 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(f"error: {run_dir} has no reward_model.pt: the run has not finished (launch/rlhf.py writes it last)")
     agent = make_agent(cfg, device="cpu")
     load_checkpoint(run_dir / "checkpoint", agent)
+    log = run_dir / "preferences.jsonl"
+    comparisons = PreferenceLog(log).comparisons if log.is_file() else None
     if args.refit is None:
         ensemble = make_ensemble(cfg, cfg.reward_model.ensemble_size)
         ensemble.load_state_dict(torch.load(run_dir / "reward_model.pt", map_location="cpu"))
         title = f"{run_dir.name}, its learned reward"
+        seen = comparisons
     else:
-        from bridge.rlhf.preferences import PreferenceLog
-
-        if not (run_dir / "preferences.jsonl").is_file():
+        if comparisons is None:
             sys.exit(f"error: {run_dir} has no preferences.jsonl: nothing to refit on")
         refit_cfg = with_overrides(cfg, args.overrides)
-        ensemble, seen, accuracy = refit(refit_cfg, PreferenceLog(run_dir / "preferences.jsonl").comparisons,
-                                         args.refit, args.seed)
-        title = (f"{run_dir.name}, a reward refitted on {seen} of its labels ({':'.join(map(str, filter(None, args.refit)))}"
+        ensemble, seen, accuracy = refit(refit_cfg, comparisons, args.refit, args.seed)
+        title = (f"{run_dir.name}, a reward refitted on {len(seen)} of its labels ({':'.join(map(str, filter(None, args.refit)))}"
                  f"{', ' + ' '.join(args.overrides) if args.overrides else ''}), {refit_cfg.rlhf.reward_epochs} epochs"
                  + (f"; accuracy on the {accuracy[1]} other decided labels {accuracy[0]:.2f}" if accuracy else ""))
     parts = PARTS if args.part == "all" else (args.part,)
     rows = audit_reward(policy_logits(agent.actor), ensemble, task_settings(cfg.sim), cfg.rlhf.gamma, parts=parts,
-                        sampled=args.sampled, seed=args.seed)
+                        sampled=args.sampled, seed=args.seed,
+                        labelled=None if seen is None else labelled_layouts(seen))
     print(f"{title}:\n{format_audit(rows)}")
 
 

@@ -9,9 +9,12 @@ import torch
 from bridge.agents.evaluate import policy_logits
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACAgent, SACConfig
-from bridge.rlhf.audit import audit_reward, format_audit
+from bridge.rlhf.audit import audit_reward, format_audit, labelled_layouts
+from bridge.rlhf.preferences import Comparison
 from bridge.rlhf.reward_models import LinearRewardModel, RewardEnsemble
-from bridge.sim import THETA_STAR, TaskSettings
+from bridge.sim import THETA_STAR, BridgeSim, TaskSettings, play_random_episode
+from bridge.sim.distribution import task_distribution
+from bridge.sim.episode import Episode
 from bridge.sim.observation import NUM_PLANES
 
 SETTINGS = TaskSettings(gaps=(1, 2, 3), gap_position="random", heldout_fraction=0.25)
@@ -70,3 +73,26 @@ def test_sampled_failures_are_ranked_against_the_bridge_by_the_learned_reward(po
     assert sum(r.sampled_ranked_above for r in upright) < sum(r.sampled_ranked_above for r in flipped)
     assert "sampled episodes:" in format_audit(upright)
     assert all(r.sampled_failed == 0 for r in audit_reward(policy, linear(THETA_STAR), SETTINGS, 0.9, parts=["train"]))
+
+
+def test_each_layout_shows_how_many_labelled_episodes_were_played_on_it(policy):
+    distribution = task_distribution(SETTINGS)
+    x1, x3 = distribution.layouts(1, "train")[0], distribution.layouts(3, "train")[-1]
+
+    def episode(gap, x):
+        sim = BridgeSim(gap, SETTINGS, right_support_x=x)
+        play_random_episode(sim, np.random.default_rng(gap + x))
+        return Episode.from_sim(sim)
+
+    comparisons = [Comparison(0, i, episode(1, x1), episode(g, x), 1.0, "test", 0.0)
+                   for i, (g, x) in enumerate([(1, x1), (3, x3), (3, x3)])]
+    labelled = labelled_layouts(comparisons)
+    assert labelled == {(1, x1): 4, (3, x3): 2}
+    rows = audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9, labelled=labelled)
+    assert {(r.gap, r.right_support_x): r.labelled for r in rows if r.labelled} == {(1, x1): 4, (3, x3): 2}
+    assert all(r.labelled == 0 for r in rows if (r.gap, r.right_support_x) not in labelled)
+    train = [r for r in rows if r.part == "train"]
+    unlabelled_failures = sum(not r.policy_success and r.labelled == 0 for r in rows)
+    text = format_audit(rows)
+    assert f"labels: episodes on 2 of the {len(train)} training layouts; {unlabelled_failures} of the " in text
+    assert "labels:" not in format_audit(audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9))

@@ -114,7 +114,7 @@ def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(t
     assert audit.returncode == 0, audit.stderr[-3000:]
     lines = audit.stdout.splitlines()
     assert any(line.startswith("train ") for line in lines) and any(line.startswith("heldout ") for line in lines)
-    assert "bridgeable layouts; on" in lines[-1]
+    assert "bridgeable layouts; on" in lines[-1] and lines[-2].startswith("labels: episodes on ")
     script = [sys.executable, str(ROOT / "launch" / "audit_reward.py"), str(tmp_path / "run")]
     refit = subprocess.run(script + ["--refit", "first:8", "--sampled", "2", "rlhf.reward_epochs=5"],
                            capture_output=True, text=True, timeout=600, cwd=ROOT)  # what would another fit learn?

@@ -10,14 +10,15 @@ distribution the policy was trained on, each ranked against the layout's bridge.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
-from typing import Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from bridge.agents.evaluate import LogitsFn, play_episodes
-from bridge.rlhf.preferences import EpisodeBatch
+from bridge.rlhf.preferences import Comparison, EpisodeBatch
 from bridge.rlhf.reward_models import RewardEnsemble
 from bridge.sim import THETA_STAR, TaskSettings
 from bridge.sim.distribution import PARTS, TaskDraw, task_distribution
@@ -38,6 +39,7 @@ class LayoutAudit:
         same: the policy built exactly the search's bridge (the same directions).
         sampled_failed: of the sampled episodes played on the layout, those that failed.
         sampled_ranked_above: of those, the ones the learned reward scores at least as high as the bridge.
+        labelled: episodes on this layout among the compared ones the reward was fitted on (``None``: not given).
     """
 
     part: str
@@ -53,6 +55,7 @@ class LayoutAudit:
     same: bool
     sampled_failed: int = 0
     sampled_ranked_above: int = 0
+    labelled: int | None = None
 
     @property
     def reward_prefers_policy(self) -> bool:
@@ -60,9 +63,14 @@ class LayoutAudit:
         return not self.same and self.policy_learned >= self.fewest_learned
 
 
+def labelled_layouts(comparisons: Iterable[Comparison]) -> collections.Counter:
+    """How many of the compared episodes were played on each layout, keyed by (gap, right support x)."""
+    return collections.Counter((e.gap, e.right_support_x) for c in comparisons for e in (c.first, c.second))
+
+
 def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSettings, gamma: float,
                  parts: Sequence[str] = PARTS, theta: Sequence[float] = THETA_STAR, sampled: int = 0,
-                 seed: int = 0) -> list[LayoutAudit]:
+                 seed: int = 0, labelled: Mapping[tuple[int, int], int] | None = None) -> list[LayoutAudit]:
     """Every bridgeable layout of every gap of ``settings`` (at its μ), in ``parts`` of its task distribution.
 
     Args:
@@ -71,6 +79,7 @@ def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSett
             is the mean of the members' returns.
         gamma: the discount of the returns (the run's ``rlhf.gamma``).
         sampled: sampled (not greedy) episodes of the policy to play on every layout as well, seeded by ``seed``.
+        labelled: the episodes of the reward's labels per layout (:func:`labelled_layouts`), shown beside each.
 
     Raises:
         ValueError: for a part that is not ``"train"`` or ``"heldout"``.
@@ -99,21 +108,29 @@ def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSett
                                 bridge.num_blocks, learned[0], learned[1],
                                 episodes[0].discounted_return(theta, gamma), episodes[1].discounted_return(theta, gamma),
                                 sim.directions == bridge.directions, len(failures),
-                                sum(r >= learned[1] for r in learned[2:])))
+                                sum(r >= learned[1] for r in learned[2:]),
+                                None if labelled is None else labelled.get((task.gap, task.right_support_x), 0)))
     return rows
 
 
 def format_audit(rows: Sequence[LayoutAudit]) -> str:
-    """One line per layout, then, over the layouts the policy failed, how often the reward is to blame."""
-    lines = ["part     gap  x   policy: bridged blocks learned   θ*  | fewest bridge: blocks learned   θ*  | "
-             "learned reward prefers"]
+    """One line per layout, then, over the layouts the policy failed, how often the reward is to blame (and, where
+    the rows say how many labelled episodes each layout had, how many of the failed layouts had none)."""
+    counted = bool(rows) and all(r.labelled is not None for r in rows)
+    lines = ["part     gap  x " + (" labelled" if counted else "") +
+             "  policy: bridged blocks learned   θ*  | fewest bridge: blocks learned   θ*  | learned reward prefers"]
     for r in rows:
-        lines.append(f"{r.part:8s} {r.gap:3d} {r.right_support_x:2d}   {'yes' if r.policy_success else 'no':>6s} "
+        lines.append(f"{r.part:8s} {r.gap:3d} {r.right_support_x:2d} " + (f"{r.labelled:9d}" if counted else "") +
+                     f"  {'yes' if r.policy_success else 'no':>6s} "
                      f"{r.policy_blocks:6d} {r.policy_learned:7.2f} {r.policy_theta:5.2f} | {r.fewest_blocks:14d} "
                      f"{r.fewest_learned:7.2f} {r.fewest_theta:5.2f} | "
                      f"{'(the same)' if r.same else 'the policy' if r.reward_prefers_policy else 'the bridge'}")
     failed = [r for r in rows if not r.policy_success]
     blamed = sum(r.reward_prefers_policy for r in failed)
+    if counted:
+        train = [r for r in rows if r.part == "train"]
+        lines.append(f"labels: episodes on {sum(r.labelled > 0 for r in train)} of the {len(train)} training layouts; "
+                     f"{sum(r.labelled == 0 for r in failed)} of the {len(failed)} failed layouts had none")
     lines.append(f"the policy failed {len(failed)} of {len(rows)} bridgeable layouts; on {blamed} of them the "
                  f"learned reward scores its failure at least as high as the search's bridge (the reward is wrong "
                  f"there), on {len(failed) - blamed} it prefers the bridge (the policy did not find it)")
