@@ -1,4 +1,4 @@
-"""Is it the reward or the policy? A finished RLHF run's learned reward judged against the exact search.
+"""Is it the reward or the policy? An RLHF run's learned reward judged against the exact search.
 
     python launch/audit_reward.py outputs/rlhf/<name>                 # every layout, training and held-out
     python launch/audit_reward.py outputs/rlhf/<name> --part train --sampled 4
@@ -6,7 +6,8 @@
 
 On every bridgeable layout of the run's gaps, the run's greedy policy plays once and the search rebuilds the
 fewest-block bridge of the same layout; both are scored under the learned reward (the run's
-``reward_model.pt``) and under θ*. Where the policy failed and the learned reward still scores its construction
+``reward_model.pt``; for a run not finished, the reward and policy of its last checkpoint, which the title says) and
+under θ*. Where the policy failed and the learned reward still scores its construction
 at least as high as the bridge, the reward is what is wrong there; where it prefers the bridge, the policy did
 not find it. Prints one line per layout, with how many episodes of the reward's labels were played on it (a
 layout no label showed is one the reward was never taught), and those counts. ``--sampled N`` also plays N
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import logging
 import sys
 from pathlib import Path
 
@@ -34,7 +36,7 @@ from evaluate import run_config  # launch/evaluate.py: the config a run folder w
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dir", type=Path, help="a finished launch/rlhf.py run folder (outputs/rlhf/<name>)")
+    parser.add_argument("run_dir", type=Path, help="a launch/rlhf.py run folder (outputs/rlhf/<name>); one not finished is audited at its last checkpoint")
     parser.add_argument("--part", choices=["train", "heldout", "all"], default="all",
                         help="the layouts training saw, those it never saw, or both")
     parser.add_argument("--sampled", type=int, default=0, metavar="N",
@@ -108,6 +110,20 @@ def refit(cfg, comparisons: list, selection: tuple[str, int | None], seed: int):
     return ensemble, seen, (accuracy, len(decided))
 
 
+def checkpoint_stage(loop: dict, rounds: int) -> str:
+    """Where an unfinished run's last checkpoint stands, in words (``loop``: the loop's saved state)."""
+    stopped, frames = loop.get("stopped"), loop["frames"]
+    if loop.get("finished"):
+        where = f"after its {rounds} rounds and its final training"
+    elif stopped is None:
+        where = f"after {loop['next_round']} of {rounds} rounds"
+    else:
+        stage = "the final training" if stopped["stage"] >= rounds else f"round {stopped['stage']}'s policy training"
+        where = f"{stopped['progress']['episodes']} episodes into {stage} ({rounds} rounds)"
+        frames += stopped["progress"]["frames"]
+    return f"the reward and policy of its last checkpoint, {where}, {frames} transitions"
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     from bridge.agents.checkpoint import load_checkpoint
@@ -118,21 +134,27 @@ def main(argv: list[str] | None = None) -> None:
     from bridge.sim.distribution import PARTS
 
     torch.set_num_threads(args.threads)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # its buffer's INFO lines would interleave with the table
     run_dir = args.run_dir.resolve()
     try:
         cfg = run_config(run_dir)
     except FileNotFoundError as err:
         sys.exit(f"error: {err}")
-    if not (run_dir / "reward_model.pt").is_file():
-        sys.exit(f"error: {run_dir} has no reward_model.pt: the run has not finished (launch/rlhf.py writes it last)")
     agent = make_agent(cfg, device="cpu")
-    load_checkpoint(run_dir / "checkpoint", agent)
+    checkpoint = load_checkpoint(run_dir / "checkpoint", agent)
+    finished = (run_dir / "reward_model.pt").is_file()
+    if checkpoint is None:
+        sys.exit(f"error: {run_dir} has no checkpoint: the run has not finished its first round")
     log = run_dir / "preferences.jsonl"
     comparisons = PreferenceLog(log).comparisons if log.is_file() else None
     if args.refit is None:
         ensemble = make_ensemble(cfg, cfg.reward_model.ensemble_size)
-        ensemble.load_state_dict(torch.load(run_dir / "reward_model.pt", map_location="cpu"))
-        title = f"{run_dir.name}, its learned reward"
+        if finished:
+            ensemble.load_state_dict(torch.load(run_dir / "reward_model.pt", map_location="cpu"))
+            title = f"{run_dir.name}, its learned reward"
+        else:  # a run still going (or killed): the reward and the policy of its last checkpoint
+            ensemble.load_state_dict(checkpoint["ensemble"])
+            title = f"{run_dir.name}, not finished: {checkpoint_stage(checkpoint['loop'], cfg.schedule.rounds)}"
         seen = comparisons
     else:
         if comparisons is None:

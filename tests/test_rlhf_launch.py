@@ -113,9 +113,16 @@ def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(t
                            capture_output=True, text=True, timeout=600, cwd=ROOT)  # is it the reward or the policy?
     assert audit.returncode == 0, audit.stderr[-3000:]
     lines = audit.stdout.splitlines()
+    assert lines[0].startswith("run, its learned reward:"), lines[0]
     assert any(line.startswith("train ") for line in lines) and any(line.startswith("heldout ") for line in lines)
     assert "bridgeable layouts; on" in lines[-1] and lines[-2].startswith("labels: episodes on ")
     script = [sys.executable, str(ROOT / "launch" / "audit_reward.py"), str(tmp_path / "run")]
+    (tmp_path / "run" / "reward_model.pt").rename(tmp_path / "reward_model.pt")  # as if the run were still going
+    going = subprocess.run(script, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    (tmp_path / "reward_model.pt").rename(tmp_path / "run" / "reward_model.pt")
+    assert going.returncode == 0, going.stderr[-3000:]
+    assert going.stdout.splitlines()[0].startswith("run, not finished: the reward and policy of its last checkpoint, after its ")
+    assert going.stdout.splitlines()[1:] == lines[1:]  # the last checkpoint holds the final reward and policy
     refit = subprocess.run(script + ["--refit", "first:8", "--sampled", "2", "rlhf.reward_epochs=5"],
                            capture_output=True, text=True, timeout=600, cwd=ROOT)  # what would another fit learn?
     assert refit.returncode == 0, refit.stderr[-3000:]
@@ -127,3 +134,16 @@ def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(t
                          (["--refit", "middle:3"], "expected first:N, last:N or all")):
         out = subprocess.run(script + bad, capture_output=True, text=True, timeout=600, cwd=ROOT)
         assert out.returncode != 0 and message in out.stderr, (bad, out.stderr[-2000:])
+
+
+def test_the_audit_names_where_an_unfinished_runs_checkpoint_stands():
+    sys.path.insert(0, str(ROOT / "launch"))
+    from audit_reward import checkpoint_stage
+
+    between = {"next_round": 7, "frames": 5000, "finished": False, "stopped": None}
+    assert checkpoint_stage(between, 21) == "the reward and policy of its last checkpoint, after 7 of 21 rounds, 5000 transitions"
+    inside = dict(between, stopped={"stage": 7, "progress": {"episodes": 120, "frames": 900}})
+    assert checkpoint_stage(inside, 21).endswith("120 episodes into round 7's policy training (21 rounds), 5900 transitions")
+    final = dict(between, next_round=21, stopped={"stage": 21, "progress": {"episodes": 3851, "frames": 30000}})
+    assert "3851 episodes into the final training (21 rounds), 35000 transitions" in checkpoint_stage(final, 21)
+    assert "after its 21 rounds and its final training" in checkpoint_stage(dict(between, finished=True), 21)
