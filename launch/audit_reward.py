@@ -10,7 +10,8 @@ fewest-block bridge of the same layout; both are scored under the learned reward
 under θ*. Where the policy failed and the learned reward still scores its construction
 at least as high as the bridge, the reward is what is wrong there; where it prefers the bridge, the policy did
 not find it. Prints one line per layout, with how many episodes of the reward's labels were played on it (a
-layout no label showed is one the reward was never taught), and those counts. ``--sampled N`` also plays N
+layout no label showed is one the reward was never taught), and those counts, and how many of each gap's
+labelled episodes bridged it (none: the teacher was never shown a bridge of that gap). ``--sampled N`` also plays N
 sampled episodes on every layout and counts the failures among them that the learned reward scores at least
 as high as the bridge.
 
@@ -167,7 +168,8 @@ def main(argv: list[str] | None = None) -> None:
     parts = PARTS if args.part == "all" else (args.part,)
     rows = audit_reward(policy_logits(agent.actor), ensemble, task_settings(cfg.sim), cfg.rlhf.gamma, parts=parts,
                         sampled=args.sampled, seed=args.seed,
-                        labelled=None if seen is None else labelled_layouts(seen))
+                        labelled=None if seen is None else labelled_layouts(seen),
+                        labelled_bridges=None if seen is None else labelled_layouts(seen, bridged=True))
     print(f"{title}:\n{format_audit(rows)}")
 
 

@@ -15,6 +15,7 @@ from bridge.rlhf.reward_models import LinearRewardModel, RewardEnsemble
 from bridge.sim import THETA_STAR, BridgeSim, TaskSettings, play_random_episode
 from bridge.sim.distribution import task_distribution
 from bridge.sim.episode import Episode
+from bridge.sim.search import solve_layout
 from bridge.sim.observation import NUM_PLANES
 
 SETTINGS = TaskSettings(gaps=(1, 2, 3), gap_position="random", heldout_fraction=0.25)
@@ -86,13 +87,21 @@ def test_each_layout_shows_how_many_labelled_episodes_were_played_on_it(policy):
 
     comparisons = [Comparison(0, i, episode(1, x1), episode(g, x), 1.0, "test", 0.0)
                    for i, (g, x) in enumerate([(1, x1), (3, x3), (3, x3)])]
+    bridge = Episode.from_sim(solve_layout(3, SETTINGS, x3, theta=None).replay())
+    comparisons.append(Comparison(0, 3, bridge, episode(3, x3), 1.0, "test", 0.0))
+    randoms_bridged = sum(e.success for c in comparisons[:3] for e in (c.first, c.second))
     labelled = labelled_layouts(comparisons)
-    assert labelled == {(1, x1): 4, (3, x3): 2}
-    rows = audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9, labelled=labelled)
-    assert {(r.gap, r.right_support_x): r.labelled for r in rows if r.labelled} == {(1, x1): 4, (3, x3): 2}
+    bridges = labelled_layouts(comparisons, bridged=True)
+    assert labelled == {(1, x1): 4, (3, x3): 4} and bridges[(3, x3)] >= 1 and sum(bridges.values()) == randoms_bridged + 1
+    rows = audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9, labelled=labelled, labelled_bridges=bridges)
+    assert {(r.gap, r.right_support_x): r.labelled for r in rows if r.labelled} == {(1, x1): 4, (3, x3): 4}
     assert all(r.labelled == 0 for r in rows if (r.gap, r.right_support_x) not in labelled)
     train = [r for r in rows if r.part == "train"]
     unlabelled_failures = sum(not r.policy_success and r.labelled == 0 for r in rows)
     text = format_audit(rows)
     assert f"labels: episodes on 2 of the {len(train)} training layouts; {unlabelled_failures} of the " in text
+    assert (f"labels: episodes that bridged, of the labelled ones, per gap: gap 1 {bridges[(1, x1)]} of 4, gap 2 0 of 0, "
+            f"gap 3 {bridges[(3, x3)]} of 4") in text  # a gap no label showed a bridge of is one the teacher never saw built
+    without = audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9, labelled=labelled)
+    assert "bridged, of the labelled" not in format_audit(without) and "labels: episodes on 2 " in format_audit(without)
     assert "labels:" not in format_audit(audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9))

@@ -40,6 +40,7 @@ class LayoutAudit:
         sampled_failed: of the sampled episodes played on the layout, those that failed.
         sampled_ranked_above: of those, the ones the learned reward scores at least as high as the bridge.
         labelled: episodes on this layout among the compared ones the reward was fitted on (``None``: not given).
+        labelled_bridges: of those, the ones that bridged the gap: the successes the teacher was shown there.
     """
 
     part: str
@@ -56,6 +57,7 @@ class LayoutAudit:
     sampled_failed: int = 0
     sampled_ranked_above: int = 0
     labelled: int | None = None
+    labelled_bridges: int | None = None
 
     @property
     def reward_prefers_policy(self) -> bool:
@@ -63,14 +65,17 @@ class LayoutAudit:
         return not self.same and self.policy_learned >= self.fewest_learned
 
 
-def labelled_layouts(comparisons: Iterable[Comparison]) -> collections.Counter:
-    """How many of the compared episodes were played on each layout, keyed by (gap, right support x)."""
-    return collections.Counter((e.gap, e.right_support_x) for c in comparisons for e in (c.first, c.second))
+def labelled_layouts(comparisons: Iterable[Comparison], bridged: bool = False) -> collections.Counter:
+    """How many of the compared episodes were played on each layout, keyed by (gap, right support x); with
+    ``bridged``, only those that bridged the gap."""
+    return collections.Counter((e.gap, e.right_support_x) for c in comparisons for e in (c.first, c.second)
+                               if e.success or not bridged)
 
 
 def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSettings, gamma: float,
                  parts: Sequence[str] = PARTS, theta: Sequence[float] = THETA_STAR, sampled: int = 0,
-                 seed: int = 0, labelled: Mapping[tuple[int, int], int] | None = None) -> list[LayoutAudit]:
+                 seed: int = 0, labelled: Mapping[tuple[int, int], int] | None = None,
+                 labelled_bridges: Mapping[tuple[int, int], int] | None = None) -> list[LayoutAudit]:
     """Every bridgeable layout of every gap of ``settings`` (at its μ), in ``parts`` of its task distribution.
 
     Args:
@@ -80,6 +85,7 @@ def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSett
         gamma: the discount of the returns (the run's ``rlhf.gamma``).
         sampled: sampled (not greedy) episodes of the policy to play on every layout as well, seeded by ``seed``.
         labelled: the episodes of the reward's labels per layout (:func:`labelled_layouts`), shown beside each.
+        labelled_bridges: of those, the ones that bridged (``labelled_layouts(..., bridged=True)``), summed per gap.
 
     Raises:
         ValueError: for a part that is not ``"train"`` or ``"heldout"``.
@@ -109,13 +115,15 @@ def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSett
                                 episodes[0].discounted_return(theta, gamma), episodes[1].discounted_return(theta, gamma),
                                 sim.directions == bridge.directions, len(failures),
                                 sum(r >= learned[1] for r in learned[2:]),
-                                None if labelled is None else labelled.get((task.gap, task.right_support_x), 0)))
+                                None if labelled is None else labelled.get((task.gap, task.right_support_x), 0),
+                                None if labelled_bridges is None else labelled_bridges.get((task.gap, task.right_support_x), 0)))
     return rows
 
 
 def format_audit(rows: Sequence[LayoutAudit]) -> str:
     """One line per layout, then, over the layouts the policy failed, how often the reward is to blame (and, where
-    the rows say how many labelled episodes each layout had, how many of the failed layouts had none)."""
+    the rows say how many labelled episodes each layout had, how many of the failed layouts had none, and how many
+    of each gap's labelled episodes bridged it: a gap whose labels hold no bridge never showed the teacher one)."""
     counted = bool(rows) and all(r.labelled is not None for r in rows)
     lines = ["part     gap  x " + (" labelled" if counted else "") +
              "  policy: bridged blocks learned   θ*  | fewest bridge: blocks learned   θ*  | learned reward prefers"]
@@ -127,6 +135,11 @@ def format_audit(rows: Sequence[LayoutAudit]) -> str:
                      f"{'(the same)' if r.same else 'the policy' if r.reward_prefers_policy else 'the bridge'}")
     failed = [r for r in rows if not r.policy_success]
     blamed = sum(r.reward_prefers_policy for r in failed)
+    if counted and all(r.labelled_bridges is not None for r in rows):
+        gaps = sorted({r.gap for r in rows})
+        lines.append("labels: episodes that bridged, of the labelled ones, per gap: " + ", ".join(
+            f"gap {g} {sum(r.labelled_bridges for r in rows if r.gap == g)} of {sum(r.labelled for r in rows if r.gap == g)}"
+            for g in gaps))
     if counted:
         train = [r for r in rows if r.part == "train"]
         lines.append(f"labels: episodes on {sum(r.labelled > 0 for r in train)} of the {len(train)} training layouts; "
