@@ -1,5 +1,6 @@
 """The RLHF components and loop: schedule, Bradley–Terry, teachers, queries, fitting, relabelling, resume."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -344,3 +345,21 @@ def test_a_cnn_reward_model_is_seeded_without_reseeding_torch():
     assert torch.equal(torch.rand(3), expected)  # the caller's generator went on as if nothing happened
     b = CNNRewardModel(seed=5, network=network, grid_size=5)
     assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))
+
+
+def test_the_final_trainings_probe_plays_final_probe_episodes_a_gap(tmp_path, monkeypatch):
+    import bridge.agents.training as training
+
+    played = []
+
+    def counting(logits_fn, settings, episodes_per_gap, **kwargs):
+        played.append(episodes_per_gap)
+        return evaluate_on(logits_fn, settings, episodes_per_gap, **kwargs)
+
+    evaluate_on = training.evaluate
+    monkeypatch.setattr(training, "evaluate", counting)
+    loop = tiny_loop(tmp_path, rounds=1)
+    loop.cfg = dataclasses.replace(loop.cfg, final_episodes=8, final_eval_every=16, final_probe_episodes=3,
+                                   final_stop_at_success=1.1)  # never reached: every probe runs
+    loop.run()
+    assert played and set(played) == {3}

@@ -56,6 +56,9 @@ class RLHFConfig:
         final_episodes: SAC episodes on the final reward after the last round (20 000).
         final_stop_at_success: stop that training once greedy success reaches this on every gap.
         final_eval_every: transitions between greedy evaluations in the final training.
+        final_probe_episodes: greedy episodes per gap in each of those evaluations, on training tasks. The report's
+            task is one deterministic episode a gap, so one is all of it; on random layouts one episode sees one
+            layout a gap, and the probe can pass while other layouts fail.
         checkpoint_every: transitions between checkpoints inside a policy improvement, so that a run killed
             in the final training (hours at low friction) loses no more than this.
         eval_episodes: sampled episodes per gap in each round's evaluation.
@@ -71,6 +74,7 @@ class RLHFConfig:
     final_episodes: int = 20_000
     final_stop_at_success: float | None = 0.95
     final_eval_every: int = 10_000
+    final_probe_episodes: int = 1
     checkpoint_every: int = 10_000
     eval_episodes: int = 20
     heldout_pairs: int = 200
@@ -269,7 +273,8 @@ class RLHFLoop:
             start = time.perf_counter()
             self.improve_policy(self.cfg.final_episodes, seed=round_seed(self.seed, len(self.counts)),
                                 stop_at_success=self.cfg.final_stop_at_success,
-                                eval_every=self.cfg.final_eval_every, eval_episodes=1, stage=len(self.counts))
+                                eval_every=self.cfg.final_eval_every, eval_episodes=self.cfg.final_probe_episodes,
+                                stage=len(self.counts))
             metrics["time/final_policy_s"] = time.perf_counter() - start  # this process's share, if resumed
             self.state.finished = True
             self.save_checkpoint()

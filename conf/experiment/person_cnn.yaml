@@ -26,3 +26,5 @@ reward_model:
 rlhf:
   reward_buffer: 400          # ≥ schedule.total_queries: every label counts (the default loop: the last 100)
   reward_epochs: 250
+  final_probe_episodes: 20    # the final training's probe: 20 training layouts a gap, not 1 (one let μ 0.7's stop
+                              # come with gap 6 at 0.50 on its training layouts)
