@@ -75,6 +75,7 @@ def test_a_run_folder_refuses_to_continue_with_other_settings(tmp_path):
     (tmp_path / "checkpoint").mkdir()
     check_resumed_config(OmegaConf.merge(cfg, {"progress": False, "train": {"total_frames": 99}}), tmp_path)
     check_resumed_config(OmegaConf.merge(cfg, {"entry_point": "rlhf", "rlhf": {"checkpoint_every": 5}}), tmp_path)
+    check_resumed_config(OmegaConf.merge(cfg, {"rlhf": {"final_probe_episodes": 20}}), tmp_path)  # the key is new
     with pytest.raises(ValueError, match=r"schedule.rounds: 5 → 7\); rerunning continues a run"):
         check_resumed_config(OmegaConf.merge(cfg, {"schedule": {"rounds": 7}}), tmp_path)
 
