@@ -15,8 +15,8 @@ from bridge.rlhf.reward_models import LinearRewardModel, RewardEnsemble
 from bridge.sim import THETA_STAR, BridgeSim, TaskSettings, play_random_episode
 from bridge.sim.distribution import task_distribution
 from bridge.sim.episode import Episode
-from bridge.sim.search import solve_layout
 from bridge.sim.observation import NUM_PLANES
+from bridge.sim.search import solve_layout
 
 SETTINGS = TaskSettings(gaps=(1, 2, 3), gap_position="random", heldout_fraction=0.25)
 
