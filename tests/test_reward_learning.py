@@ -15,12 +15,13 @@ from bridge.envs import BridgeEnv
 from bridge.rlhf.feedback import SyntheticTeacher
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.preferences import Comparison, EpisodeBatch
-from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, InfoGainQuery, RandomQuery
+from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, InfoGainQuery, OutcomeQuery, RandomQuery
 from bridge.rlhf.reward_models import (CNNRewardModel, LinearRewardModel, RewardEnsemble, RewardModel,
                                        StepTable, preference_variance)
 from bridge.sim import FEATURE_NAMES, BridgeSim, Feature, StabilityCache, TaskSettings, play_random_episode
 from bridge.sim.episode import Episode
 from bridge.sim.observation import NUM_PLANES
+from bridge.sim.search import solve_layout
 
 ROOT = Path(__file__).resolve().parents[1]
 CACHE = StabilityCache()
@@ -142,6 +143,69 @@ def test_info_gain_selects_its_best_candidates_and_composes(fitted):
     assert set(chosen) == best and len(set(i for pair in chosen for i in pair)) == 20
     cfg = compose("query=info_gain")
     assert type(instantiate(cfg.query)) is InfoGainQuery and cfg.query.ensemble_size == 3
+
+
+# ------------------------------------------------------------------ outcome queries
+def failures_on(gap, n, seed):
+    rng, out = np.random.default_rng(seed), []
+    while len(out) < n:
+        sim = BridgeSim(gap=gap, cache=CACHE)
+        play_random_episode(sim, rng)
+        if not sim.success:
+            out.append(Episode.from_sim(sim))
+    return out
+
+
+def test_outcome_queries_label_a_rare_bridge_that_uniform_pairs_mostly_miss():
+    bridge = Episode.from_sim(solve_layout(3, theta=None).replay())
+    assert bridge.success
+    pool = failures_on(3, 79, seed=1) + [bridge]  # one gap-3 episode in 80 bridged, as a policy's rare find
+    outcomes, uniform = OutcomeQuery(oversampling=10), RandomQuery()
+    assert outcomes.episodes_needed(4) == 80
+    found = {"outcomes": 0, "random": 0}
+    for seed in range(20):
+        order = np.random.default_rng(seed).permutation(len(pool))
+        episodes = [pool[i] for i in order]
+        at = int(np.flatnonzero(order == len(pool) - 1)[0])
+        for name, query in (("outcomes", outcomes), ("random", uniform)):
+            chosen = query.select(episodes, 4, None, 0.9, np.random.default_rng(100 + seed))
+            assert len(chosen) == 4 and len({i for pair in chosen for i in pair}) == 8
+            found[name] += any(at in pair for pair in chosen)
+        assert outcomes.statistics["chosen_bridged"] == pytest.approx(1 / 8)
+        assert outcomes.statistics["candidate_bridged"] == pytest.approx(1 / 80)
+    # Every round's labels hold the bridge; uniform pairs show it in 4 of 40 candidate pairs' worth of rounds.
+    assert found["outcomes"] == 20 and found["random"] <= 8
+
+
+def test_an_episode_s_rarity_is_the_share_of_its_gap_that_ended_alike():
+    bridge1 = Episode.from_sim(solve_layout(1, theta=None).replay())
+    fell = failures_on(1, 1, seed=2) + failures_on(3, 3, seed=3)
+    episodes = [bridge1] * 5 + fell
+    share = OutcomeQuery.rarity(episodes)
+    assert share[:5].tolist() == [5 / 6] * 5 and share[5] == pytest.approx(1 / 6)  # gap 1 mostly bridges: its failure is rare
+    gap3 = {}
+    for e in fell[1:]:
+        gap3[e.failure_reason] = gap3.get(e.failure_reason, 0) + 1
+    assert share[6:].tolist() == [gap3[e.failure_reason] / 3 for e in fell[1:]]
+    query = OutcomeQuery(oversampling=4)
+    for seed in range(5):
+        candidates = query.candidates(len(episodes), np.random.default_rng(seed))
+        chosen = query.select(episodes, 2, None, 0.9, np.random.default_rng(seed))
+        rarest = sorted(candidates, key=lambda pair: min(share[i] for i in pair))[:2]
+        assert [min(share[i] for i in pair) for pair in chosen] == [min(share[i] for i in pair) for pair in rarest]
+        assert any(5 in pair for pair in candidates) == any(5 in pair for pair in chosen)  # the rare failure, if drawn
+
+
+def test_outcome_queries_compose_and_refuse_bad_settings():
+    cfg = compose("query=outcomes")
+    from hydra.utils import instantiate
+
+    query = instantiate(cfg.query)
+    assert type(query) is OutcomeQuery and query.oversampling == 10 and query.ensemble_size is None
+    with pytest.raises(ValueError, match="query.oversampling must be ≥ 1"):
+        OutcomeQuery(oversampling=0.5)
+    with pytest.raises(ValueError, match="query.ensemble_size must be ≥ 1"):
+        OutcomeQuery(ensemble_size=0)
 
 
 # ------------------------------------------------------------------ §3: the CNN reward

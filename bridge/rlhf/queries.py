@@ -7,6 +7,7 @@ Contract: ``episodes_needed(n)`` says how many episodes to generate for ``n`` qu
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import Sequence
 
 import numpy as np
@@ -89,6 +90,66 @@ class RandomQuery(QueryStrategy):
         if pairs and ensemble is not None and len(ensemble.members) > 1:
             self._measure(self.probabilities(episodes, pairs, ensemble, gamma), torch.arange(len(pairs)))
         return pairs
+
+
+def outcome(episode: Episode) -> str:
+    """How an episode ended, as the animation shows it: ``"bridged"``, or the simulator's reason for failing."""
+    return "bridged" if episode.success else (episode.failure_reason or "failed")
+
+
+class OutcomeQuery(QueryStrategy):
+    """The pairs that show the round's rarest outcomes first; no reward model is asked.
+
+    The round's episodes are paired off into ``oversampling·n`` disjoint random candidates, as for the ensemble
+    strategies. An episode's rarity is the share of its gap's episodes that ended the same way (bridged, or the
+    failure's reason); a candidate scores the rarity of its rarer episode, and the ``n`` rarest are kept, ties in
+    the candidates' random order. So a bridge that few of its gap's episodes reach is labelled in the round it
+    happens, and so is a failure where most episodes bridge. Uniform pairs label a bridge that one episode in a
+    hundred reaches once in fifty pairs; a teacher that ranks failures by how close the two sides came
+    (``feedback=person``) gives a tower that has not yet spanned no credit until a bridge is labelled.
+
+    Args:
+        oversampling: candidate pairs per query (the round generates ``2·oversampling·n`` episodes; they only
+            feed the choice of pairs, never the policy's replay buffer).
+        ensemble_size: reward models to fit (``None``: ``reward_model.ensemble_size``), as for ``RandomQuery``.
+
+    Attributes:
+        statistics: besides the members' spread (for an ensemble), ``candidate_bridged`` and ``chosen_bridged``:
+            the share of the candidates' and of the chosen pairs' episodes that bridged.
+
+    Raises:
+        ValueError: for ``oversampling < 1`` or an ensemble size below 1.
+    """
+
+    def __init__(self, oversampling: float = 10.0, ensemble_size: int | None = None):
+        if oversampling < 1:
+            raise ValueError(f"query.oversampling must be ≥ 1, got {oversampling}")
+        if ensemble_size is not None and ensemble_size < 1:
+            raise ValueError(f"query.ensemble_size must be ≥ 1 (or null: reward_model.ensemble_size), got {ensemble_size}")
+        self.oversampling, self.ensemble_size = float(oversampling), ensemble_size
+
+    @staticmethod
+    def rarity(episodes: Sequence[Episode]) -> np.ndarray:
+        """Per episode, the share of its gap's episodes that ended as it did (smaller is rarer)."""
+        endings = Counter((e.gap, outcome(e)) for e in episodes)
+        per_gap = Counter(e.gap for e in episodes)
+        return np.array([endings[e.gap, outcome(e)] / per_gap[e.gap] for e in episodes])
+
+    def select(self, episodes, n, ensemble, gamma, rng):
+        pairs = self.candidates(len(episodes), rng)
+        share = self.rarity(episodes)
+        score = np.array([min(share[i], share[j]) for i, j in pairs])
+        best = np.argsort(score, kind="stable")[:n]
+        chosen = [pairs[int(k)] for k in best]
+        bridged = np.array([e.success for e in episodes], dtype=float)
+        self.statistics = {}
+        if chosen and ensemble is not None and len(ensemble.members) > 1:
+            self._measure(self.probabilities(episodes, pairs, ensemble, gamma), torch.as_tensor(best))
+        if chosen:
+            self.statistics.update({
+                "candidate_bridged": float(np.mean([bridged[i] + bridged[j] for i, j in pairs]) / 2),
+                "chosen_bridged": float(np.mean([bridged[i] + bridged[j] for i, j in chosen]) / 2)})
+        return chosen
 
 
 class _ScoredQuery(QueryStrategy):
