@@ -177,23 +177,28 @@ def test_outcome_queries_label_a_rare_bridge_that_uniform_pairs_mostly_miss():
     assert found["outcomes"] == 20 and found["random"] <= 8
 
 
-def test_an_episode_s_rarity_is_the_share_of_its_gap_that_ended_alike():
+def test_rare_endings_come_first_and_the_rest_are_uniform_pairs():
     bridge1 = Episode.from_sim(solve_layout(1, theta=None).replay())
-    fell = failures_on(1, 1, seed=2) + failures_on(3, 3, seed=3)
-    episodes = [bridge1] * 5 + fell
-    share = OutcomeQuery.rarity(episodes)
-    assert share[:5].tolist() == [5 / 6] * 5 and share[5] == pytest.approx(1 / 6)  # gap 1 mostly bridges: its failure is rare
-    gap3 = {}
-    for e in fell[1:]:
-        gap3[e.failure_reason] = gap3.get(e.failure_reason, 0) + 1
-    assert share[6:].tolist() == [gap3[e.failure_reason] / 3 for e in fell[1:]]
-    query = OutcomeQuery(oversampling=4)
+    fell = failures_on(1, 1, seed=2) + failures_on(3, 30, seed=3)
+    episodes = [bridge1] * 9 + fell  # gap 1 mostly bridges: its one failure is rare; gap 3 mostly falls
+    share = OutcomeQuery.shares(episodes)
+    assert share[:9].tolist() == [0.9] * 9 and share[9] == pytest.approx(0.1)
+    ends = [e.failure_reason for e in fell[1:]]
+    assert share[10:].tolist() == [ends.count(r) / 30 for r in ends]
+    query = OutcomeQuery(oversampling=3, rare_share=0.1)
+    uniform = RandomQuery()
     for seed in range(5):
         candidates = query.candidates(len(episodes), np.random.default_rng(seed))
-        chosen = query.select(episodes, 2, None, 0.9, np.random.default_rng(seed))
-        rarest = sorted(candidates, key=lambda pair: min(share[i] for i in pair))[:2]
-        assert [min(share[i] for i in pair) for pair in chosen] == [min(share[i] for i in pair) for pair in rarest]
-        assert any(5 in pair for pair in candidates) == any(5 in pair for pair in chosen)  # the rare failure, if drawn
+        score = [min(share[i] for i in pair) for pair in candidates]
+        rare = sorted((p for p, s in zip(candidates, score) if s <= 0.1), key=lambda p: min(share[i] for i in p))
+        rest = [p for p, s in zip(candidates, score) if s > 0.1]
+        chosen = query.select(episodes, 6, None, 0.9, np.random.default_rng(seed))
+        assert chosen == (rare + rest)[:6] and len(rare) >= 1  # the gap-1 failure, or a rare way of failing gap 3
+        assert query.statistics["chosen_rare"] == pytest.approx(len(rare[:6]) / 6)
+        # With no rare ending at all, the pairs are random's.
+        plain = [bridge1] * 20
+        assert query.select(plain, 4, None, 0.9, np.random.default_rng(seed)) == \
+            uniform.select(plain, 4, None, 0.9, np.random.default_rng(seed))
 
 
 def test_outcome_queries_compose_and_refuse_bad_settings():
@@ -201,11 +206,13 @@ def test_outcome_queries_compose_and_refuse_bad_settings():
     from hydra.utils import instantiate
 
     query = instantiate(cfg.query)
-    assert type(query) is OutcomeQuery and query.oversampling == 10 and query.ensemble_size is None
+    assert type(query) is OutcomeQuery and query.oversampling == 10 and query.rare_share == 0.1 and query.ensemble_size is None
     with pytest.raises(ValueError, match="query.oversampling must be ≥ 1"):
         OutcomeQuery(oversampling=0.5)
     with pytest.raises(ValueError, match="query.ensemble_size must be ≥ 1"):
         OutcomeQuery(ensemble_size=0)
+    with pytest.raises(ValueError, match=r"query.rare_share must be in \(0, 1\]"):
+        OutcomeQuery(rare_share=0)
 
 
 # ------------------------------------------------------------------ §3: the CNN reward

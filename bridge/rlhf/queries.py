@@ -98,38 +98,44 @@ def outcome(episode: Episode) -> str:
 
 
 class OutcomeQuery(QueryStrategy):
-    """The pairs that show the round's rarest outcomes first; no reward model is asked.
+    """Pairs that show the round's rare outcomes first, then uniform pairs; no reward model is asked.
 
     The round's episodes are paired off into ``oversampling·n`` disjoint random candidates, as for the ensemble
-    strategies. An episode's rarity is the share of its gap's episodes that ended the same way (bridged, or the
-    failure's reason); a candidate scores the rarity of its rarer episode, and the ``n`` rarest are kept, ties in
-    the candidates' random order. So a bridge that few of its gap's episodes reach is labelled in the round it
-    happens, and so is a failure where most episodes bridge. Uniform pairs label a bridge that one episode in a
-    hundred reaches once in fifty pairs; a teacher that ranks failures by how close the two sides came
-    (``feedback=person``) gives a tower that has not yet spanned no credit until a bridge is labelled.
+    strategies. An episode's share is that of its gap's episodes that ended the same way (bridged, or the
+    failure's reason); a candidate whose rarer episode's share is at most ``rare_share`` is rare. The rare
+    candidates come first, the rarest first, and the rest of the ``n`` are the other candidates in their random
+    order, as ``query=random`` would pair them. So a bridge that few of its gap's episodes reach is labelled in
+    the round it happens, and so is a failure where most episodes bridge, while every gap keeps its share of the
+    labels. Uniform pairs label a bridge that one episode in a hundred reaches once in fifty pairs; a teacher that
+    ranks failures by how close the two sides came (``feedback=person``) gives a tower that has not yet spanned
+    no credit until a bridge is labelled.
 
     Args:
         oversampling: candidate pairs per query (the round generates ``2·oversampling·n`` episodes; they only
             feed the choice of pairs, never the policy's replay buffer).
+        rare_share: the largest share of its gap's episodes an outcome may have to be rare, in (0, 1].
         ensemble_size: reward models to fit (``None``: ``reward_model.ensemble_size``), as for ``RandomQuery``.
 
     Attributes:
-        statistics: besides the members' spread (for an ensemble), ``candidate_bridged`` and ``chosen_bridged``:
-            the share of the candidates' and of the chosen pairs' episodes that bridged.
+        statistics: besides the members' spread (for an ensemble), ``candidate_bridged`` and ``chosen_bridged``
+            (the share of the candidates' and of the chosen pairs' episodes that bridged) and ``chosen_rare`` (the
+            share of the chosen pairs that were rare).
 
     Raises:
-        ValueError: for ``oversampling < 1`` or an ensemble size below 1.
+        ValueError: for ``oversampling < 1``, ``rare_share`` outside (0, 1] or an ensemble size below 1.
     """
 
-    def __init__(self, oversampling: float = 10.0, ensemble_size: int | None = None):
+    def __init__(self, oversampling: float = 10.0, rare_share: float = 0.1, ensemble_size: int | None = None):
         if oversampling < 1:
             raise ValueError(f"query.oversampling must be ≥ 1, got {oversampling}")
+        if not 0 < rare_share <= 1:
+            raise ValueError(f"query.rare_share must be in (0, 1], got {rare_share}")
         if ensemble_size is not None and ensemble_size < 1:
             raise ValueError(f"query.ensemble_size must be ≥ 1 (or null: reward_model.ensemble_size), got {ensemble_size}")
-        self.oversampling, self.ensemble_size = float(oversampling), ensemble_size
+        self.oversampling, self.rare_share, self.ensemble_size = float(oversampling), float(rare_share), ensemble_size
 
     @staticmethod
-    def rarity(episodes: Sequence[Episode]) -> np.ndarray:
+    def shares(episodes: Sequence[Episode]) -> np.ndarray:
         """Per episode, the share of its gap's episodes that ended as it did (smaller is rarer)."""
         endings = Counter((e.gap, outcome(e)) for e in episodes)
         per_gap = Counter(e.gap for e in episodes)
@@ -137,18 +143,21 @@ class OutcomeQuery(QueryStrategy):
 
     def select(self, episodes, n, ensemble, gamma, rng):
         pairs = self.candidates(len(episodes), rng)
-        share = self.rarity(episodes)
+        share = self.shares(episodes)
         score = np.array([min(share[i], share[j]) for i, j in pairs])
-        best = np.argsort(score, kind="stable")[:n]
-        chosen = [pairs[int(k)] for k in best]
-        bridged = np.array([e.success for e in episodes], dtype=float)
+        rare = np.flatnonzero(score <= self.rare_share)
+        rare = rare[np.argsort(score[rare], kind="stable")]
+        best = np.concatenate([rare, np.flatnonzero(score > self.rare_share)])[:n].astype(int)
+        chosen = [pairs[k] for k in best]
         self.statistics = {}
         if chosen and ensemble is not None and len(ensemble.members) > 1:
             self._measure(self.probabilities(episodes, pairs, ensemble, gamma), torch.as_tensor(best))
         if chosen:
+            bridged = np.array([e.success for e in episodes], dtype=float)
             self.statistics.update({
                 "candidate_bridged": float(np.mean([bridged[i] + bridged[j] for i, j in pairs]) / 2),
-                "chosen_bridged": float(np.mean([bridged[i] + bridged[j] for i, j in chosen]) / 2)})
+                "chosen_bridged": float(np.mean([bridged[i] + bridged[j] for i, j in chosen]) / 2),
+                "chosen_rare": float(np.mean(score[best] <= self.rare_share))})
         return chosen
 
 
