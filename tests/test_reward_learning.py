@@ -173,6 +173,7 @@ def test_outcome_queries_label_a_rare_bridge_that_uniform_pairs_mostly_miss():
             found[name] += any(at in pair for pair in chosen)
         assert outcomes.statistics["chosen_bridged"] == pytest.approx(1 / 8)
         assert outcomes.statistics["candidate_bridged"] == pytest.approx(1 / 80)
+        assert outcomes.statistics["candidate_bridges_gap3"] == outcomes.statistics["chosen_bridges_gap3"] == 1
     # Every round's labels hold the bridge; uniform pairs show it in 4 of 40 candidate pairs' worth of rounds.
     assert found["outcomes"] == 20 and found["random"] <= 8
 

@@ -118,8 +118,9 @@ class OutcomeQuery(QueryStrategy):
 
     Attributes:
         statistics: besides the members' spread (for an ensemble), ``candidate_bridged`` and ``chosen_bridged``
-            (the share of the candidates' and of the chosen pairs' episodes that bridged) and ``chosen_rare`` (the
-            share of the chosen pairs that were rare).
+            (the share of the candidates' and of the chosen pairs' episodes that bridged), ``chosen_rare`` (the
+            share of the chosen pairs that were rare), and per gap ``candidate_bridges_gap<g>`` and
+            ``chosen_bridges_gap<g>`` (how many of its candidate and chosen episodes bridged).
 
     Raises:
         ValueError: for ``oversampling < 1``, ``rare_share`` outside (0, 1] or an ensemble size below 1.
@@ -158,6 +159,11 @@ class OutcomeQuery(QueryStrategy):
                 "candidate_bridged": float(np.mean([bridged[i] + bridged[j] for i, j in pairs]) / 2),
                 "chosen_bridged": float(np.mean([bridged[i] + bridged[j] for i, j in chosen]) / 2),
                 "chosen_rare": float(np.mean(score[best] <= self.rare_share))})
+            for gap in sorted({e.gap for e in episodes}):
+                self.statistics[f"candidate_bridges_gap{gap}"] = float(sum(
+                    episodes[i].success and episodes[i].gap == gap for pair in pairs for i in pair))
+                self.statistics[f"chosen_bridges_gap{gap}"] = float(sum(
+                    episodes[i].success and episodes[i].gap == gap for pair in chosen for i in pair))
         return chosen
 
 
