@@ -17,11 +17,9 @@
 # of 1000 episodes, then up to 20 000; 100 episodes per gap): add schedule.rounds=21 rlhf.policy_episodes=1000
 # rlhf.final_episodes=20000 rlhf.final_eval_every=10000 final_eval.report.episodes_per_gap=100
 # final_eval.sampled.episodes_per_gap=100 to the command for it.
-# Measured on a 2-core CPU shared with other work (nice -n 10, threads=1, seed 0; 2026-12-15): the heaviest job,
-# query=disagreement schedule.total_queries=400, 3 min 39 s wall-clock (153 s of CPU, 14 400 transitions); the
-# lightest, query=random schedule.total_queries=25, 2 min 43 s (97 s of CPU). Both final trainings stopped at
-# the probe; one that never reaches 0.95 trains all 3 000 episodes and takes longer. The 60 jobs: about 3 h
-# one at a time, about 1 h 30 min two at a time (hydra/launcher=workstation threads=1).
+# Measured on a 2-core CPU (threads=1, two jobs at a time, hydra/launcher=workstation; 2026-12-22): the 12 jobs of
+# 25 labels in 44 min, the 24 of 100 and 400 labels in 64 min; a final training that never reaches 0.95 trains
+# all 3 000 episodes (9 of those 36 did). The 60 jobs: about 3 h two at a time.
 # The study below was run with the default agent in grid coordinates (agent=fast), kept here so that its figures
 # hold; +experiment=general itself now uses agent=egocentric (add agent=egocentric to the command for it).
 defaults:
