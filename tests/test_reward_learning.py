@@ -344,6 +344,27 @@ def test_the_loop_logs_the_initial_coefficients_and_the_members_spread(tmp_path,
         assert metrics["queries/chosen_p_variance"] >= metrics["queries/candidate_p_variance"] > 0
 
 
+def test_a_round_with_outcome_queries_logs_the_bridges_it_saw_and_labelled(tmp_path, recorder):
+    torch.manual_seed(0)
+    settings = TaskSettings(gaps=(1, 2))
+    agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
+                     SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
+    cfg = RLHFConfig(policy_episodes=8, reward_epochs=10, reward_batch_size=4, final_episodes=8,
+                     final_stop_at_success=None, final_eval_every=0, eval_episodes=1, heldout_pairs=10)
+    loop = RLHFLoop(agent, RewardEnsemble([LinearRewardModel(seed=0)]), OutcomeQuery(oversampling=10),
+                    SyntheticTeacher(), [4], lambda seed, reward: BridgeEnv(batch_size=(4,), settings=settings,
+                                                                            reward=reward, seed=seed),
+                    cfg, settings, run_dir=tmp_path, tracker=recorder, seed=3)
+    metrics = loop.run_round(0)
+    played = loop.generate(loop.query.episodes_needed(4), seed=0)
+    assert len(played) == 80 and len(loop.preferences) == 4
+    for gap in (1, 2):
+        assert 0 <= metrics[f"queries/chosen_bridges_gap{gap}"] <= metrics[f"queries/candidate_bridges_gap{gap}"]
+    assert metrics["queries/candidate_bridges_gap1"] > 0  # an untrained policy bridges gap 1 now and then
+    labelled = sum(e.success for c in loop.preferences.comparisons for e in (c.first, c.second))
+    assert labelled == metrics["queries/chosen_bridges_gap1"] + metrics["queries/chosen_bridges_gap2"]
+
+
 def test_a_random_query_measures_an_ensembles_spread_and_not_a_single_models(fitted):
     episodes = random_episodes(20, seed=12)
     query = RandomQuery()
