@@ -24,6 +24,17 @@ def _ensemble_error(got) -> str:
             f"reward_model.ensemble_size (for one reward model, use query=random)")
 
 
+def _check_oversampling(oversampling: float) -> None:
+    if oversampling < 1:
+        raise ValueError(f"query.oversampling must be ≥ 1, got {oversampling}")
+
+
+def _check_ensemble_size(ensemble_size: int | None) -> None:
+    """For the strategies that need no ensemble: any size from 1, or ``None``."""
+    if ensemble_size is not None and ensemble_size < 1:
+        raise ValueError(f"query.ensemble_size must be ≥ 1 (or null: reward_model.ensemble_size), got {ensemble_size}")
+
+
 class QueryStrategy:
     """Base class: pairs drawn uniformly without replacement (each episode in at most one pair).
 
@@ -80,8 +91,7 @@ class RandomQuery(QueryStrategy):
     """
 
     def __init__(self, ensemble_size: int | None = None):
-        if ensemble_size is not None and ensemble_size < 1:
-            raise ValueError(f"query.ensemble_size must be ≥ 1 (or null: reward_model.ensemble_size), got {ensemble_size}")
+        _check_ensemble_size(ensemble_size)
         self.ensemble_size = ensemble_size
 
     def select(self, episodes, n, ensemble, gamma, rng):
@@ -127,12 +137,10 @@ class OutcomeQuery(QueryStrategy):
     """
 
     def __init__(self, oversampling: float = 10.0, rare_share: float = 0.1, ensemble_size: int | None = None):
-        if oversampling < 1:
-            raise ValueError(f"query.oversampling must be ≥ 1, got {oversampling}")
+        _check_oversampling(oversampling)
         if not 0 < rare_share <= 1:
             raise ValueError(f"query.rare_share must be in (0, 1], got {rare_share}")
-        if ensemble_size is not None and ensemble_size < 1:
-            raise ValueError(f"query.ensemble_size must be ≥ 1 (or null: reward_model.ensemble_size), got {ensemble_size}")
+        _check_ensemble_size(ensemble_size)
         self.oversampling, self.rare_share, self.ensemble_size = float(oversampling), float(rare_share), ensemble_size
 
     @staticmethod
@@ -155,15 +163,14 @@ class OutcomeQuery(QueryStrategy):
             self._measure(self.probabilities(episodes, pairs, ensemble, gamma), torch.as_tensor(best))
         if chosen:
             bridged = np.array([e.success for e in episodes], dtype=float)
-            self.statistics.update({
-                "candidate_bridged": float(np.mean([bridged[i] + bridged[j] for i, j in pairs]) / 2),
-                "chosen_bridged": float(np.mean([bridged[i] + bridged[j] for i, j in chosen]) / 2),
-                "chosen_rare": float(np.mean(score[best] <= self.rare_share))})
-            for gap in sorted({e.gap for e in episodes}):
-                self.statistics[f"candidate_bridges_gap{gap}"] = float(sum(
-                    episodes[i].success and episodes[i].gap == gap for pair in pairs for i in pair))
-                self.statistics[f"chosen_bridges_gap{gap}"] = float(sum(
-                    episodes[i].success and episodes[i].gap == gap for pair in chosen for i in pair))
+            gaps = np.array([e.gap for e in episodes])
+            shown, labelled = np.ravel(pairs), np.ravel(chosen)
+            self.statistics.update({"candidate_bridged": float(bridged[shown].mean()),
+                                    "chosen_bridged": float(bridged[labelled].mean()),
+                                    "chosen_rare": float(np.mean(score[best] <= self.rare_share))})
+            for gap in np.unique(gaps):
+                self.statistics[f"candidate_bridges_gap{gap}"] = float(bridged[shown][gaps[shown] == gap].sum())
+                self.statistics[f"chosen_bridges_gap{gap}"] = float(bridged[labelled][gaps[labelled] == gap].sum())
         return chosen
 
 
@@ -175,8 +182,7 @@ class _ScoredQuery(QueryStrategy):
     """
 
     def __init__(self, oversampling: float = 2.0, ensemble_size: int = 3):
-        if oversampling < 1:
-            raise ValueError(f"query.oversampling must be ≥ 1, got {oversampling}")
+        _check_oversampling(oversampling)
         if ensemble_size is None or ensemble_size < 2:
             raise ValueError(_ensemble_error(ensemble_size))
         self.oversampling, self.ensemble_size = float(oversampling), int(ensemble_size)
