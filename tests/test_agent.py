@@ -91,6 +91,38 @@ def test_lower_bound_clamps_the_critic_target():
         assert free.loss._compute_target(data).min() < -40.0
 
 
+def test_a_lower_bound_that_follows_the_rewards_is_the_lowest_stored_reward(tmp_path):
+    """``lowest_reward``: the bound is the lowest reward stored, lowered as transitions come, recomputed from the
+    whole buffer when it is relabelled or reloaded, and the critic's target is clamped there, not at −2."""
+    agent = tiny_agent(target_lower_bound="lowest_reward")
+    assert agent.target_lower_bound is None  # nothing stored: no bound yet
+    data = random_transitions()
+    rewards = torch.linspace(-3.0, 1.0, data.numel()).reshape(data.get(("next", "reward")).shape)
+    data.set(("next", "reward"), rewards)
+    agent.store(data)
+    assert agent.target_lower_bound == pytest.approx(-3.0)
+    lower = random_transitions(seed=1)
+    lower.set(("next", "reward"), torch.full_like(lower.get(("next", "reward")), -7.0))
+    agent.store(lower)
+    assert agent.target_lower_bound == pytest.approx(-7.0)
+    with torch.no_grad():
+        targets = agent.loss._compute_target(lower)
+    assert targets.min() >= -7.0 - 1e-6 and targets.min() < -2.0  # a fixed −2 would have lifted these
+    agent.relabel(lambda features, observation: -0.5 + 0.1 * features[..., 0])
+    relabelled = agent.buffer.storage._storage.get(("next", "reward"))[: len(agent.buffer)]
+    assert agent.target_lower_bound == pytest.approx(float(relabelled.min())) and agent.target_lower_bound > -1.0
+    agent.save_buffer(tmp_path / "buffer")
+    reloaded = tiny_agent(target_lower_bound="lowest_reward")
+    reloaded.load_buffer(tmp_path / "buffer")
+    assert reloaded.target_lower_bound == pytest.approx(agent.target_lower_bound)
+    assert tiny_agent(target_lower_bound=-2.0).target_lower_bound == -2.0  # a number stays what it is
+
+
+def test_an_unknown_lower_bound_is_refused_with_the_allowed_values():
+    with pytest.raises(ValueError, match=r"agent\.sac\.target_lower_bound='lowest'.*a number, null or 'lowest_reward'"):
+        SACConfig(target_lower_bound="lowest")
+
+
 BATCH_NORM_STATISTICS = ("running_mean", "running_var", "num_batches_tracked")
 
 

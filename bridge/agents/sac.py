@@ -27,6 +27,8 @@ from bridge.sim.observation import FRICTION_PLANE
 
 # Masked logits are −1e8, not −inf: with −inf the first actor loss is NaN (0·(−inf)); docs/contributing.md#torchrl-traps.
 MASKED_LOGIT = -1e8
+# ``target_lower_bound`` that follows the rewards the agent learns from (see SACConfig).
+LOWEST_REWARD = "lowest_reward"
 OBSERVATION_KEYS = ("observation", ("next", "observation"))
 
 
@@ -43,7 +45,11 @@ class SACConfig:
         alpha_init: initial entropy temperature α.
         alpha_lr: learning rate of log α (Adam).
         target_entropy: target policy entropy, nats.
-        target_lower_bound: lower bound on the Q target (the report's −2); ``None`` for none.
+        target_lower_bound: lower bound on the Q target: a number (the report's −2, the failure penalty of θ*),
+            ``None`` for none, or ``"lowest_reward"``: the lowest one-step reward among the stored transitions,
+            kept up to date as they are stored and relabelled. The report's −2 is a bound on θ*'s scale; a
+            learned reward has its own (a CNN reward's failing step can cost −7), and a fixed −2 then lifts
+            every failure's value to about −2 and can rank a span that falls above a tower that stands.
         updates_per_step: updates per environment transition once ``warmup`` transitions are stored.
         warmup: transitions stored before the first update.
         buffer_capacity: transitions kept in the replay buffer.
@@ -58,11 +64,21 @@ class SACConfig:
     alpha_init: float = 1.0
     alpha_lr: float = 1e-3
     target_entropy: float = 0.5
-    target_lower_bound: float | None = -2.0
+    target_lower_bound: float | str | None = -2.0
     updates_per_step: float = 1.0
     warmup: int = 512
     buffer_capacity: int = 1_000_000
     loss_function: str = "smooth_l1"
+
+    def __post_init__(self):
+        bound = self.target_lower_bound
+        if isinstance(bound, str) and bound != LOWEST_REWARD:
+            raise ValueError(f"agent.sac.target_lower_bound={bound!r}: allowed are a number, null or {LOWEST_REWARD!r}")
+
+    @property
+    def follows_rewards(self) -> bool:
+        """True if the target's lower bound is the lowest stored reward rather than a constant."""
+        return self.target_lower_bound == LOWEST_REWARD
 
 
 def make_actor(in_planes: int, grid: int, spec: NetworkSpec) -> ProbabilisticActor:
@@ -178,7 +194,7 @@ def make_loss(actor: ProbabilisticActor, qnet: TensorDictModule, cfg: SACConfig,
         delay_qvalue=True,
         # Batch norm updates running statistics in place, which vmap over the twin critics forbids.
         deactivate_vmap=batch_norm,
-        target_lower_bound=cfg.target_lower_bound,
+        target_lower_bound=None if cfg.follows_rewards else cfg.target_lower_bound,  # set by SACAgent then
     )
     loss.make_value_estimator(gamma=cfg.gamma)
     return loss
@@ -257,6 +273,23 @@ class SACAgent:
     def store(self, transitions: TensorDictBase) -> None:
         """Add a flat batch of transitions to the replay buffer."""
         self.buffer.extend(compact(transitions.select(*self.stored_keys(), strict=False).clone()))
+        if self.cfg.follows_rewards and transitions.numel():
+            lowest = float(transitions.get(("next", "reward")).min())
+            current = self.loss.target_lower_bound
+            self.loss.target_lower_bound = lowest if current is None else min(current, lowest)
+
+    @property
+    def target_lower_bound(self) -> float | None:
+        """The lower bound on the critic's target now in use (``None``: none)."""
+        return self.loss.target_lower_bound
+
+    def _bound_from_buffer(self) -> None:
+        """With ``target_lower_bound="lowest_reward"``: the lowest reward the buffer holds (after a relabelling
+        or a reload; between them, :meth:`store` only lowers it, so a reward overwritten in a full buffer
+        can keep it lower than the buffer's lowest, a looser bound)."""
+        n = len(self.buffer)
+        if self.cfg.follows_rewards and n:
+            self.loss.target_lower_bound = float(self.buffer.storage._storage.get(("next", "reward"))[:n].min())
 
     @staticmethod
     def stored_keys() -> list:
@@ -320,6 +353,7 @@ class SACAgent:
             observation = expand(kept).get(("next", "observation"))
             new = on_device_of(reward, part.get(("next", "features")), observation)
             rewards[start : start + new.shape[0]] = new.reshape(rewards[start : start + new.shape[0]].shape)
+        self._bound_from_buffer()
 
     def save_buffer(self, path: Path) -> None:
         """Write the stored transitions (not the whole preallocated capacity) to the folder ``path``.
@@ -340,3 +374,4 @@ class SACAgent:
         if meta["count"]:
             self.buffer.extend(TensorDict.load_memmap(str(path / "transitions")).clone())
         self.buffer._writer._cursor = meta["cursor"]
+        self._bound_from_buffer()
