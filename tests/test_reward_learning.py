@@ -348,7 +348,8 @@ def test_a_round_with_outcome_queries_logs_the_bridges_it_saw_and_labelled(tmp_p
     torch.manual_seed(0)
     settings = TaskSettings(gaps=(1, 2))
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
-                     SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
+                     SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25,
+                               target_lower_bound="lowest_reward"))
     cfg = RLHFConfig(policy_episodes=8, reward_epochs=10, reward_batch_size=4, final_episodes=8,
                      final_stop_at_success=None, final_eval_every=0, eval_episodes=1, heldout_pairs=10)
     loop = RLHFLoop(agent, RewardEnsemble([LinearRewardModel(seed=0)]), OutcomeQuery(oversampling=10),
@@ -363,6 +364,9 @@ def test_a_round_with_outcome_queries_logs_the_bridges_it_saw_and_labelled(tmp_p
     assert metrics["queries/candidate_bridges_gap1"] > 0  # an untrained policy bridges gap 1 now and then
     labelled = sum(e.success for c in loop.preferences.comparisons for e in (c.first, c.second))
     assert labelled == metrics["queries/chosen_bridges_gap1"] + metrics["queries/chosen_bridges_gap2"]
+    # the critic's bound is the lowest reward the buffer holds under the fitted reward, and it is logged
+    stored = agent.buffer.storage._storage.get(("next", "reward"))[: len(agent.buffer)]
+    assert metrics["policy/target_lower_bound"] == pytest.approx(float(stored.min()))
 
 
 def test_a_random_query_measures_an_ensembles_spread_and_not_a_single_models(fitted):

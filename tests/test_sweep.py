@@ -71,6 +71,8 @@ def test_the_person_cnn_presets_are_the_cnn_reward_taught_by_the_person_on_held_
         # a success worth the same on every layout, fitted on every label
         assert cfg.reward_model.model.outcome == "added" and cfg.rlhf.reward_buffer >= cfg.schedule.total_queries
         assert cfg.reward_model.model.outcome_lr > cfg.reward_model.model.lr
+        # rare endings labelled first; the critic's bound on the learned reward's scale, not θ*'s
+        assert cfg.query._target_.endswith("OutcomeQuery") and cfg.agent.sac.target_lower_bound == "lowest_reward"
 
 
 def test_the_launcher_presets_compose():

@@ -301,6 +301,8 @@ class RLHFLoop:
         metrics.update({f"queries/{name}": v for name, v in self.query.statistics.items()})
         metrics.update({"queries/total": len(self.preferences), "queries/round": n_answered,
                         "queries/pending": self.feedback.pending(), "policy/frames": self.state.frames})
+        if self.agent.target_lower_bound is not None:
+            metrics["policy/target_lower_bound"] = self.agent.target_lower_bound
         logits = policy_logits(self.agent.actor)
         for mode, greedy, episodes in (("sampled", False, self.cfg.eval_episodes), ("greedy", True, 1)):
             results = evaluate(logits, self.settings, episodes, greedy=greedy, seed=self.seed + k, gamma=self.cfg.gamma,

@@ -8,6 +8,7 @@ defaults:
   - general
   - override /feedback: person
   - override /reward_model: cnn_egocentric
+  - override /query: outcomes
 
 entry_point: rlhf
 name: person_cnn-mu${sim.friction}-seed${seed}
@@ -28,3 +29,15 @@ rlhf:
   reward_epochs: 250
   final_probe_episodes: 20    # the final training's probe: 20 training layouts a gap, not 1 (one let μ 0.7's stop
                               # come with gap 6 at 0.50 on its training layouts)
+
+# The rare endings first (query=outcomes): a freshly initialised policy bridges gaps 3–5 at μ 0.4 about once in
+# 1 800 sampled episodes, and with uniform pairs one seed's 400 labels held none of those bridges; with this
+# strategy the same seed labelled twelve in its first four rounds (docs/towers/).
+# The critic's target bounded at the lowest reward stored, not at θ*'s −2: this reward makes a falling span's last
+# step cost about −7, and a bound of −2 ranked that span above the tower. Continued from the same checkpoint of
+# a final training stuck at 0.05 on gap 3's training layouts through its first six probes, the bound on the reward's
+# scale gave 1.00 at the next probe, 10 000 transitions on, where the run left at −2 stayed at 0.05
+# (docs/algorithm.md#a-lower-bound-on-the-scale-of-the-reward).
+agent:
+  sac:
+    target_lower_bound: lowest_reward
