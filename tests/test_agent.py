@@ -196,6 +196,58 @@ def test_replay_buffer_stores_observations_compactly_and_returns_them_exactly():
     assert len(set(frictions[:, 0, 0].tolist())) > 1 and ((frictions > 0.5) & (frictions < 0.7)).all()
 
 
+def test_replay_batches_are_the_sampled_rows_and_convolve_channels_last():
+    agent = tiny_agent(batch_size=16)
+    agent.store(random_transitions(settings=TaskSettings(friction_range=(0.5, 0.7))))
+    stored = agent.buffer.storage._storage[: len(agent.buffer)]
+    index = torch.tensor([5, 0, 5, len(agent.buffer) - 1, 17])
+    rows = agent.buffer.storage.get(index)
+    for key in stored.keys(include_nested=True, leaves_only=True):
+        assert torch.equal(rows.get(key), stored.get(key)[index]), key  # torchrl's own indexing
+    from bridge.agents.sac import expand
+
+    batch = expand(agent.buffer.sample())
+    for key in ("observation", ("next", "observation")):
+        planes = batch.get(key)
+        assert planes.shape[1:] == (NUM_PLANES, 16, 16) and planes.is_contiguous(memory_format=torch.channels_last)
+
+
+def test_channels_last_first_convolution_computes_the_plain_convolution():
+    from bridge.agents.networks import ChannelsLastConv2d
+
+    encoder = PolicyNet(NUM_PLANES, 16, NetworkSpec()).encoder
+    convolutions = [m for m in encoder if isinstance(m, torch.nn.Conv2d)]
+    assert type(convolutions[0]) is ChannelsLastConv2d and all(type(m) is torch.nn.Conv2d for m in convolutions[1:])
+    fast = ChannelsLastConv2d(NUM_PLANES, 8, kernel_size=3)
+    plain = torch.nn.Conv2d(NUM_PLANES, 8, kernel_size=3)
+    plain.load_state_dict(fast.state_dict())
+    planes = (torch.rand(32, NUM_PLANES, 16, 16) > 0.7).float()
+    for given in (planes, planes.contiguous(memory_format=torch.channels_last)):
+        out = fast(given)
+        assert out.is_contiguous()
+        torch.testing.assert_close(out, plain(planes), rtol=1e-6, atol=1e-6)
+        weights = [torch.autograd.grad(m(given).square().sum(), m.weight)[0] for m in (fast, plain)]
+        torch.testing.assert_close(*weights, rtol=1e-5, atol=1e-5)
+
+
+def test_a_buffer_saved_with_planes_first_loads_as_it_was(tmp_path):
+    agent = tiny_agent()
+    agent.store(random_transitions())
+    agent.save_buffer(tmp_path / "new")
+    # The layout of buffers saved before observations were stored planes last: (C, H, W), and no layout key.
+    old = TensorDict.load_memmap(str(tmp_path / "new" / "transitions")).clone()
+    for key in ("observation", ("next", "observation")):
+        old.set(key, old.get(key).movedim(-1, -3).contiguous())
+    (tmp_path / "old").mkdir()
+    old.memmap(str(tmp_path / "old" / "transitions"))
+    meta = torch.load(tmp_path / "new" / "cursor.pt")
+    torch.save({"count": meta["count"], "cursor": meta["cursor"]}, tmp_path / "old" / "cursor.pt")
+    for folder in ("new", "old"):
+        loaded = tiny_agent()
+        loaded.load_buffer(tmp_path / folder)
+        assert (loaded.buffer.storage._storage[: len(loaded.buffer)] == agent.buffer.storage._storage[: len(agent.buffer)]).all(), folder
+
+
 def test_checkpoint_round_trip_continues_the_counts(tmp_path):
     def trainer(agent):
         return ForwardTrainer(

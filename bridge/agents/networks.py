@@ -112,6 +112,24 @@ class EgocentricEncoder(nn.Module):
         return marked.gather(2, flat.expand(batch, marked.shape[1], -1)).flatten(1)  # flattened, like the plain encoder
 
 
+class ChannelsLastConv2d(nn.Conv2d):
+    """An encoder's first convolution, over the observation's planes, computed on channels-last memory, its output
+    returned in the usual layout.
+
+    On the CPU, oneDNN's convolution of the observation's 16 planes is about twice as fast, forward and backward,
+    when its input is laid out channels-last (``(B, H, W, C)`` in memory); the same numbers come out (the tests
+    compare the two). The output goes back to the contiguous layout, so that the bias, ReLU and the flattening
+    that follow (also under the critics' ``vmap``) run on plain memory. An input already channels-last, as the
+    replay buffer's batches are (``bridge.agents.sac.expand``), is not copied. The parameters are ``nn.Conv2d``'s,
+    so checkpoints are unchanged. The convolutions after it stay ``nn.Conv2d``: under the critics' ``vmap`` their
+    input is batched, and ``vmap`` cannot ask a batched tensor for another memory format.
+    """
+
+    def forward(self, planes: torch.Tensor) -> torch.Tensor:
+        return self._conv_forward(planes.contiguous(memory_format=torch.channels_last), self.weight,
+                                  self.bias).contiguous()
+
+
 def make_encoder(in_planes: int, grid: int, spec: NetworkSpec) -> tuple[nn.Module, int]:
     """The convolutional encoder and the size of its flattened output.
 
@@ -125,7 +143,8 @@ def make_encoder(in_planes: int, grid: int, spec: NetworkSpec) -> tuple[nn.Modul
         )
     layers, channels = [], in_planes
     for _ in range(spec.conv_layers):
-        layers.append(nn.Conv2d(channels, spec.channels, kernel_size=3))
+        conv = nn.Conv2d if layers else ChannelsLastConv2d
+        layers.append(conv(channels, spec.channels, kernel_size=3))
         if spec.batch_norm:
             layers.append(nn.BatchNorm2d(spec.channels))
         layers.append(nn.ReLU())

@@ -30,6 +30,8 @@ MASKED_LOGIT = -1e8
 # ``target_lower_bound`` that follows the rewards the agent learns from (see SACConfig).
 LOWEST_REWARD = "lowest_reward"
 OBSERVATION_KEYS = ("observation", ("next", "observation"))
+# How a saved replay buffer lays out its observations (``compact``): planes last. Older buffers have none.
+PLANES_LAST = "planes_last"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -201,9 +203,10 @@ def make_loss(actor: ProbabilisticActor, qnet: TensorDictModule, cfg: SACConfig,
 
 
 def make_replay_buffer(capacity: int, batch_size: int, device: str = "cpu") -> TensorDictReplayBuffer:
-    """Uniform replay (prioritised replay does not load with torch 2.13; docs/contributing.md#torchrl-traps)."""
+    """Uniform replay (prioritised replay does not load with torch 2.13; docs/contributing.md#torchrl-traps), read
+    row by row (:class:`RowStorage`)."""
     return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(capacity, device=device), sampler=RandomSampler(), batch_size=batch_size
+        storage=RowStorage(capacity, device=device), sampler=RandomSampler(), batch_size=batch_size
     )
 
 
@@ -224,27 +227,45 @@ def _friction_key(key):
 
 
 def compact(td: TensorDictBase) -> TensorDictBase:
-    """Store observations as int8: 4× less replay memory.
+    """Store observations as int8, planes last: 4× less replay memory, and batches that convolve fast.
 
     Every plane value is a multiple of ½, except the friction plane's μ: that constant plane is kept exactly,
-    as one float per transition beside the observation, and put back by :func:`expand`.
+    as one float per transition beside the observation, and put back by :func:`expand`. The planes are stored
+    ``(…, H, W, C)``, so that :func:`expand` hands the networks channels-last observations without a transpose
+    (:class:`bridge.agents.networks.ChannelsLastConv2d`).
     """
     for key in OBSERVATION_KEYS:
         if key in td.keys(include_nested=True):
             planes = td.get(key)
             td.set(_friction_key(key), planes[..., FRICTION_PLANE, 0, 0].to(torch.float32))
-            td.set(key, (planes * 2).to(torch.int8))
+            td.set(key, (planes * 2).to(torch.int8).movedim(-3, -1).contiguous())
     return td
 
 
 def expand(td: TensorDictBase) -> TensorDictBase:
-    """Undo :func:`compact` on a sampled batch."""
+    """Undo :func:`compact` on a sampled batch: float32 observations ``(…, C, H, W)``, channels-last in memory."""
     for key in OBSERVATION_KEYS:
         if key in td.keys(include_nested=True):
             planes = td.get(key).to(torch.float32).mul_(0.5)
-            planes[..., FRICTION_PLANE, :, :] = td.get(_friction_key(key))[..., None, None]
-            td.set(key, planes)
+            planes[..., FRICTION_PLANE] = td.get(_friction_key(key))[..., None, None]
+            td.set(key, planes.movedim(-1, -3))
     return td
+
+
+class RowStorage(LazyTensorStorage):
+    """``LazyTensorStorage`` that reads a sampled batch with ``index_select``.
+
+    torchrl indexes every stored tensor with the batch's indices (``tensor[index]``), which for an int8
+    observation is an element-by-element gather: about 0.5 ms for 128 observations on this project's CPU,
+    against 25 µs for ``index_select``'s copy of whole rows. The same rows in the same order.
+    """
+
+    def get(self, index):
+        if not (self.initialized and isinstance(index, torch.Tensor) and index.ndim == 1
+                and not index.is_floating_point() and index.dtype != torch.bool):
+            return super().get(index)
+        rows = index.to(self.device)
+        return self._storage.apply(lambda stored: stored.index_select(0, rows), batch_size=rows.shape)
 
 
 class SACAgent:
@@ -364,7 +385,7 @@ class SACAgent:
         path.mkdir(parents=True, exist_ok=True)
         if n:
             self.buffer.storage._storage[:n].memmap(str(path / "transitions"))
-        torch.save({"count": n, "cursor": self.buffer._writer._cursor}, path / "cursor.pt")
+        torch.save({"count": n, "cursor": self.buffer._writer._cursor, "layout": PLANES_LAST}, path / "cursor.pt")
 
     def load_buffer(self, path: Path) -> None:
         """Refill the (empty) replay buffer from :meth:`save_buffer`'s folder."""
@@ -372,6 +393,11 @@ class SACAgent:
 
         meta = torch.load(path / "cursor.pt")
         if meta["count"]:
-            self.buffer.extend(TensorDict.load_memmap(str(path / "transitions")).clone())
+            transitions = TensorDict.load_memmap(str(path / "transitions")).clone()
+            if meta.get("layout") != PLANES_LAST:  # saved before observations were stored planes last
+                for key in OBSERVATION_KEYS:
+                    if key in transitions.keys(include_nested=True):
+                        transitions.set(key, transitions.get(key).movedim(-3, -1).contiguous())
+            self.buffer.extend(transitions)
         self.buffer._writer._cursor = meta["cursor"]
         self._bound_from_buffer()
