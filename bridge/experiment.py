@@ -142,6 +142,7 @@ def log_pictures(results: dict, tracker: MlflowRun | None, folder: Path, prefix:
     With ``failures``, also a PNG and a GIF of one failed episode per gap (a person wants to see how it fails).
     """
     from bridge.sim.render import render_episode, render_structure
+    from bridge.sim.towers import starts_with_a_tower
 
     folder.mkdir(parents=True, exist_ok=True)
     for gap, result in results.items():
@@ -151,8 +152,9 @@ def log_pictures(results: dict, tracker: MlflowRun | None, folder: Path, prefix:
                 continue
             name = f"{prefix}{suffix}_gap{gap}"
             # "friction", not μ: μ is also the name of a preference label (docs/algorithm.md).
+            tower = ", tower first" if sim.success and starts_with_a_tower(sim) else ""
             render_structure(sim, folder / f"{name}.png", title=f"{prefix}{suffix.replace('_', ' ')}, gap {gap}, "
-                                                                 f"friction {sim.friction:g}")
+                                                                 f"friction {sim.friction:g}{tower}")
             render_episode(sim, folder / f"{name}.gif")
     if tracker is not None:
         tracker.log_artifact(folder, artifact_path)

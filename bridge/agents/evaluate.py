@@ -25,6 +25,7 @@ from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, TaskSettings
 from bridge.sim.distribution import TaskDraw
 from bridge.sim.observation import observation_planes
 from bridge.sim.stability_cache import new_cache
+from bridge.sim.towers import starts_with_a_tower
 
 _THETA_STAR = np.array(THETA_STAR)
 WILSON_Z = 1.959964  # 95 %
@@ -52,6 +53,9 @@ class GapEvaluation:
         optimum: the best return under θ* of the same tasks (the exact search; NaN where not computed).
         fewest_blocks: the search's fewest blocks of the same tasks (NaN where not computed or none bridges).
         excluded_layouts: layouts of this gap that no construction bridges, so never drawn (set by protocols).
+        tower_first: share of the successful constructions that begin with a tower on the right support
+            (:func:`bridge.sim.towers.starts_with_a_tower`; NaN without a success): at low friction, whether the
+            policy builds the towers the search says the gap needs.
     """
 
     gap: int
@@ -69,6 +73,7 @@ class GapEvaluation:
     optimum: float = math.nan
     fewest_blocks: float = math.nan
     excluded_layouts: int = 0
+    tower_first: float = math.nan
 
 
 def policy_logits(actor) -> LogitsFn:
@@ -160,6 +165,7 @@ def _summarize_gap(gap: int, group: list[BridgeSim], greedy: bool, gamma: float)
         interval=wilson_interval(rate * independent, independent),
         mean_blocks=float(np.mean([s.num_blocks for s in successes])) if successes else math.nan,
         failure=next((sim for sim in group if not sim.success), None),
+        tower_first=float(np.mean([starts_with_a_tower(s) for s in successes])) if successes else math.nan,
     )
 
 
@@ -210,7 +216,8 @@ def gap_metrics(results: dict[int, GapEvaluation], prefix: str, mean_suffix: str
     ``{prefix}discounted_return{mean_suffix}``. A greedy evaluation with ``prefix="final/"`` is the report's
     Table 2 (``final/success_mean``, ``final/return_mean``). With ``detail``, also what each rate rests on:
     ``{prefix}distinct_gap<g>``, ``{prefix}independent_gap<g>``, the interval ``{prefix}success_low_gap<g>`` /
-    ``{prefix}success_high_gap<g>``, ``{prefix}blocks_gap<g>`` (hexagons per success), and where the
+    ``{prefix}success_high_gap<g>``, ``{prefix}blocks_gap<g>`` (hexagons per success), ``{prefix}tower_first_gap<g>``
+    (the share of successes that begin with a tower), and where the
     planner baseline was computed ``{prefix}fewest_blocks_gap<g>``, ``{prefix}optimum_gap<g>`` and
     ``{prefix}optimum{mean_suffix}`` (the best return under θ* the same tasks allow).
     """
@@ -225,7 +232,7 @@ def gap_metrics(results: dict[int, GapEvaluation], prefix: str, mean_suffix: str
                             f"{prefix}excluded_layouts_gap{g}": r.excluded_layouts,
                             f"{prefix}success_low_gap{g}": r.interval[0], f"{prefix}success_high_gap{g}": r.interval[1]})
             for name, value in (("blocks", r.mean_blocks), ("fewest_blocks", r.fewest_blocks),
-                                ("optimum", r.optimum)):
+                                ("optimum", r.optimum), ("tower_first", r.tower_first)):
                 if not math.isnan(value):
                     metrics[f"{prefix}{name}_gap{g}"] = value
         optima = [r.optimum for r in results.values()]

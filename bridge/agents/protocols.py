@@ -165,11 +165,11 @@ def protocol_metrics(name: str, results: Results) -> dict[str, float]:
 def format_results(name: str, results: Results) -> str:
     """A per-gap table of a protocol's results, for the terminal."""
     lines = [f"{name}: gap  success [95 % interval]  distinct / independent / episodes  blocks (fewest)"
-             f"  return under θ* (optimum)  layouts without a bridge, left out"]
+             f"  return under θ* (optimum)  layouts without a bridge, left out  successes with a tower first"]
     for condition, per_gap in results.items():
         for g, r in per_gap.items():
             lines.append(f"{condition:>8} {g:>3}  {r.success_rate:5.2f} [{r.interval[0]:.2f}, {r.interval[1]:.2f}]"
                          f"  {r.distinct:>8} / {r.independent:>4} / {r.episodes:>4}"
                          f"  {r.mean_blocks:6.1f} ({r.fewest_blocks:4.1f})  {r.mean_return:6.2f} ({r.optimum:5.2f})"
-                         f"  {r.excluded_layouts:>3}")
+                         f"  {r.excluded_layouts:>3}  {r.tower_first:5.2f}")
     return "\n".join(lines)

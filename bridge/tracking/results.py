@@ -68,7 +68,7 @@ def evaluation_table(results: Mapping) -> "pandas.DataFrame":
                 "95 % interval": f"{r.interval[0]:.2f} – {r.interval[1]:.2f}", "distinct": r.distinct,
                 "return": _rounded(r.mean_return, 2), "optimum": _rounded(r.optimum, 2),
                 "blocks": _rounded(r.mean_blocks, 1), "fewest blocks": _rounded(r.fewest_blocks, 1),
-                "independent": r.independent, "episodes": r.episodes,
+                "tower first": _rounded(r.tower_first, 3), "independent": r.independent, "episodes": r.episodes,
             })
     frame = pd.DataFrame(rows)
     if not any(results):
