@@ -218,6 +218,7 @@ def test_channels_last_first_convolution_computes_the_plain_convolution():
     encoder = PolicyNet(NUM_PLANES, 16, NetworkSpec()).encoder
     convolutions = [m for m in encoder if isinstance(m, torch.nn.Conv2d)]
     assert type(convolutions[0]) is ChannelsLastConv2d and all(type(m) is torch.nn.Conv2d for m in convolutions[1:])
+    torch.manual_seed(0)
     fast = ChannelsLastConv2d(NUM_PLANES, 8, kernel_size=3)
     plain = torch.nn.Conv2d(NUM_PLANES, 8, kernel_size=3)
     plain.load_state_dict(fast.state_dict())
@@ -227,7 +228,7 @@ def test_channels_last_first_convolution_computes_the_plain_convolution():
         assert out.is_contiguous()
         torch.testing.assert_close(out, plain(planes), rtol=1e-6, atol=1e-6)
         weights = [torch.autograd.grad(m(given).square().sum(), m.weight)[0] for m in (fast, plain)]
-        torch.testing.assert_close(*weights, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(*weights, rtol=1e-4, atol=1e-4)  # float32 sums over 32 × 14 × 14 in two orders
 
 
 def test_a_buffer_saved_with_planes_first_loads_as_it_was(tmp_path):

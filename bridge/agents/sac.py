@@ -238,8 +238,13 @@ def compact(td: TensorDictBase) -> TensorDictBase:
         if key in td.keys(include_nested=True):
             planes = td.get(key)
             td.set(_friction_key(key), planes[..., FRICTION_PLANE, 0, 0].to(torch.float32))
-            td.set(key, (planes * 2).to(torch.int8).movedim(-3, -1).contiguous())
+            td.set(key, _planes_last((planes * 2).to(torch.int8)))
     return td
+
+
+def _planes_last(planes: torch.Tensor) -> torch.Tensor:
+    """``(…, C, H, W)`` observations stored ``(…, H, W, C)``, as :func:`compact` keeps them."""
+    return planes.movedim(-3, -1).contiguous()
 
 
 def expand(td: TensorDictBase) -> TensorDictBase:
@@ -397,7 +402,7 @@ class SACAgent:
             if meta.get("layout") != PLANES_LAST:  # saved before observations were stored planes last
                 for key in OBSERVATION_KEYS:
                     if key in transitions.keys(include_nested=True):
-                        transitions.set(key, transitions.get(key).movedim(-3, -1).contiguous())
+                        transitions.set(key, _planes_last(transitions.get(key)))
             self.buffer.extend(transitions)
         self.buffer._writer._cursor = meta["cursor"]
         self._bound_from_buffer()
