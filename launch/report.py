@@ -4,13 +4,15 @@ label-efficiency figure where the runs hold such a study.
     python launch/report.py                                         # every finished run of both experiments
     python launch/report.py --parent outputs/rlhf-sweeps/2026-01-31_10-00-00 --parent <run id>
     python launch/report.py --experiment bridge-rlhf --out docs/replication
+    python launch/report.py --parent <sweep of 50 labels> --points docs/label-efficiency/label_efficiency.csv
 
 Writes ``report.md``, ``figure8.png`` and ``figure9.png`` into ``--out`` and, for each ``--parent`` (a sweep
 folder or a parent run id), as artifacts of that parent run (``report/``). Runs that differ only in their
 seed are one configuration (``bridge.tracking.runs``), named after the report's row it reproduces
 (``bridge.study.rows``). Runs that differ only in their query strategy, number of labels and seed, with one
 strategy at several numbers of labels (``+experiment=label_efficiency``), are a label-efficiency study instead:
-``label_efficiency.png`` and its table (``bridge.study.label_efficiency``, docs/label-efficiency.md).
+``label_efficiency.png``, its table and ``label_efficiency.csv`` (``bridge.study.label_efficiency``,
+docs/label-efficiency.md); ``--points`` draws an earlier study's CSV beside them.
 Argparse, not Hydra: the report reads runs and has no configuration of its own to compose or sweep.
 """
 
@@ -35,6 +37,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=Path("outputs/report"), help="output folder")
     parser.add_argument("--include-unfinished", action="store_true",
                         help="also use runs that are still running or failed (their logged metrics so far)")
+    parser.add_argument("--points", action="append", default=[], type=Path, metavar="CSV",
+                        help="an earlier label-efficiency study's points (the label_efficiency.csv a report wrote), "
+                             "drawn beside the runs' own; the runs' point wins where both have one (repeatable)")
     parser.add_argument("--round-metric", default="policy/sampled_return",
                         help="Figure 8's metric per round (e.g. policy/sampled_discounted_return)")
     return parser.parse_args(argv)
@@ -52,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         client = open_client(resolve_tracking_uri(args.tracking_uri))
         selection = select_runs(client, experiments=list(DEFAULT_EXPERIMENTS) if default else args.experiment,
                                 parents=args.parent, strict=not default, include_unfinished=args.include_unfinished)
-        report = write_report(client, selection, args.out, round_metric=args.round_metric)
+        report = write_report(client, selection, args.out, round_metric=args.round_metric, points=args.points)
     except ReportError as error:
         print(f"report.py: error: {error}", file=sys.stderr)
         return 2

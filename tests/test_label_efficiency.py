@@ -184,7 +184,84 @@ def test_the_command_on_the_studys_sweep_writes_a_label_efficiency_report_and_lo
     assert out.startswith("# Label efficiency") and "## Table 2" not in out  # the sweep holds the study only
     assert "| random | 100 | 2 | 0.90 ± 0.10 | 0.90 ± 0.10 | 0.94 ± 0.01 |" in out
     artifacts = {a.path for a in store["client"].list_artifacts(store["parent"], "report")}
-    assert artifacts == {"report/report.md", "report/label_efficiency.png"}
+    assert artifacts == {"report/report.md", "report/label_efficiency.png", "report/label_efficiency.csv"}
+
+
+def test_the_points_written_as_csv_read_back_as_the_same_lines(report, tmp_path):
+    from bridge.study.label_efficiency import read_points
+
+    csv_file = next(p for p in report.files if p.name == "label_efficiency.csv")
+    again = read_points(csv_file)
+    assert [(line.label, line.strategy, line.study) for line in again] == [
+        (line.label, line.strategy, line.study) for line in report.label_efficiency]
+    for line, back in zip(report.label_efficiency, again):
+        for point, read in zip(line.points, back.points, strict=True):
+            assert (read.labels, read.seeds, read.runs) == (point.labels, point.seeds, point.runs)
+            assert read.source == point.source and read.source.startswith("MLflow runs of 19")  # fabricated starts
+            for key, value in point.values.items():
+                assert read.values[key].n == value.n
+                assert read.values[key].mean == pytest.approx(value.mean, nan_ok=True)
+                assert read.values[key].se == pytest.approx(value.se, nan_ok=True)
+
+
+def test_a_later_sweep_of_one_budget_is_drawn_with_an_earlier_studys_points(report, tmp_path, capsys):
+    """A sweep of 50 labels alone is no study; with the earlier report's points it is one: its point goes
+    between theirs, and where both have a point (disagreement at 100) the runs' point wins, with a note."""
+    import importlib.util
+
+    from mlflow.tracking import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'later.db'}"
+    client = MlflowClient(uri)
+    experiment = client.create_experiment("bridge-rlhf", artifact_location=(tmp_path / "art").as_uri())
+    parent = client.create_run(experiment, run_name="sweep", tags={"sweep.role": "parent"}).info.run_id
+    later = {("random", 50): [0.6, 0.8], ("disagreement", 100): [0.2, 0.4]}
+    for (strategy, budget), successes in later.items():
+        for seed, success in enumerate(successes):
+            tags = {**SWEEP_TAGS, "choice.query": strategy, "seed": str(seed), "mlflow.parentRunId": parent,
+                    "sweep": parent, "sweep.role": "job", "overrides": f"schedule.total_queries={budget}"}
+            run_id = client.create_run(experiment, run_name=f"{strategy}-q{budget}-seed{seed}", tags=tags).info.run_id
+            for key, value in {"final/heldout/success_mean": success, "final/heldout/return_mean": 3.0,
+                               "final/heldout/optimum_mean": 6.0, "final/cosine_theta": 0.9}.items():
+                client.log_metric(run_id, key, value)
+            client.log_param(run_id, "schedule.total_queries", str(budget))
+            client.set_terminated(run_id)
+    earlier = next(p for p in report.files if p.name == "label_efficiency.csv")
+    spec = importlib.util.spec_from_file_location("report_cli", ROOT / "launch" / "report.py")
+    cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cli)
+    out = tmp_path / "out"
+    assert cli.main(["--parent", parent, "--tracking-uri", uri, "--out", str(out), "--points", str(earlier)]) == 0
+    text, err = capsys.readouterr()
+    assert text.startswith("# Label efficiency") and "## Table 2" not in text  # one budget, still a study
+    assert "| random | 25 | 3 | 0.50 ± 0.21 | 0.75 ± 0.14 | 0.85 ± 0.03 | MLflow runs of 1970-01-01 |" in text
+    assert "| random | 50 | 2 | 0.70 ± 0.10 | 0.50 ± 0.00 | 0.90 ± 0.00 | MLflow runs of 20" in text
+    assert "| disagreement | 100 | 2 | 0.30 ± 0.10 |" in text and "| disagreement | 100 | 1 |" not in text
+    assert "replace those of label_efficiency.csv for disagreement at 100 labels" in err
+    from bridge.study.label_efficiency import read_points
+
+    merged = {line.strategy: [p.labels for p in line.points] for line in read_points(out / "label_efficiency.csv")}
+    assert merged == {"random": [25, 50, 100], "disagreement": [25, 100]}
+
+
+def test_a_file_of_points_that_does_not_read_is_named_with_what_is_wrong(tmp_path):
+    from bridge.study.label_efficiency import read_points
+    from bridge.tracking.runs import ReportError
+
+    with pytest.raises(ReportError, match="no such file"):
+        read_points(tmp_path / "missing.csv")
+    (tmp_path / "table.csv").write_text("strategy,labels\nrandom,25\n")
+    with pytest.raises(ReportError, match="no column study, seeds, source, runs, success_mean"):
+        read_points(tmp_path / "table.csv")
+    columns = "study,strategy,labels,seeds,source,runs," + ",".join(
+        f"{m.key}_{part}" for m in MEASURES for part in ("mean", "se", "n"))
+    (tmp_path / "bad.csv").write_text(columns + "\nx,random,many,0,hand,,0.5,,1,0.5,,1,0.9,,1\n")
+    with pytest.raises(ReportError, match="bad.csv, row 2: invalid literal"):
+        read_points(tmp_path / "bad.csv")
+    row = "x,random,25,0,hand,,0.5,,1,0.5,,1,0.9,,1"
+    (tmp_path / "twice.csv").write_text("\n".join([columns, row, row]) + "\n")
+    with pytest.raises(ReportError, match="row 3: random at 25 labels of x is given twice"):
+        read_points(tmp_path / "twice.csv")
 
 
 def record(run_id, query, tags=None):

@@ -6,22 +6,30 @@ A *study* is a set of RLHF runs that differ only in their query strategy, their 
 Its runs are found among any selection (:func:`split_studies`); each strategy is one :class:`Line` with a
 :class:`Point` per number of labels, and each point an :class:`~bridge.study.estimates.Estimate` of every
 :data:`MEASURES` over the seeds.
+
+A report also writes its points as CSV (:func:`write_points`, ``label_efficiency.csv``), so that a study run
+at several times (one budget today, another next week, on another machine) is drawn as one: an earlier file's
+points are read back (:func:`read_points`) and joined to the runs' own (:func:`merge_points`).
 """
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import datetime
 import math
+from pathlib import Path
 from typing import Callable, Mapping, NamedTuple, Sequence
 
 from bridge.study.estimates import Estimate, estimate
 from bridge.study.tables import COSINE, HELDOUT_SUCCESS
-from bridge.tracking.runs import RunRecord, configuration_tags, group_by_configuration
+from bridge.tracking.runs import ReportError, RunRecord, configuration_tags, group_by_configuration
 
 LABELS_KEY = "schedule.total_queries"  # the parameter (and, when set on the command line, the tag) of the budget
 QUERY_TAG = "choice.query"
 HELDOUT_RETURN, HELDOUT_OPTIMUM = "final/heldout/return_mean", "final/heldout/optimum_mean"
 STRATEGY_ORDER = ("random", "disagreement", "entropy", "info_gain")  # the baseline first; others after, by name
+POINTS_FILE = "label_efficiency.csv"
 
 
 class Measure(NamedTuple):
@@ -49,20 +57,25 @@ MEASURES: tuple[Measure, ...] = (
 
 @dataclasses.dataclass
 class Point:
-    """One strategy at one number of labels: an estimate of each measure (by key) over ``seeds``."""
+    """One strategy at one number of labels: an estimate of each measure (by key) over ``seeds``, and where it
+    was measured (``source``: the dates of its MLflow runs, or what an earlier file says) with its ``runs``' ids."""
 
     labels: int
     seeds: list[str]
     values: dict[str, Estimate]
+    source: str = ""
+    runs: list[str] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass
 class Line:
-    """One query strategy of a study: its points in increasing number of labels."""
+    """One query strategy of a study: its points in increasing number of labels. ``label`` is the strategy, and
+    the study's name after it where a report draws several studies."""
 
     label: str
     strategy: str
     points: list[Point]
+    study: str = ""
 
 
 def labels_of(run: RunRecord, params: Mapping[str, str]) -> int | None:
@@ -83,8 +96,8 @@ def _family(tags: Mapping[str, str]) -> tuple:
     return tuple(sorted(kept.items()))
 
 
-def split_studies(runs: Sequence[RunRecord], params: Mapping[str, Mapping[str, str]]
-                  ) -> tuple[list[list[RunRecord]], list[RunRecord]]:
+def split_studies(runs: Sequence[RunRecord], params: Mapping[str, Mapping[str, str]],
+                  earlier: Sequence[Line] = ()) -> tuple[list[list[RunRecord]], list[RunRecord]]:
     """The runs of each label-efficiency study, and the other runs.
 
     Each study's runs come back with their number of labels as the tag ``schedule.total_queries`` (whether or
@@ -93,6 +106,8 @@ def split_studies(runs: Sequence[RunRecord], params: Mapping[str, Mapping[str, s
     Args:
         runs: the selected runs.
         params: run id → its logged parameters (where the number of labels is read first).
+        earlier: an earlier study's lines (:func:`read_points`): their numbers of labels count for runs of the
+            same study, so that a sweep of one number of labels joined to them is a study too.
     """
     families: dict[tuple, list[RunRecord]] = {}
     for run in runs:
@@ -103,6 +118,9 @@ def split_studies(runs: Sequence[RunRecord], params: Mapping[str, Mapping[str, s
     studies = []
     for members in families.values():
         budgets: dict[str, set[str]] = {}
+        for line in earlier:
+            if line.study == _study_name(members):
+                budgets.setdefault(line.strategy, set()).update(str(p.labels) for p in line.points)
         for run in members:
             budgets.setdefault(run.tags[QUERY_TAG], set()).add(run.tags[LABELS_KEY])
         if any(len(b) > 1 for b in budgets.values()):
@@ -129,21 +147,36 @@ def label_efficiency(studies: Sequence[Sequence[RunRecord]], notes: list[str]) -
         notes: where to say which runs were left out of a point, and why.
     """
     lines, missing = [], {}
-    several = len(studies) > 1
     for study in studies:
         by_strategy: dict[str, list[Point]] = {}
         for config in group_by_configuration(study, notes):
-            point = Point(int(config.tags[LABELS_KEY]), config.seeds, _estimates(config.runs, missing))
+            point = Point(int(config.tags[LABELS_KEY]), config.seeds, _estimates(config.runs, missing),
+                          _runs_source(config.runs), sorted(r.run_id for r in config.runs))
             by_strategy.setdefault(config.tags[QUERY_TAG], []).append(point)
-        suffix = f" ({_study_name(study)})" if several else ""
         for strategy, points in by_strategy.items():
-            lines.append(Line(strategy + suffix, strategy, sorted(points, key=lambda p: p.labels)))
+            lines.append(Line(strategy, strategy, sorted(points, key=lambda p: p.labels), _study_name(study)))
     for metrics, runs in missing.items():
         listed = ", ".join(runs[:8]) + (f" and {len(runs) - 8} more" if len(runs) > 8 else "")
         notes.append(f"left out of the label-efficiency figure where needed: {len(runs)} run(s) without "
                      f"{', '.join(metrics)}: {listed}.")
+    return _ordered(lines)
+
+
+def _ordered(lines: Sequence[Line]) -> list[Line]:
+    """The lines labelled (the study's name after the strategy where there are several studies) and ordered:
+    the baseline strategy first, the report's others after it, then any other by name."""
+    several = len({line.study for line in lines}) > 1
+    for line in lines:
+        line.label = line.strategy + (f" ({line.study})" if several else "")
     rank = {s: i for i, s in enumerate(STRATEGY_ORDER)}
     return sorted(lines, key=lambda line: (rank.get(line.strategy, len(rank)), line.strategy, line.label))
+
+
+def _runs_source(runs: Sequence[RunRecord]) -> str:
+    """``MLflow runs of <first day>[ to <last day>]`` (UTC) of the runs' starts."""
+    days = sorted({datetime.datetime.fromtimestamp(r.start_time / 1000, datetime.timezone.utc).date().isoformat()
+                   for r in runs})
+    return f"MLflow runs of {days[0]}" + (f" to {days[-1]}" if len(days) > 1 else "")
 
 
 def _study_name(study: Sequence[RunRecord]) -> str:
@@ -155,11 +188,95 @@ def _study_name(study: Sequence[RunRecord]) -> str:
 
 
 def markdown_label_efficiency(lines: Sequence[Line]) -> str:
-    """The figure's numbers as a Markdown table: a row per strategy and number of labels."""
-    header = ["query strategy", "labels", "seeds", *(m.title for m in MEASURES)]
+    """The figure's numbers as a Markdown table: a row per strategy and number of labels, with where each point
+    was measured when the points come from more than one source."""
+    sourced = len({p.source for line in lines for p in line.points}) > 1
+    header = ["query strategy", "labels", "seeds", *(m.title for m in MEASURES)] + (["measured"] if sourced else [])
     rows = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for line in lines:
         for p in line.points:
             cells = [line.label, str(p.labels), str(len(p.seeds)), *(str(p.values[m.key]) for m in MEASURES)]
-            rows.append("| " + " | ".join(cells) + " |")
+            rows.append("| " + " | ".join(cells + ([p.source] if sourced else [])) + " |")
     return "\n".join(rows)
+
+
+_POINT_COLUMNS = ("study", "strategy", "labels", "seeds", "source", "runs")
+_ESTIMATE_COLUMNS = tuple(f"{m.key}_{part}" for m in MEASURES for part in ("mean", "se", "n"))
+
+
+def write_points(lines: Sequence[Line], path: Path) -> None:
+    """Every point as a CSV row: its study and strategy, number of labels, seeds (space-separated), source, runs'
+    ids (space-separated), and the mean, standard error and count of each measure (empty for none)."""
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(_POINT_COLUMNS + _ESTIMATE_COLUMNS)
+        for line in lines:
+            for p in line.points:
+                numbers = []
+                for m in MEASURES:
+                    e = p.values[m.key]
+                    numbers += ["" if math.isnan(e.mean) else repr(e.mean), "" if math.isnan(e.se) else repr(e.se), e.n]
+                writer.writerow([line.study, line.strategy, p.labels, " ".join(p.seeds), p.source, " ".join(p.runs),
+                                 *numbers])
+
+
+def read_points(path: Path) -> list[Line]:
+    """The lines of a file :func:`write_points` wrote (or one written by hand in its columns).
+
+    Raises:
+        ReportError: for a missing file, a missing column, or a row whose numbers do not read, naming the file
+            and the row; and for a point given twice.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ReportError(f"{path}: no such file of label-efficiency points (a report's {POINTS_FILE})")
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        if lacking := [c for c in _POINT_COLUMNS + _ESTIMATE_COLUMNS if c not in (reader.fieldnames or [])]:
+            raise ReportError(f"{path}: not a file of label-efficiency points: no column {', '.join(lacking)} "
+                              f"(expected {', '.join(_POINT_COLUMNS + _ESTIMATE_COLUMNS)})")
+        lines: dict[tuple[str, str], Line] = {}
+        for row_number, row in enumerate(reader, start=2):
+            try:
+                values = {m.key: Estimate(_number(row[f"{m.key}_mean"]), _number(row[f"{m.key}_se"]),
+                                          int(row[f"{m.key}_n"])) for m in MEASURES}
+                labels = int(row["labels"])
+            except (TypeError, ValueError) as error:
+                raise ReportError(f"{path}, row {row_number}: {error}") from None
+            key = (row["study"], row["strategy"])
+            line = lines.setdefault(key, Line(row["strategy"], row["strategy"], [], row["study"]))
+            if any(p.labels == labels for p in line.points):
+                raise ReportError(f"{path}, row {row_number}: {row['strategy']} at {labels} labels of "
+                                  f"{row['study'] or 'its study'} is given twice")
+            line.points.append(Point(labels, row["seeds"].split(), values, row["source"], row["runs"].split()))
+    for line in lines.values():
+        line.points.sort(key=lambda p: p.labels)
+    return _ordered(lines.values())
+
+
+def _number(text: str) -> float:
+    return float(text) if text.strip() else math.nan
+
+
+def merge_points(lines: Sequence[Line], earlier: Sequence[Line], notes: list[str], name: str = "") -> list[Line]:
+    """The runs' lines with an earlier study's points joined to them, by study, strategy and number of labels;
+    where both have a point, the runs' point is kept and ``notes`` says so.
+
+    Args:
+        lines: the lines of the runs (:func:`label_efficiency`).
+        earlier: the lines of a file (:func:`read_points`).
+        notes: where to say which earlier points were replaced.
+        name: the file's name, for the notes.
+    """
+    merged = {(line.study, line.strategy): Line(line.label, line.strategy, list(line.points), line.study)
+              for line in lines}
+    replaced = []
+    for old in earlier:
+        line = merged.setdefault((old.study, old.strategy), Line(old.label, old.strategy, [], old.study))
+        have = {p.labels for p in line.points}
+        replaced += [f"{old.label} at {p.labels}" for p in old.points if p.labels in have]
+        line.points = sorted(line.points + [p for p in old.points if p.labels not in have], key=lambda p: p.labels)
+    if replaced:
+        notes.append(f"the runs' points replace those of {name or 'the earlier file'} for {', '.join(replaced)} "
+                     "labels.")
+    return _ordered(merged.values())

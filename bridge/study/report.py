@@ -7,10 +7,14 @@ from __future__ import annotations
 import dataclasses
 import datetime
 from pathlib import Path
+from typing import Sequence
 
 from bridge.study.curves import ROUND_METRIC, TRAINING_SUCCESS, Curve, logged_gaps, round_curves, training_curves
 from bridge.study.figures import plot_figure8, plot_figure9, plot_label_efficiency
-from bridge.study.label_efficiency import LABELS_KEY, Line, label_efficiency, markdown_label_efficiency, split_studies
+from bridge.study.label_efficiency import (
+    LABELS_KEY, POINTS_FILE, Line, label_efficiency, markdown_label_efficiency, merge_points, read_points, split_studies,
+    write_points,
+)
 from bridge.study.rows import PROJECT_ROOT, ReportConfiguration, report_configurations
 from bridge.study.tables import (
     RETURN, SUCCESS, GapSuccessTable, Table2Row, Table3Row, markdown_configurations, markdown_differences,
@@ -36,7 +40,8 @@ class Report:
     success_per_gap: list[GapSuccessTable] = dataclasses.field(default_factory=list)
 
 
-def write_report(client, selection: Selection, out_dir: Path, round_metric: str = ROUND_METRIC) -> Report:
+def write_report(client, selection: Selection, out_dir: Path, round_metric: str = ROUND_METRIC,
+                 points: Sequence[Path] = ()) -> Report:
     """Tables 2 and 3, Figures 8 and 9 and, where the runs hold a label-efficiency study, its figure and table,
     as ``report.md`` and PNGs in ``out_dir``, and as artifacts (``report/``) of every sweep parent run in the
     selection. A study's runs are in its own section only: its dozens of configurations would bury the tables.
@@ -46,16 +51,21 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
         selection: the runs (:func:`bridge.tracking.runs.select_runs`).
         out_dir: the folder to write to (created if missing).
         round_metric: Figure 8's metric per round.
+        points: files of an earlier label-efficiency study's points (a report's ``label_efficiency.csv``), drawn
+            and tabled with the runs' own; a point the runs have too is the runs'.
 
     Raises:
-        ReportError: when no run has any of the metrics the report is made of.
+        ReportError: when no run has any of the metrics the report is made of, or a file of points does not read.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     notes = list(selection.notes)
     params = {r.run_id: dict(client.get_run(r.run_id).data.params) for r in selection.runs}
-    studies, others = split_studies(selection.runs, params)
+    earlier = {Path(path).name: read_points(path) for path in points}
+    studies, others = split_studies(selection.runs, params, [line for lines in earlier.values() for line in lines])
     lines = label_efficiency(studies, notes)
+    for name, old in earlier.items():
+        lines = merge_points(lines, old, notes, name)
     if studies:
         notes.append(f"{sum(map(len, studies))} run(s) of a label-efficiency study (several {LABELS_KEY} for one "
                      "query strategy) are in its own section, not in Tables 2–3 and Figures 8–9.")
@@ -74,7 +84,8 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
     title = "Seed replication: the report's Table 2, Table 3, Figures 8 and 9" if others else "Label efficiency"
     sections = [
         f"# {title}",
-        f"Runs: {len(selection.runs)} from {selection.source} at {store}; written "
+        f"Runs: {len(selection.runs)} from {selection.source} at {store}"
+        + "".join(f", and the points of {Path(p).name}" for p in points) + "; written "
         f"{datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}. Mean ± standard error over seeds (sample standard "
         "deviation / √n; – for a single seed)" + ("; the report columns are the report's own single runs." if others
                                                   else "."),
@@ -142,10 +153,13 @@ def _replication_sections(configs: list[ReportConfiguration], t2: list[Table2Row
 def _label_efficiency_sections(lines: list[Line], out_dir: Path, files: list[Path]) -> list[str]:
     """The label-efficiency figure (drawn into ``out_dir``, added to ``files``) and its table."""
     plot_label_efficiency(lines, out_dir / LABEL_EFFICIENCY_FIGURE)
-    files.append(out_dir / LABEL_EFFICIENCY_FIGURE)
+    write_points(lines, out_dir / POINTS_FILE)
+    files += [out_dir / LABEL_EFFICIENCY_FIGURE, out_dir / POINTS_FILE]
     return ["## Label efficiency: the final policy and reward against the number of labels",
             f"Per query strategy and number of labels ({LABELS_KEY}), mean ± SE over seeds of the final evaluation: "
             "the held-out protocol's greedy success and return under θ* (as a share of the exact optimum of the "
             "same tasks), each the mean over gaps, and the cosine of the learned coefficients with θ* "
             "(docs/label-efficiency.md).",
-            f"![Label efficiency]({LABEL_EFFICIENCY_FIGURE})", markdown_label_efficiency(lines)]
+            f"![Label efficiency]({LABEL_EFFICIENCY_FIGURE})", markdown_label_efficiency(lines),
+            f"The points, with their runs' ids, are in [{POINTS_FILE}]({POINTS_FILE}): "
+            "`launch/report.py --points` draws them beside a later sweep's."]
