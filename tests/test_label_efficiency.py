@@ -256,12 +256,29 @@ def test_a_file_of_points_that_does_not_read_is_named_with_what_is_wrong(tmp_pat
     columns = "study,strategy,labels,seeds,source,runs," + ",".join(
         f"{m.key}_{part}" for m in MEASURES for part in ("mean", "se", "n"))
     (tmp_path / "bad.csv").write_text(columns + "\nx,random,many,0,hand,,0.5,,1,0.5,,1,0.9,,1\n")
-    with pytest.raises(ReportError, match="bad.csv, row 2: invalid literal"):
+    with pytest.raises(ReportError, match="bad.csv, row 2, column labels: invalid literal"):
         read_points(tmp_path / "bad.csv")
+    (tmp_path / "nan.csv").write_text(columns + "\nx,random,25,0,hand,,0.5,,1,0.5,,x,0.9,,1\n")
+    with pytest.raises(ReportError, match="row 2, column return_share_n"):
+        read_points(tmp_path / "nan.csv")
     row = "x,random,25,0,hand,,0.5,,1,0.5,,1,0.9,,1"
+    (tmp_path / "short.csv").write_text(columns + "\n" + row[:-6] + "\n")
+    with pytest.raises(ReportError, match="short.csv, row 2: too short, no cosine_se, cosine_n"):
+        read_points(tmp_path / "short.csv")
     (tmp_path / "twice.csv").write_text("\n".join([columns, row, row]) + "\n")
     with pytest.raises(ReportError, match="row 3: random at 25 labels of x is given twice"):
         read_points(tmp_path / "twice.csv")
+    (tmp_path / "bom.csv").write_text("\ufeff" + columns + "\n" + row + "\n")  # as a spreadsheet saves it
+    assert [p.labels for p in read_points(tmp_path / "bom.csv")[0].points] == [25]
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "bom.csv").write_text(columns + "\n" + row.replace(",25,", ",50,") + "\n")
+    (tmp_path / "again.csv").write_text(columns + "\n" + row + "\n")
+    from bridge.study.label_efficiency import read_all_points
+
+    joined = read_all_points([tmp_path / "bom.csv", tmp_path / "other" / "bom.csv"])  # two files of one name
+    assert [p.labels for p in joined[0].points] == [25, 50]
+    with pytest.raises(ReportError, match="random at 25 labels of x is in both .*bom.csv and .*again.csv"):
+        read_all_points([tmp_path / "bom.csv", tmp_path / "again.csv"])
 
 
 def record(run_id, query, tags=None):
@@ -279,3 +296,21 @@ def test_a_study_is_one_strategy_at_several_numbers_of_labels_read_from_the_logg
     assert {r.tags["schedule.total_queries"] for r in study} == {"50", "100"}  # the grouping tells them apart
     assert labels_of(record("f", "random", {"schedule.total_queries": "25"}), {}) == 25  # a tag, without parameters
     assert split_studies(runs[:1] + runs[2:], params)[0] == []  # one number of labels per strategy: no study
+
+
+def test_points_of_another_study_are_drawn_as_they_are_with_a_note():
+    from bridge.study.estimates import Estimate
+    from bridge.study.label_efficiency import Line, Point, merge_points
+
+    def line(study, labels):
+        values = {m.key: Estimate(0.5, 0.1, 3) for m in MEASURES}
+        return Line("random", "random", [Point(n, ["0", "1", "2"], values, "here") for n in labels], study)
+
+    notes = []
+    merged = merge_points([line("experiment=label_efficiency", [25, 100])],
+                          [line("experiment=label_efficiency, agent=egocentric", [50])], notes, "old.csv")
+    assert [(m.label, [p.labels for p in m.points]) for m in merged] == [
+        ("random (experiment=label_efficiency)", [25, 100]),
+        ("random (experiment=label_efficiency, agent=egocentric)", [50])]  # two studies: named apart
+    assert notes == ["no run of this report is of the study experiment=label_efficiency, agent=egocentric of "
+                     "old.csv: its points are drawn as they are."]

@@ -20,6 +20,8 @@ def store(tmp_path_factory):
     client = MlflowClient(uri)
     experiment = client.create_experiment("bridge-rlhf", artifact_location=(folder / "art").as_uri())
     older = client.create_run(experiment, run_name="person_cnn-seed0", start_time=1).info.run_id
+    quoted = client.create_run(experiment, run_name="Anna's run").info.run_id
+    client.log_metric(quoted, "queries/round", 7, step=0)
     client.log_metric(older, "queries/round", 99, step=0)
     run_id = client.create_run(experiment, run_name="person_cnn-seed0", start_time=2).info.run_id
     for step, (labels, ret, greedy) in enumerate([(40, -1.0, (1.0, 0.0)), (26, None, (1.0, 0.5)),
@@ -30,7 +32,7 @@ def store(tmp_path_factory):
         for gap, success in enumerate(greedy, start=1):
             client.log_metric(run_id, f"policy/greedy_success_gap{gap}", success, step=step)
         client.log_metric(run_id, "reward/loss", 0.7 - 0.1 * step, step=step)
-    client.log_metric(run_id, "final/success_mean", 1.0, step=3)  # not a round's metric
+    client.log_metric(run_id, "final/success_mean", 1.0, step=30000)  # not a round's metric
     return {"uri": uri, "run": run_id, "older": older}
 
 
@@ -57,5 +59,10 @@ def test_an_unknown_run_or_metric_is_one_line_naming_it(store, capsys):
     assert cli().main([store["run"], "--tracking-uri", store["uri"], "--metric", "reward/los"]) == 2
     err = capsys.readouterr()
     assert "logged no metric 'reward/los'" in err.err and err.out == ""
+    assert cli().main([store["run"], "--tracking-uri", store["uri"], "--metric", "final/success_mean"]) == 2
+    assert "'final/success_mean': logged at no round's step (a round's metrics are logged at steps 0–2" in (
+        capsys.readouterr().err)
     assert cli().main([store["older"], "--tracking-uri", store["uri"]]) == 0  # by id: that run, not the latest
     assert "| 0 | 99 |" in capsys.readouterr().out
+    assert cli().main(["Anna's run", "--tracking-uri", store["uri"]]) == 0  # a quote in the name
+    assert "| 0 | 7 |" in capsys.readouterr().out

@@ -118,11 +118,11 @@ def split_studies(runs: Sequence[RunRecord], params: Mapping[str, Mapping[str, s
     studies = []
     for members in families.values():
         budgets: dict[str, set[str]] = {}
-        for line in earlier:
-            if line.study == _study_name(members):
-                budgets.setdefault(line.strategy, set()).update(str(p.labels) for p in line.points)
         for run in members:
             budgets.setdefault(run.tags[QUERY_TAG], set()).add(run.tags[LABELS_KEY])
+        for line in earlier:  # only a strategy the runs have, of the same study
+            if line.study == _study_name(members) and line.strategy in budgets:
+                budgets[line.strategy].update(str(p.labels) for p in line.points)
         if any(len(b) > 1 for b in budgets.values()):
             studies.append(members)
     in_studies = {r.run_id for study in studies for r in study}
@@ -180,11 +180,13 @@ def _runs_source(runs: Sequence[RunRecord]) -> str:
 
 
 def _study_name(study: Sequence[RunRecord]) -> str:
-    """A study by its preset, or by its first run's other defining tags."""
+    """A study by its preset, or by its first run's other defining tags; then its command-line overrides."""
     tags = dict(_family(study[0].tags))
+    overrides = f", {tags['overrides']}" if tags.get("overrides") else ""
     if preset := tags.get("choice.experiment"):
-        return f"experiment={preset}" + (f", {tags['overrides']}" if tags.get("overrides") else "")
-    return ", ".join(f"{k.removeprefix('choice.')}={v}" for k, v in tags.items() if k.startswith("choice.") and v)
+        return f"experiment={preset}{overrides}"
+    return ", ".join(f"{k.removeprefix('choice.')}={v}" for k, v in tags.items()
+                     if k.startswith("choice.") and v) + overrides
 
 
 def markdown_label_efficiency(lines: Sequence[Line]) -> str:
@@ -224,25 +226,34 @@ def read_points(path: Path) -> list[Line]:
     """The lines of a file :func:`write_points` wrote (or one written by hand in its columns).
 
     Raises:
-        ReportError: for a missing file, a missing column, or a row whose numbers do not read, naming the file
-            and the row; and for a point given twice.
+        ReportError: for a missing file, a missing column, a short row or one whose numbers do not read,
+            naming the file, the row and the column; and for a point given twice.
     """
     path = Path(path)
     if not path.is_file():
         raise ReportError(f"{path}: no such file of label-efficiency points (a report's {POINTS_FILE})")
-    with open(path, newline="") as f:
+    with open(path, newline="", encoding="utf-8-sig") as f:  # a spreadsheet's byte-order mark is not a column
         reader = csv.DictReader(f)
         if lacking := [c for c in _POINT_COLUMNS + _ESTIMATE_COLUMNS if c not in (reader.fieldnames or [])]:
             raise ReportError(f"{path}: not a file of label-efficiency points: no column {', '.join(lacking)} "
                               f"(expected {', '.join(_POINT_COLUMNS + _ESTIMATE_COLUMNS)})")
         lines: dict[tuple[str, str], Line] = {}
         for row_number, row in enumerate(reader, start=2):
+            if empty := [c for c in _POINT_COLUMNS + _ESTIMATE_COLUMNS if row.get(c) is None]:
+                raise ReportError(f"{path}, row {row_number}: too short, no {', '.join(empty)}")
+            column = ""
             try:
-                values = {m.key: Estimate(_number(row[f"{m.key}_mean"]), _number(row[f"{m.key}_se"]),
-                                          int(row[f"{m.key}_n"])) for m in MEASURES}
-                labels = int(row["labels"])
-            except (TypeError, ValueError) as error:
-                raise ReportError(f"{path}, row {row_number}: {error}") from None
+                values = {}
+                for m in MEASURES:
+                    numbers = []
+                    for part, read in (("mean", _number), ("se", _number), ("n", int)):
+                        column = f"{m.key}_{part}"
+                        numbers.append(read(row[column]))
+                    values[m.key] = Estimate(*numbers)
+                column = "labels"
+                labels = int(row[column])
+            except ValueError as error:
+                raise ReportError(f"{path}, row {row_number}, column {column}: {error}") from None
             key = (row["study"], row["strategy"])
             line = lines.setdefault(key, Line(row["strategy"], row["strategy"], [], row["study"]))
             if any(p.labels == labels for p in line.points):
@@ -258,6 +269,29 @@ def _number(text: str) -> float:
     return float(text) if text.strip() else math.nan
 
 
+def read_all_points(paths: Sequence[Path]) -> list[Line]:
+    """The points of several files as one set of lines (:func:`read_points` each).
+
+    Raises:
+        ReportError: as :func:`read_points`, and for a point (study, strategy, number of labels) in two files,
+            naming both.
+    """
+    joined: dict[tuple[str, str], Line] = {}
+    origin: dict[tuple[str, str, int], Path] = {}
+    for path in paths:
+        for line in read_points(path):
+            into = joined.setdefault((line.study, line.strategy), Line(line.label, line.strategy, [], line.study))
+            for point in line.points:
+                if (key := (line.study, line.strategy, point.labels)) in origin:
+                    raise ReportError(f"{line.strategy} at {point.labels} labels of {line.study or 'its study'} is "
+                                      f"in both {origin[key]} and {path}: give one of them")
+                origin[key] = Path(path)
+                into.points.append(point)
+    for line in joined.values():
+        line.points.sort(key=lambda p: p.labels)
+    return _ordered(joined.values())
+
+
 def merge_points(lines: Sequence[Line], earlier: Sequence[Line], notes: list[str], name: str = "") -> list[Line]:
     """The runs' lines with an earlier study's points joined to them, by study, strategy and number of labels;
     where both have a point, the runs' point is kept and ``notes`` says so.
@@ -270,6 +304,9 @@ def merge_points(lines: Sequence[Line], earlier: Sequence[Line], notes: list[str
     """
     merged = {(line.study, line.strategy): Line(line.label, line.strategy, list(line.points), line.study)
               for line in lines}
+    if alone := sorted({old.study or "(no study named)" for old in earlier} - {line.study for line in lines}):
+        notes.append(f"no run of this report is of the study {', '.join(alone)} of {name or 'the earlier file'}: "
+                     "its points are drawn as they are.")
     replaced = []
     for old in earlier:
         line = merged.setdefault((old.study, old.strategy), Line(old.label, old.strategy, [], old.study))

@@ -12,8 +12,8 @@ from typing import Sequence
 from bridge.study.curves import ROUND_METRIC, TRAINING_SUCCESS, Curve, logged_gaps, round_curves, training_curves
 from bridge.study.figures import plot_figure8, plot_figure9, plot_label_efficiency
 from bridge.study.label_efficiency import (
-    LABELS_KEY, POINTS_FILE, Line, label_efficiency, markdown_label_efficiency, merge_points, read_points, split_studies,
-    write_points,
+    LABELS_KEY, POINTS_FILE, Line, label_efficiency, markdown_label_efficiency, merge_points, read_all_points,
+    split_studies, write_points,
 )
 from bridge.study.rows import PROJECT_ROOT, ReportConfiguration, report_configurations
 from bridge.study.tables import (
@@ -61,11 +61,11 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
     out_dir.mkdir(parents=True, exist_ok=True)
     notes = list(selection.notes)
     params = {r.run_id: dict(client.get_run(r.run_id).data.params) for r in selection.runs}
-    earlier = {Path(path).name: read_points(path) for path in points}
-    studies, others = split_studies(selection.runs, params, [line for lines in earlier.values() for line in lines])
+    earlier = read_all_points(points)
+    studies, others = split_studies(selection.runs, params, earlier)
     lines = label_efficiency(studies, notes)
-    for name, old in earlier.items():
-        lines = merge_points(lines, old, notes, name)
+    if points:
+        lines = merge_points(lines, earlier, notes, ", ".join(Path(p).name for p in points))
     if studies:
         notes.append(f"{sum(map(len, studies))} run(s) of a label-efficiency study (several {LABELS_KEY} for one "
                      "query strategy) are in its own section, not in Tables 2–3 and Figures 8–9.")

@@ -47,8 +47,11 @@ def find_run(client, run: str) -> str:
         return client.get_run(run).info.run_id
     except MlflowException:
         pass
+    if "'" in run and '"' in run:
+        raise ReportError(f"a run name with both kinds of quote cannot be searched for: give the run's id ({run!r})")
+    quote = '"' if "'" in run else "'"
     experiments = [e.experiment_id for e in client.search_experiments()]
-    found = client.search_runs(experiments, filter_string=f"attributes.run_name = '{run}'",
+    found = client.search_runs(experiments, filter_string=f"attributes.run_name = {quote}{run}{quote}",
                                order_by=["attributes.start_time DESC"], max_results=1) if experiments else []
     if not found:
         raise ReportError(f"no MLflow run with the id or name {run!r} at {client.tracking_uri}")
@@ -76,10 +79,14 @@ def round_table(client, run_id: str, extra: Sequence[str] = ()) -> str:
     values: dict[str, dict[int, float]] = {}
     for key in [c.metric for c in columns] + [f"{c.metric}{g}" for c in per_gap for g in gaps]:
         values[key] = dict(metric_history(client, run_id, key)) if key in logged else {}
-    rounds = sorted({step for c in COLUMNS + PER_GAP for key, steps in values.items()
-                     if key.startswith(c.metric) for step in steps})
+    standard = {c.metric for c in COLUMNS} | {f"{c.metric}{g}" for c in PER_GAP for g in gaps}
+    rounds = sorted({step for key in standard & set(values) for step in values[key]})
     if not rounds:
-        raise ReportError(f"the run {run_id} has logged no round yet ({', '.join(c.metric for c in COLUMNS)})")
+        raise ReportError(f"the run {run_id} has logged no round yet (none of "
+                          f"{', '.join(c.metric for c in COLUMNS + PER_GAP)}…)")
+    if elsewhere := [m for m in extra if not set(values[m]) & set(rounds)]:
+        raise ReportError(f"{', '.join(map(repr, elsewhere))}: logged at no round's step (a round's metrics are "
+                          f"logged at steps {rounds[0]}–{rounds[-1]}; e.g. final/* and train/* are not)")
     header = ["round", *(c.title for c in columns), *(c.title for c in per_gap)]
     rows = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for step in rounds:
