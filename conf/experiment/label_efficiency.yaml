@@ -18,7 +18,8 @@
 # rlhf.final_episodes=20000 rlhf.final_eval_every=10000 final_eval.report.episodes_per_gap=100
 # final_eval.sampled.episodes_per_gap=100 to the command for it.
 # Measured on a 2-core CPU (threads=1, two jobs at a time, hydra/launcher=workstation; 2026-12-22): the 12 jobs of
-# 25 labels in 44 min, the 24 of 100 and 400 labels in 64 min; a final training that never reaches 0.95 trains
+# 25 labels in 44 min, the 24 of 100 and 400 labels in 64 min (2026-12-23, one at a time beside another run: the
+# 24 of 50 and 200 labels in 68 min); a final training that never reaches 0.95 trains
 # all 3 000 episodes (9 of those 36 did). The 60 jobs: about 3 h two at a time.
 # The study below was run with the default agent in grid coordinates (agent=fast), kept here so that its figures
 # hold; +experiment=general itself now uses agent=egocentric (add agent=egocentric to the command for it).
