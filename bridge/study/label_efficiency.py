@@ -120,8 +120,9 @@ def split_studies(runs: Sequence[RunRecord], params: Mapping[str, Mapping[str, s
         budgets: dict[str, set[str]] = {}
         for run in members:
             budgets.setdefault(run.tags[QUERY_TAG], set()).add(run.tags[LABELS_KEY])
+        name = _study_name(members)
         for line in earlier:  # only a strategy the runs have, of the same study
-            if line.study == _study_name(members) and line.strategy in budgets:
+            if line.study == name and line.strategy in budgets:
                 budgets[line.strategy].update(str(p.labels) for p in line.points)
         if any(len(b) > 1 for b in budgets.values()):
             studies.append(members)
@@ -154,7 +155,7 @@ def label_efficiency(studies: Sequence[Sequence[RunRecord]], notes: list[str]) -
                           _runs_source(config.runs), sorted(r.run_id for r in config.runs))
             by_strategy.setdefault(config.tags[QUERY_TAG], []).append(point)
         for strategy, points in by_strategy.items():
-            lines.append(Line(strategy, strategy, sorted(points, key=lambda p: p.labels), _study_name(study)))
+            lines.append(Line(strategy, strategy, points, _study_name(study)))
     for metrics, runs in missing.items():
         listed = ", ".join(runs[:8]) + (f" and {len(runs) - 8} more" if len(runs) > 8 else "")
         notes.append(f"left out of the label-efficiency figure where needed: {len(runs)} run(s) without "
@@ -164,10 +165,12 @@ def label_efficiency(studies: Sequence[Sequence[RunRecord]], notes: list[str]) -
 
 def _ordered(lines: Sequence[Line]) -> list[Line]:
     """The lines labelled (the study's name after the strategy where there are several studies) and ordered:
-    the baseline strategy first, the report's others after it, then any other by name."""
+    the baseline strategy first, the report's others after it, then any other by name; each line's points in
+    increasing number of labels."""
     several = len({line.study for line in lines}) > 1
     for line in lines:
         line.label = line.strategy + (f" ({line.study})" if several else "")
+        line.points.sort(key=lambda p: p.labels)
     rank = {s: i for i, s in enumerate(STRATEGY_ORDER)}
     return sorted(lines, key=lambda line: (rank.get(line.strategy, len(rank)), line.strategy, line.label))
 
@@ -260,8 +263,6 @@ def read_points(path: Path) -> list[Line]:
                 raise ReportError(f"{path}, row {row_number}: {row['strategy']} at {labels} labels of "
                                   f"{row['study'] or 'its study'} is given twice")
             line.points.append(Point(labels, row["seeds"].split(), values, row["source"], row["runs"].split()))
-    for line in lines.values():
-        line.points.sort(key=lambda p: p.labels)
     return _ordered(lines.values())
 
 
@@ -287,8 +288,6 @@ def read_all_points(paths: Sequence[Path]) -> list[Line]:
                                       f"in both {origin[key]} and {path}: give one of them")
                 origin[key] = Path(path)
                 into.points.append(point)
-    for line in joined.values():
-        line.points.sort(key=lambda p: p.labels)
     return _ordered(joined.values())
 
 
@@ -312,7 +311,7 @@ def merge_points(lines: Sequence[Line], earlier: Sequence[Line], notes: list[str
         line = merged.setdefault((old.study, old.strategy), Line(old.label, old.strategy, [], old.study))
         have = {p.labels for p in line.points}
         replaced += [f"{old.label} at {p.labels}" for p in old.points if p.labels in have]
-        line.points = sorted(line.points + [p for p in old.points if p.labels not in have], key=lambda p: p.labels)
+        line.points += [p for p in old.points if p.labels not in have]
     if replaced:
         notes.append(f"the runs' points replace those of {name or 'the earlier file'} for {', '.join(replaced)} "
                      "labels.")
