@@ -60,14 +60,16 @@ def test_the_table2_presets_compose_for_their_entry_points():
     assert table2.hydra.callbacks.mlflow_sweep._target_ == "bridge.tracking.sweep.MlflowSweepCallback"
 
 
-def test_the_person_cnn_presets_are_the_cnn_reward_taught_by_the_person_on_held_out_layouts():
-    for preset, friction, gaps in (("person_cnn", 0.7, [1, 2, 3, 4, 5, 6, 7]), ("person_cnn_towers", 0.4, [1, 2, 3, 4, 5])):
+def test_the_cnn_presets_are_the_egocentric_cnn_reward_on_held_out_layouts_taught_by_theta_star_or_the_person():
+    for preset, friction, gaps, teacher in (("general_cnn", 0.7, [1, 2, 3, 4, 5, 6, 7], "SyntheticTeacher"),
+                                            ("person_cnn", 0.7, [1, 2, 3, 4, 5, 6, 7], "PersonLikeTeacher"),
+                                            ("person_cnn_towers", 0.4, [1, 2, 3, 4, 5], "PersonLikeTeacher")):
         cfg = compose_hydra("rlhf", [f"+experiment={preset}", "seed=2"], "rlhf")
-        assert cfg.feedback._target_.endswith("PersonLikeTeacher")
+        assert cfg.feedback._target_.endswith(teacher)
         assert cfg.reward_model.model._target_.endswith("CNNRewardModel")
         assert cfg.reward_model.model.network.view_radius == 13 and cfg.agent.name == "egocentric"
         assert cfg.sim.friction == friction and list(cfg.sim.gaps) == gaps and cfg.sim.gap_position == "random"
-        assert set(cfg.final_eval) >= {"heldout", "layouts"} and cfg.name == f"person_cnn-mu{friction}-seed2"
+        assert set(cfg.final_eval) >= {"heldout", "layouts"} and cfg.name == f"{preset.removesuffix('_towers')}-mu{friction}-seed2"
         # a success worth the same on every layout, fitted on every label
         assert cfg.reward_model.model.outcome == "added" and cfg.rlhf.reward_buffer >= cfg.schedule.total_queries
         assert cfg.reward_model.model.outcome_lr > cfg.reward_model.model.lr
