@@ -1,8 +1,9 @@
 # @package _global_
 # The CPU-friendly CNN reward looking from the block just placed (reward_model=cnn_egocentric), taught by θ*, on
-# +experiment=general's held-out layouts, fitted so that a success is worth the same on every layout: the CNN
-# reward of the report without hand-made features in the reward, judged on layouts training never saw.
-# +experiment=person_cnn is the same taught by the person-like teacher. Over seeds:
+# +experiment=general's held-out layouts, fitted so that a success is worth the same on every layout: no
+# hand-made feature in the reward (the teacher's labels come from θ*), judged on layouts training never saw.
+# +experiment=person_cnn is the same taught by the person-like teacher. Seed 0 at μ 0.7 (2026-12-23): heldout 1.00
+# 1.00 0.50 1.00 0.50 0 1.00 on gaps 1-7; the reward right on 6 of the 8 layouts the policy failed (README). Over seeds:
 #   python launch/rlhf.py -m +experiment=general_cnn seed=0,1,2 hydra/launcher=workstation threads=1
 defaults:
   - general
