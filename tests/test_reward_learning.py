@@ -571,6 +571,23 @@ def test_the_step_table_s_returns_and_gradients_are_the_subsets():
             torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
 
 
+def test_the_step_table_reads_its_rows_channels_last_with_the_same_numbers():
+    pairs = repeated_steps(seed=6)
+    first, second = batches(pairs)
+    model = CNNRewardModel(seed=0, network=TINY_CNN)
+    table = StepTable.of(first, second, model.step_index)
+    plain = torch.cat([first.observations[first.mask], second.observations[second.mask]])
+    rows = torch.tensor([4, 0, 4, len(table.features) - 1])
+    planes = table.planes(rows)
+    assert planes.is_contiguous(memory_format=torch.channels_last) and not planes.is_contiguous()
+    assert planes.shape == (4,) + plain.shape[1:]
+    distinct = {tuple(map(float, row.flatten())) for row in plain}
+    assert {tuple(map(float, row.flatten())) for row in planes} <= distinct
+    # the first convolution would lay the plain rows out so itself: bit-identical rewards
+    assert torch.equal(model(table.features[rows], planes),
+                       model(table.features[rows], table.observations[rows].contiguous()))
+
+
 def test_cnn_members_with_batch_norm_keep_their_two_passes_and_their_numbers():
     network = {**TINY_CNN, "batch_norm": True}
     fits = cnn_fits(repeated_steps(), network)
