@@ -69,7 +69,8 @@ def test_the_cnn_presets_are_the_egocentric_cnn_reward_on_held_out_layouts_taugh
         assert cfg.reward_model.model._target_.endswith("CNNRewardModel")
         assert cfg.reward_model.model.network.view_radius == 13 and cfg.agent.name == "egocentric"
         assert cfg.sim.friction == friction and list(cfg.sim.gaps) == gaps and cfg.sim.gap_position == "random"
-        assert set(cfg.final_eval) >= {"heldout", "layouts"} and cfg.name == f"{preset.removesuffix('_towers')}-mu{friction}-seed2"
+        assert set(cfg.final_eval) >= {"heldout", "layouts"}
+        assert cfg.name == f"{preset.removesuffix('_towers')}-mu{friction}-seed2"
         # a success worth the same on every layout, fitted on every label
         assert cfg.reward_model.model.outcome == "added" and cfg.rlhf.reward_buffer >= cfg.schedule.total_queries
         assert cfg.reward_model.model.outcome_lr > cfg.reward_model.model.lr

@@ -398,8 +398,8 @@ class StepTable:
     Attributes:
         features: ``(U, 6)``. observations: ``(U, C, H, W)``: the rows, channels-last in memory. An encoder's
             first convolution runs on that layout (``bridge.agents.networks.ChannelsLastConv2d``); laid out so
-            once per fit, a mini-batch's rows are read as whole rows (``index_select``) already in it, where
-            the plain layout was gathered and then copied to it at every step (0.94–0.96 of the time of a step).
+            once per fit, a mini-batch's rows are read as whole rows (``index_select``) already in it (the plain
+            layout was gathered and then copied to it at every step; ``docs/performance.md``).
         rows: per side (the first episodes, the second), the row of every step, ``(E, T)`` (0 at padding).
         masks, discounts: per side, the batch's (``EpisodeBatch.mask``, ``discounts``).
         steps: the real steps of both sides (``U`` of them are distinct).
