@@ -2,7 +2,8 @@
 # Learning without hand-made features: +experiment=general_cnn (the CPU-friendly CNN reward looking from the block
 # just placed, on +experiment=general's held-out layouts) taught by the person-like teacher (feedback=person: it
 # judges what the two constructions look like, never the six features). At μ 0.7 on gaps 1–7;
-# +experiment=person_cnn_towers is the same at μ 0.4, where gaps 3–5 need towers. Over seeds:
+# +experiment=person_cnn_towers is the same at μ 0.4, where gaps 3–5 need towers. Seeds 0, 1, 2 (2026-12-23): heldout
+# 1.00 on every gap 1–7, 400 labels, 1.5–2 h each on one thread (docs/towers/). Over seeds:
 #   python launch/rlhf.py -m +experiment=person_cnn seed=0,1,2 hydra/launcher=workstation threads=1
 defaults:
   - general_cnn
