@@ -2,8 +2,9 @@
 # The CPU-friendly CNN reward looking from the block just placed (reward_model=cnn_egocentric), taught by θ*, on
 # +experiment=general's held-out layouts, fitted so that a success is worth the same on every layout: no
 # hand-made feature in the reward (the teacher's labels come from θ*), judged on layouts training never saw.
-# +experiment=person_cnn is the same taught by the person-like teacher. Seed 0 at μ 0.7 (2026-12-23): heldout 1.00
-# 1.00 0.50 1.00 0.50 0 1.00 on gaps 1-7; the reward right on 6 of the 8 layouts the policy failed (README). Over seeds:
+# +experiment=person_cnn is the same taught by the person-like teacher. Seeds 0, 1, 2 at μ 0.7 (2026-12-23): heldout
+# 1.00 1.00 0.83 1.00 0.83 0 1.00 on gaps 1-7 (mean of 3; gap 6's one held-out layout fails in every seed, the
+# person-taught seeds build it); the reward right on 11 of the 14 layouts the policy failed (README). Over seeds:
 #   python launch/rlhf.py -m +experiment=general_cnn seed=0,1,2 hydra/launcher=workstation threads=1
 defaults:
   - general
