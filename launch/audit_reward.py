@@ -41,7 +41,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--part", choices=["train", "heldout", "all"], default="all",
                         help="the layouts training saw, those it never saw, or both")
     parser.add_argument("--sampled", type=int, default=0, metavar="N",
-                        help="also play N sampled episodes on every layout (default 0)")
+                        help="also play N sampled episodes on every layout: how many bridged, and the failures ranked against the bridge (default 0)")
     parser.add_argument("--refit", metavar="LABELS", type=label_selection, default=None,
                         help="first:N, last:N or all: audit a fresh reward fitted on these labels of the run")
     parser.add_argument("overrides", nargs="*", metavar="key=value",

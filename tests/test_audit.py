@@ -72,7 +72,11 @@ def test_sampled_failures_are_ranked_against_the_bridge_by_the_learned_reward(po
         assert a.sampled_failed == b.sampled_failed <= 2
         assert a.sampled_ranked_above + b.sampled_ranked_above >= a.sampled_failed
     assert sum(r.sampled_ranked_above for r in upright) < sum(r.sampled_ranked_above for r in flipped)
-    assert "sampled episodes:" in format_audit(upright)
+    text = format_audit(upright)
+    assert "sampled episodes:" in text and "sampled bridged" in text.splitlines()[0]
+    for r, line in zip(upright, text.splitlines()[1:]):  # each layout's line says how many of its 2 bridged
+        assert r.sampled == 2 and f" {2 - r.sampled_failed} of 2 " in line
+    assert "sampled bridged" not in format_audit(audit_reward(policy, linear(THETA_STAR), SETTINGS, 0.9, parts=["train"]))
     assert all(r.sampled_failed == 0 for r in audit_reward(policy, linear(THETA_STAR), SETTINGS, 0.9, parts=["train"]))
 
 

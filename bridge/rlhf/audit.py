@@ -41,6 +41,7 @@ class LayoutAudit:
         sampled_ranked_above: of those, the ones the learned reward scores at least as high as the bridge.
         labelled: episodes on this layout among the compared ones the reward was fitted on (``None``: not given).
         labelled_bridges: of those, the ones that bridged the gap: the successes the teacher was shown there.
+        sampled: the sampled episodes played on the layout (0: none), of which ``sampled - sampled_failed`` bridged.
     """
 
     part: str
@@ -58,6 +59,7 @@ class LayoutAudit:
     sampled_ranked_above: int = 0
     labelled: int | None = None
     labelled_bridges: int | None = None
+    sampled: int = 0
 
     @property
     def reward_prefers_policy(self) -> bool:
@@ -116,19 +118,23 @@ def audit_reward(logits_fn: LogitsFn, reward: RewardEnsemble, settings: TaskSett
                                 sim.directions == bridge.directions, len(failures),
                                 sum(r >= learned[1] for r in learned[2:]),
                                 None if labelled is None else labelled.get((task.gap, task.right_support_x), 0),
-                                None if labelled_bridges is None else labelled_bridges.get((task.gap, task.right_support_x), 0)))
+                                None if labelled_bridges is None else labelled_bridges.get((task.gap, task.right_support_x), 0),
+                                sampled))
     return rows
 
 
 def format_audit(rows: Sequence[LayoutAudit]) -> str:
-    """One line per layout, then, over the layouts the policy failed, how often the reward is to blame (and, where
-    the rows say how many labelled episodes each layout had, how many of the failed layouts had none, and how many
-    of each gap's labelled episodes bridged it: a gap whose labels hold no bridge never showed the teacher one)."""
+    """One line per layout (with how many of its sampled episodes bridged, where some were played), then, over the
+    layouts the policy failed, how often the reward is to blame (and, where the rows say how many labelled episodes
+    each layout had, how many of the failed layouts had none, and how many of each gap's labelled episodes bridged
+    it: a gap whose labels hold no bridge never showed the teacher one)."""
     counted = bool(rows) and all(r.labelled is not None for r in rows)
-    lines = ["part     gap  x " + (" labelled" if counted else "") +
+    sampled = any(r.sampled for r in rows)
+    lines = ["part     gap  x " + (" labelled" if counted else "") + (" sampled bridged" if sampled else "") +
              "  policy: bridged blocks learned   θ*  | fewest bridge: blocks learned   θ*  | learned reward prefers"]
     for r in rows:
         lines.append(f"{r.part:8s} {r.gap:3d} {r.right_support_x:2d} " + (f"{r.labelled:9d}" if counted else "") +
+                     (f"{f'{r.sampled - r.sampled_failed} of {r.sampled}':>16s}" if sampled else "") +
                      f"  {'yes' if r.policy_success else 'no':>6s} "
                      f"{r.policy_blocks:6d} {r.policy_learned:7.2f} {r.policy_theta:5.2f} | {r.fewest_blocks:14d} "
                      f"{r.fewest_learned:7.2f} {r.fewest_theta:5.2f} | "
