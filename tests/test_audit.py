@@ -76,8 +76,9 @@ def test_sampled_failures_are_ranked_against_the_bridge_by_the_learned_reward(po
     assert "sampled episodes:" in text and "sampled bridged" in text.splitlines()[0]
     for r, line in zip(upright, text.splitlines()[1:]):  # each layout's line says how many of its 2 bridged
         assert r.sampled == 2 and f" {2 - r.sampled_failed} of 2 " in line
-    assert "sampled bridged" not in format_audit(audit_reward(policy, linear(THETA_STAR), SETTINGS, 0.9, parts=["train"]))
-    assert all(r.sampled_failed == 0 for r in audit_reward(policy, linear(THETA_STAR), SETTINGS, 0.9, parts=["train"]))
+    unsampled = audit_reward(policy, linear(THETA_STAR), SETTINGS, 0.9, parts=["train"])
+    assert "sampled bridged" not in format_audit(unsampled)
+    assert all(r.sampled_failed == 0 for r in unsampled)
 
 
 def test_each_layout_shows_how_many_labelled_episodes_were_played_on_it(policy):
