@@ -221,7 +221,8 @@ RESUMABLE_CHANGES = ("progress", "threads", "device", "mlflow.", "report_row", "
                      "train.stop_at_success", "train.eval_every", "train.checkpoint_every", "rlhf.checkpoint_every",
                      "rlhf.final_probe_episodes")
 # Settings added after runs were started, with the value those runs had without the key: such a run goes on.
-ADDED_SETTINGS = {"reward_model.model.outcome": "joined", "reward_model.model.outcome_lr": "None"}
+ADDED_SETTINGS = {"reward_model.model.outcome": "joined", "reward_model.model.outcome_lr": "None",
+                  "rlhf.reward_init": "continue", "rlhf.final_policy": "continue"}
 RUN_CONFIG = "run_config.yaml"
 
 

@@ -24,8 +24,10 @@ rlhf:
   reward_epochs: 1000         # passes over the reward buffer per round
   reward_batch_size: 32
   reward_buffer: 100          # fit on the last N comparisons (FIFO)
+  reward_init: continue       # each round's fit starts from the last round's reward; fresh: from the initial one
   relabel: true               # keep the replay buffer, relabel it after each fit (false: empty it, the original)
   final_episodes: 20000       # SAC on the final reward after the last round ...
+  final_policy: continue      # ... from the rounds' policy; fresh: from a new agent, empty buffer
   final_stop_at_success: 0.95 # ... stopping once a greedy probe reaches this on every gap (null: never)
   final_eval_every: 10000     # transitions between probes (the reported figures come from final_eval afterwards)
   final_probe_episodes: 1     # greedy probe episodes per gap, training tasks (the report's task is one episode a gap)

@@ -191,6 +191,35 @@ def test_linear_reward_fitted_on_labelled_random_trajectories_points_towards_the
     assert after >= 0.9 > before
 
 
+def small_cnn(seed):
+    network = {"conv_layers": 1, "channels": 4, "fc_layers": 1, "fc_width": 8, "batch_norm": False}
+    return CNNRewardModel(seed=seed, network=network)
+
+
+@pytest.mark.parametrize("kind", ["linear", "cnn"])
+def test_a_reset_ensemble_fits_as_a_new_ensemble_of_the_same_seeds(kind):
+    make = (lambda i: LinearRewardModel(seed=i, lr=1e-2)) if kind == "linear" else small_cnn
+    rng = np.random.default_rng(0)
+    episodes = random_episodes(80, seed=9, gaps=(1, 2))
+    teacher = SyntheticTeacher()
+    comparisons = [Comparison(0, i, episodes[2 * i], episodes[2 * i + 1],
+                              teacher.preference(episodes[2 * i], episodes[2 * i + 1], rng), "synthetic", 0.0)
+                   for i in range(40)]
+    early, late = comparisons[:20], comparisons[20:]
+    params = lambda e: torch.cat([p.detach().flatten() for p in e.parameters()])
+    continued = RewardEnsemble([make(i) for i in range(2)])
+    continued.fit(early, 0.9, epochs=5, batch_size=8, rng=np.random.default_rng(1))
+    reset = RewardEnsemble([make(i) for i in range(2)])
+    reset.fit(early, 0.9, epochs=5, batch_size=8, rng=np.random.default_rng(1))
+    reset.reset()
+    new = RewardEnsemble([make(i) for i in range(2)])
+    torch.testing.assert_close(params(reset), params(new), rtol=0, atol=0)
+    for ensemble in (continued, reset, new):
+        ensemble.fit(late, 0.9, epochs=5, batch_size=8, rng=np.random.default_rng(2))
+    torch.testing.assert_close(params(reset), params(new), rtol=0, atol=0)  # the optimisers' state is new too
+    assert not torch.allclose(params(continued), params(new))
+
+
 @pytest.mark.parametrize("normalisation", ["report", "ball", "none"])
 def test_linear_normalisations(normalisation):
     model = LinearRewardModel(seed=0, normalisation=normalisation)
@@ -260,14 +289,14 @@ def test_relabel_shows_a_reward_model_the_observation_as_it_was_including_fricti
 
 
 # ------------------------------------------------------------------ the loop
-def tiny_loop(run_dir, rounds=3, settings=GAPS_1_2):
+def tiny_loop(run_dir, rounds=3, settings=GAPS_1_2, **rlhf):
     torch.manual_seed(0)
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
                      SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
     ensemble = RewardEnsemble([LinearRewardModel(seed=i, lr=1e-2) for i in range(2)])
     cfg = RLHFConfig(policy_episodes=12, reward_epochs=10, reward_batch_size=4, final_episodes=12,
                      final_stop_at_success=None, final_eval_every=0, eval_episodes=2,
-                     heldout_pairs=10)
+                     heldout_pairs=10, **rlhf)
     return RLHFLoop(agent, ensemble, RandomQuery(), SyntheticTeacher(), [4] * rounds,
                     lambda seed, reward: BridgeEnv(batch_size=(4,), settings=settings, reward=reward, seed=seed),
                     cfg, settings, run_dir=run_dir, seed=7)
@@ -297,6 +326,57 @@ def test_killed_mid_round_the_loop_resumes_loses_no_comparison_and_ends_like_an_
         [(c.round, c.index, c.label, c.first.directions) for c in b]
     np.testing.assert_allclose(resumed.ensemble.coefficients, uninterrupted.ensemble.coefficients, rtol=1e-5)
     assert resumed.state.frames == uninterrupted.state.frames
+
+
+@pytest.mark.parametrize("reward_init", ["continue", "fresh"])
+def test_with_reward_init_fresh_every_rounds_fit_starts_from_the_initial_reward(tmp_path, reward_init):
+    loop = tiny_loop(tmp_path, rounds=3, reward_init=reward_init)
+    initial = loop.ensemble.coefficients.copy()
+    starts, ends, fit = [], [], loop.ensemble.fit
+
+    def recorded(*args, **kwargs):
+        starts.append(loop.ensemble.coefficients.copy())
+        loss = fit(*args, **kwargs)
+        ends.append(loop.ensemble.coefficients.copy())
+        return loss
+
+    loop.ensemble.fit = recorded
+    loop.run()
+    assert len(starts) == 3
+    for k in range(3):
+        expected = initial if reward_init == "fresh" or k == 0 else ends[k - 1]
+        np.testing.assert_array_equal(starts[k], expected)
+        assert not np.allclose(ends[k], starts[k])  # each fit moved the reward
+
+
+@pytest.mark.parametrize("final_policy", ["continue", "fresh"])
+def test_with_final_policy_fresh_the_final_training_starts_from_a_new_agent(tmp_path, final_policy):
+    loop = tiny_loop(tmp_path, rounds=2, final_policy=final_policy)
+    agent, at_entry, improve = loop.agent, {}, loop.improve_policy
+
+    def recorded(episodes, seed, **kwargs):
+        at_entry[kwargs.get("stage")] = (agent.num_updates, len(agent.buffer),
+                                         [p.detach().clone() for p in agent.actor.parameters()])
+        return improve(episodes, seed, **kwargs)
+
+    loop.improve_policy = recorded
+    loop.run()
+    updates, stored, actor = at_entry[2]  # the final training's stage is the number of rounds
+    if final_policy == "fresh":
+        torch.manual_seed(round_seed(loop.seed, 2))
+        new = SACAgent(NUM_PLANES, 16, agent.network, agent.cfg)
+        assert updates == 0 and stored == 0
+        assert all(torch.equal(p, q) for p, q in zip(actor, new.actor.parameters()))
+        assert agent.num_updates > 0 and len(agent.buffer) > 0  # and it trained: the same object holds it
+    else:  # the rounds' agent, as it was
+        assert updates > 0 and stored > 0
+
+
+def test_bad_reward_init_and_final_policy_name_the_key_and_the_allowed_values():
+    with pytest.raises(ValueError, match=r"rlhf.reward_init='restart': allowed are 'continue', 'fresh'"):
+        RLHFConfig(reward_init="restart")
+    with pytest.raises(ValueError, match=r"rlhf.final_policy='new': allowed are 'continue', 'fresh'"):
+        RLHFConfig(final_policy="new")
 
 
 def test_the_episodes_to_query_cover_every_training_layout_and_no_held_out_one(tmp_path):

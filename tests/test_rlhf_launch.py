@@ -60,6 +60,8 @@ def test_rlhf_bad_overrides_name_the_key_and_allowed_values(tmp_path):
     assert bad_mistake.returncode != 0 and "feedback.mistake must be a probability" in bad_mistake.stderr
     bad_norm, _ = run(tmp_path, "reward_model.model.normalisation=unit")
     assert bad_norm.returncode != 0 and "allowed: report, ball, none" in bad_norm.stderr
+    bad_init, _ = run(tmp_path, "rlhf.reward_init=restart")
+    assert bad_init.returncode != 0 and "rlhf.reward_init='restart': allowed are 'continue', 'fresh'" in bad_init.stderr
 
 
 def test_a_run_folder_refuses_to_continue_with_other_settings(tmp_path):

@@ -285,6 +285,7 @@ class SACAgent:
 
     def __init__(self, in_planes: int, grid: int, network: NetworkSpec, cfg: SACConfig,
                  device: str | torch.device = "cpu"):
+        self._shape = (in_planes, grid)
         self.cfg, self.network = cfg, network
         self.device = resolve_device(device)
         self.actor = make_actor(in_planes, grid, network)
@@ -295,6 +296,11 @@ class SACAgent:
         self.buffer = make_replay_buffer(cfg.buffer_capacity, cfg.batch_size)
         self.num_updates = 0
         self.loss.eval()  # acting uses batch-norm running statistics; update() switches to training
+
+    def reinitialise(self) -> None:
+        """New networks, targets, α, optimisers and an empty replay buffer, drawn from torch's generator as a new
+        agent of the same settings would be; the same object, so that whoever holds the agent sees the new one."""
+        self.__init__(*self._shape, self.network, self.cfg, self.device)
 
     def store(self, transitions: TensorDictBase) -> None:
         """Add a flat batch of transitions to the replay buffer."""

@@ -35,6 +35,9 @@ from bridge.sim.episode import Episode
 from bridge.sim.stability_cache import new_cache
 
 log = logging.getLogger(__name__)
+# Where a round's reward fit starts (RLHFConfig.reward_init), and the final training's policy (final_policy).
+REWARD_INITS = ("continue", "fresh")
+FINAL_POLICIES = ("continue", "fresh")
 
 
 def round_seed(seed: int, round: int) -> int:
@@ -51,9 +54,14 @@ class RLHFConfig:
         reward_epochs: passes over the reward buffer per round (1000).
         reward_batch_size: pairs per reward-model step (32).
         reward_buffer: the last N comparisons the reward is fitted on (100).
+        reward_init: where each round's fit starts: ``"continue"`` from the previous round's reward (the
+            report's loop), or ``"fresh"`` from the members' initial parameters with new optimisers, so that every
+            round's reward, the final one included, is a fit from scratch on its comparisons.
         relabel: keep the replay buffer and relabel it with the current reward after each fit; ``False``
             restores the original's empty buffer every round.
         final_episodes: SAC episodes on the final reward after the last round (20 000).
+        final_policy: the policy that final training starts from: ``"continue"``, the rounds' (the report's), or
+            ``"fresh"``, a new agent with an empty replay buffer, which learns from the final reward alone.
         final_stop_at_success: stop that training once greedy success reaches this on every gap.
         final_eval_every: transitions between greedy evaluations in the final training.
         final_probe_episodes: greedy episodes per gap in each of those evaluations, on training tasks. The report's
@@ -70,8 +78,10 @@ class RLHFConfig:
     reward_epochs: int = 1000
     reward_batch_size: int = 32
     reward_buffer: int = 100
+    reward_init: str = "continue"
     relabel: bool = True
     final_episodes: int = 20_000
+    final_policy: str = "continue"
     final_stop_at_success: float | None = 0.95
     final_eval_every: int = 10_000
     final_probe_episodes: int = 1
@@ -79,6 +89,13 @@ class RLHFConfig:
     eval_episodes: int = 20
     heldout_pairs: int = 200
     gamma: float = 0.9
+
+    def __post_init__(self):
+        if self.reward_init not in REWARD_INITS:
+            raise ValueError(f"rlhf.reward_init={self.reward_init!r}: allowed are {', '.join(map(repr, REWARD_INITS))}")
+        if self.final_policy not in FINAL_POLICIES:
+            raise ValueError(f"rlhf.final_policy={self.final_policy!r}: allowed are "
+                             f"{', '.join(map(repr, FINAL_POLICIES))}")
 
 
 class OffsetTracker:
@@ -205,6 +222,8 @@ class RLHFLoop:
         self.preferences.add(answered)
         self.feedback.acknowledge(answered)
         with self._timed("reward_fit"):
+            if self.cfg.reward_init == "fresh":
+                self.ensemble.reset()
             loss = self.ensemble.fit(self.preferences.latest(self.cfg.reward_buffer), self.cfg.gamma,
                                      self.cfg.reward_epochs, self.cfg.reward_batch_size, rng)
         with self._timed("relabel"):
@@ -271,6 +290,11 @@ class RLHFLoop:
         metrics = {}
         if not self.state.finished:
             start = time.perf_counter()
+            stopped = self.state.stopped
+            if self.cfg.final_policy == "fresh" and not (stopped is not None and stopped["stage"] == len(self.counts)):
+                torch.manual_seed(round_seed(self.seed, len(self.counts)))  # a resumed run draws the same agent
+                self.agent.reinitialise()
+                log.info("the final training starts from a new policy (rlhf.final_policy=fresh)")
             self.improve_policy(self.cfg.final_episodes, seed=round_seed(self.seed, len(self.counts)),
                                 stop_at_success=self.cfg.final_stop_at_success,
                                 eval_every=self.cfg.final_eval_every, eval_episodes=self.cfg.final_probe_episodes,

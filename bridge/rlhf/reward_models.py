@@ -11,6 +11,8 @@ what the comparisons leave open rather than the noise of one optimum reached L t
 
 from __future__ import annotations
 
+import copy
+
 import dataclasses
 import math
 import warnings
@@ -220,6 +222,13 @@ class RewardEnsemble(nn.Module):
                           "it would fit the one model on a resample and lose about a third of the comparisons",
                           UserWarning, stacklevel=2)
         self.bootstrap = len(members) > 1 and bootstrap is not False
+        self._initial = copy.deepcopy(self.state_dict())  # what reset() goes back to
+
+    def reset(self) -> None:
+        """Every member back at the parameters it was built with, and fresh optimisers: the next fit starts from
+        scratch, as a new ensemble of the same seeds would (``rlhf.reward_init=fresh``)."""
+        self.load_state_dict(self._initial)
+        self.optimizers = [m.make_optimizer() for m in self.members]
 
     @property
     def needs_observations(self) -> bool:
