@@ -20,6 +20,12 @@ as high as the bridge.
 e.g. ``reward_model.model.outcome=added rlhf.reward_epochs=333``) is fitted on those of the run's
 ``preferences.jsonl`` (``first:N``, ``last:N`` or ``all``), ``rlhf.reward_epochs`` epochs in batches of
 ``rlhf.reward_batch_size``, and audited against the run's policy; the labels it did not see measure its accuracy.
+
+``--new-policy`` asks what the reward (the run's, or the refit) teaches on its own: a new agent of the run's
+``agent`` settings, seeded by ``--seed``, is trained on it with the schedule of the run's final training
+(``rlhf.final_episodes``, its probe and stop; overrides such as ``rlhf.final_episodes=2000`` change it), and that
+policy is audited instead of the run's. A failure the run's policy shares with the new one is the reward's; one
+the new policy does not repeat came from the policy's training.
 """
 
 from __future__ import annotations
@@ -46,11 +52,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="first:N, last:N or all: audit a fresh reward fitted on these labels of the run")
     parser.add_argument("overrides", nargs="*", metavar="key=value",
                         help="with --refit: settings of the fresh reward and its fit (the run's otherwise)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the refit and of the sampled episodes")
+    parser.add_argument("--new-policy", action="store_true",
+                        help="train a new policy on the audited reward alone (the run's final training) and audit it")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the refit, the new policy and the sampled episodes")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_intermixed_args(argv)
-    if args.overrides and args.refit is None:
-        parser.error("key=value overrides change a refit: add --refit first:N|last:N|all")
+    if args.overrides and args.refit is None and not args.new_policy:
+        parser.error("key=value overrides change a refit or a new policy's training: add --refit first:N|last:N|all "
+                     "or --new-policy")
     return args
 
 
@@ -111,6 +120,32 @@ def refit(cfg, comparisons: list, selection: tuple[str, int | None], seed: int):
     return ensemble, seen, (accuracy, len(decided))
 
 
+def train_new_policy(cfg, reward, seed: int, report=print):
+    """A new agent of ``cfg.agent`` trained on ``reward`` alone, as the run's final training would train it
+    (:func:`bridge.rlhf.loop.final_training`); returns it and its training's progress. ``report`` gets a line
+    per probe."""
+    import time
+
+    from bridge.agents.training import ForwardTrainer
+    from bridge.experiment import make_agent, make_env_factory, task_settings
+    from bridge.rlhf.loop import RLHFConfig, final_training, round_seed
+
+    reward.eval()
+    for parameter in reward.parameters():
+        parameter.requires_grad_(False)
+    torch.manual_seed(seed)
+    agent = make_agent(cfg, device="cpu")
+    make_env, start = make_env_factory(cfg), time.perf_counter()
+
+    def probe(results, progress):
+        report(f"  new policy, probe at {progress.frames} transitions ({(time.perf_counter() - start) / 60:.1f} min): "
+               + " ".join(f"gap {g} {r.success_rate:.2f}" for g, r in results.items()))
+
+    trainer = ForwardTrainer(agent, lambda s: make_env(s, reward), final_training(RLHFConfig(**cfg.rlhf)),
+                             task_settings(cfg.sim), seed=round_seed(seed, cfg.schedule.rounds), on_evaluation=probe)
+    return agent, trainer.run()
+
+
 def checkpoint_stage(loop: dict, rounds: int) -> str:
     """Where an unfinished run's last checkpoint stands, in words (``loop``: the loop's saved state)."""
     stopped, frames = loop.get("stopped"), loop["frames"]
@@ -165,6 +200,12 @@ def main(argv: list[str] | None = None) -> None:
         title = (f"{run_dir.name}, a reward refitted on {len(seen)} of its labels ({':'.join(map(str, filter(None, args.refit)))}"
                  f"{', ' + ' '.join(args.overrides) if args.overrides else ''}), {refit_cfg.rlhf.reward_epochs} epochs"
                  + (f"; accuracy on the {accuracy[1]} other decided labels {accuracy[0]:.2f}" if accuracy else ""))
+    if args.new_policy:
+        training_cfg = with_overrides(cfg, args.overrides)
+        agent, progress = train_new_policy(training_cfg, ensemble, args.seed)
+        how = "stopped by its probe" if progress.solved else "its whole budget"
+        title += (f"; the policy a new agent (seed {args.seed}) learned from it alone: {progress.frames} transitions, "
+                  f"{progress.episodes} episodes, {progress.seconds / 60:.1f} min, {how}")
     parts = PARTS if args.part == "all" else (args.part,)
     rows = audit_reward(policy_logits(agent.actor), ensemble, task_settings(cfg.sim), cfg.rlhf.gamma, parts=parts,
                         sampled=args.sampled, seed=args.seed,

@@ -110,3 +110,33 @@ def test_each_layout_shows_how_many_labelled_episodes_were_played_on_it(policy):
     without = audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9, labelled=labelled)
     assert "bridged, of the labelled" not in format_audit(without) and "labels: episodes on 2 " in format_audit(without)
     assert "labels:" not in format_audit(audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9))
+
+
+def test_a_new_policy_learns_from_the_audited_reward_alone_on_the_final_trainings_schedule():
+    import sys
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    import bridge.configs  # noqa: F401  (the sim schema)
+    from bridge.agents.evaluate import evaluate
+
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "launch"))
+    from audit_reward import train_new_policy
+
+    with initialize_config_dir(version_base="1.3", config_dir=str(root / "conf")):
+        cfg = compose("rlhf", overrides=[
+            "envs=4", "sim.gaps=[1,2]", "rlhf.final_episodes=400", "rlhf.final_eval_every=640",
+            "rlhf.final_probe_episodes=1", "rlhf.final_stop_at_success=1.0", "agent.sac.warmup=256",
+            "agent.sac.updates_per_step=0.5"])
+    settings = TaskSettings(gaps=(1, 2))
+    torch.manual_seed(0)
+    untrained = SACAgent(NUM_PLANES, settings.grid_size + 1, NetworkSpec(**cfg.agent.network), SACConfig(**cfg.agent.sac))
+    probes = []
+    agent, progress = train_new_policy(cfg, linear(THETA_STAR), seed=3, report=probes.append)
+    assert agent.num_updates > 0 and progress.episodes <= 400 and probes  # it trained, on the final schedule, probing
+    before, after = (evaluate(policy_logits(a.actor), settings, 1, greedy=True, seed=0, gamma=0.9)
+                     for a in (untrained, agent))
+    assert [after[g].success_rate for g in (1, 2)] == [1.0, 1.0]  # θ* taught it both gaps
+    assert min(before[g].success_rate for g in (1, 2)) < 1.0

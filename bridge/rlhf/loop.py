@@ -98,6 +98,20 @@ class RLHFConfig:
                              f"{', '.join(map(repr, FINAL_POLICIES))}")
 
 
+def final_training(cfg: RLHFConfig) -> TrainConfig:
+    """The schedule of the final training: up to ``final_episodes`` episodes, probed every ``final_eval_every``
+    transitions with ``final_probe_episodes`` a gap, stopped at ``final_stop_at_success``."""
+    return policy_schedule(cfg.final_episodes, cfg.checkpoint_every, cfg.final_stop_at_success, cfg.final_eval_every,
+                           cfg.final_probe_episodes)
+
+
+def policy_schedule(episodes: int, checkpoint_every: int, stop_at_success: float | None = None, eval_every: int = 0,
+                    eval_episodes: int = 1) -> TrainConfig:
+    """A policy improvement of the loop: ``episodes`` SAC episodes (no transition budget), 64 transitions a batch."""
+    return TrainConfig(total_frames=10**9, total_episodes=episodes, frames_per_batch=64, eval_every=eval_every,
+                       eval_episodes=eval_episodes, checkpoint_every=checkpoint_every, stop_at_success=stop_at_success)
+
+
 class OffsetTracker:
     """Logs a per-round trainer's metrics at global transition and episode counts."""
 
@@ -253,9 +267,7 @@ class RLHFLoop:
         ``stage`` (the round, or the number of rounds for the final training) identifies it: stopped, it is
         checkpointed with its progress (and the round's reward ``loss``), and the same stage resumed continues it.
         """
-        cfg = TrainConfig(total_frames=10**9, total_episodes=episodes, frames_per_batch=64, eval_every=eval_every,
-                          eval_episodes=eval_episodes, checkpoint_every=self.cfg.checkpoint_every,
-                          stop_at_success=stop_at_success)
+        cfg = policy_schedule(episodes, self.cfg.checkpoint_every, stop_at_success, eval_every, eval_episodes)
 
         def save(trainer: ForwardTrainer) -> None:  # the loop's checkpoint, with this training's progress
             self.state.stopped = {"stage": stage, "loss": loss, "progress": dataclasses.asdict(trainer.progress),
@@ -295,10 +307,10 @@ class RLHFLoop:
                 torch.manual_seed(round_seed(self.seed, len(self.counts)))  # a resumed run draws the same agent
                 self.agent.reinitialise()
                 log.info("the final training starts from a new policy (rlhf.final_policy=fresh)")
-            self.improve_policy(self.cfg.final_episodes, seed=round_seed(self.seed, len(self.counts)),
-                                stop_at_success=self.cfg.final_stop_at_success,
-                                eval_every=self.cfg.final_eval_every, eval_episodes=self.cfg.final_probe_episodes,
-                                stage=len(self.counts))
+            final = final_training(self.cfg)
+            self.improve_policy(final.total_episodes, seed=round_seed(self.seed, len(self.counts)),
+                                stop_at_success=final.stop_at_success, eval_every=final.eval_every,
+                                eval_episodes=final.eval_episodes, stage=len(self.counts))
             metrics["time/final_policy_s"] = time.perf_counter() - start  # this process's share, if resumed
             self.state.finished = True
             self.save_checkpoint()
