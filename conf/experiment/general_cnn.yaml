@@ -4,7 +4,10 @@
 # hand-made feature in the reward (the teacher's labels come from θ*), judged on layouts training never saw.
 # +experiment=person_cnn is the same taught by the person-like teacher. Seeds 0, 1, 2 at μ 0.7 (2026-12-23): heldout
 # 1.00 1.00 0.83 1.00 0.83 0 1.00 on gaps 1-7 (mean of 3; gap 6's one held-out layout fails in every seed, the
-# person-taught seeds build it); the reward right on 11 of the 14 layouts the policy failed (README). Over seeds:
+# person-taught seeds build it). It is the reward the 21 successive fits end with: on each of the three runs' labels,
+# one fit from scratch teaches a new agent every layout, held-out ones included, and the run's own reward does not
+# (2026-12-24, launch/audit_reward.py <run> --refit all --new-policy; docs/towers/). In the loop:
+# rlhf.reward_init=fresh rlhf.final_policy=fresh. Over seeds:
 #   python launch/rlhf.py -m +experiment=general_cnn seed=0,1,2 hydra/launcher=workstation threads=1
 defaults:
   - general
