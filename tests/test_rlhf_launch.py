@@ -131,8 +131,14 @@ def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(t
     assert refit.returncode == 0, refit.stderr[-3000:]
     assert "a reward refitted on 8 of its labels (first:8, rlhf.reward_epochs=5), 5 epochs" in refit.stdout
     assert len(refit.stdout.splitlines()) == len(lines) + (1 if "sampled episodes:" in refit.stdout else 0)
+    fresh = subprocess.run(script + ["--new-policy", "rlhf.final_episodes=12"], capture_output=True, text=True,
+                           timeout=600, cwd=ROOT)  # what does the run's reward teach a new agent?
+    assert fresh.returncode == 0, fresh.stderr[-3000:]
+    assert "its learned reward; the policy a new agent (seed 0) learned from it alone: " in fresh.stdout
+    probes = [line for line in fresh.stdout.splitlines() if line.startswith("  new policy, probe at ")]
+    assert probes and len(fresh.stdout.splitlines()) == len(lines) + len(probes)  # a line per probe, then the audit
     for bad, message in ((["--refit", "first:8", "reward_model.model.nope=1"], "the run's config has no reward_model.model.nope"),
-                         (["rlhf.reward_epochs=5"], "overrides change a refit: add --refit"),
+                         (["rlhf.reward_epochs=5"], "overrides change a refit or a new policy's training: add --refit"),
                          (["--refit", "first:99"], "--refit first:99, but the run has 12 labels"),
                          (["--refit", "middle:3"], "expected first:N, last:N or all")):
         out = subprocess.run(script + bad, capture_output=True, text=True, timeout=600, cwd=ROOT)
