@@ -7,7 +7,7 @@
 # person-taught seeds build it). It is the reward the 21 successive fits end with: on each of the three runs' labels,
 # one fit from scratch teaches a new agent every layout, held-out ones included, and the run's own reward does not
 # (2026-12-24, launch/audit_reward.py <run> --refit all --new-policy; docs/towers/). In the loop:
-# rlhf.reward_init=fresh rlhf.final_policy=fresh. Over seeds:
+# rlhf.reward_init=fresh rlhf.final_policy=fresh (not yet measured over whole runs). Over seeds:
 #   python launch/rlhf.py -m +experiment=general_cnn seed=0,1,2 hydra/launcher=workstation threads=1
 defaults:
   - general
