@@ -35,9 +35,8 @@ from bridge.sim.episode import Episode
 from bridge.sim.stability_cache import new_cache
 
 log = logging.getLogger(__name__)
-# Where a round's reward fit starts (RLHFConfig.reward_init), and the final training's policy (final_policy).
-REWARD_INITS = ("continue", "fresh")
-FINAL_POLICIES = ("continue", "fresh")
+# What a round's reward fit (RLHFConfig.reward_init) and the final training's policy (final_policy) start from.
+STARTS = ("continue", "fresh")
 
 
 def round_seed(seed: int, round: int) -> int:
@@ -91,11 +90,9 @@ class RLHFConfig:
     gamma: float = 0.9
 
     def __post_init__(self):
-        if self.reward_init not in REWARD_INITS:
-            raise ValueError(f"rlhf.reward_init={self.reward_init!r}: allowed are {', '.join(map(repr, REWARD_INITS))}")
-        if self.final_policy not in FINAL_POLICIES:
-            raise ValueError(f"rlhf.final_policy={self.final_policy!r}: allowed are "
-                             f"{', '.join(map(repr, FINAL_POLICIES))}")
+        for key in ("reward_init", "final_policy"):
+            if getattr(self, key) not in STARTS:
+                raise ValueError(f"rlhf.{key}={getattr(self, key)!r}: allowed are {', '.join(map(repr, STARTS))}")
 
 
 def final_training(cfg: RLHFConfig) -> TrainConfig:
@@ -208,7 +205,8 @@ class RLHFLoop:
         else:
             loss, answered = self.learn_reward(k)
         with self._timed("policy"):
-            self.improve_policy(self.cfg.policy_episodes, seed=round_seed(self.seed, k), stage=k, loss=loss)
+            self.improve_policy(policy_schedule(self.cfg.policy_episodes, self.cfg.checkpoint_every),
+                                seed=round_seed(self.seed, k), stage=k, loss=loss)
         with self._timed("evaluation"):
             metrics = self.round_metrics(k, loss, n_answered=len(answered))
         metrics.update({f"time/{stage}_s": seconds for stage, seconds in self.seconds.items()})
@@ -259,16 +257,13 @@ class RLHFLoop:
                              settings=self.settings, cache=self.cache)
         return [Episode.from_sim(sim) for sim in sims]
 
-    def improve_policy(self, episodes: int, seed: int, stop_at_success: float | None = None,
-                       eval_every: int = 0, eval_episodes: int = 1, stage: int | None = None,
+    def improve_policy(self, schedule: TrainConfig, seed: int, stage: int | None = None,
                        loss: float | None = None) -> ForwardTrainer:
-        """SAC on the current reward for ``episodes`` episodes (the agent and its buffer continue).
+        """SAC on the current reward on ``schedule`` (:func:`policy_schedule`; the agent and its buffer continue).
 
         ``stage`` (the round, or the number of rounds for the final training) identifies it: stopped, it is
         checkpointed with its progress (and the round's reward ``loss``), and the same stage resumed continues it.
         """
-        cfg = policy_schedule(episodes, self.cfg.checkpoint_every, stop_at_success, eval_every, eval_episodes)
-
         def save(trainer: ForwardTrainer) -> None:  # the loop's checkpoint, with this training's progress
             self.state.stopped = {"stage": stage, "loss": loss, "progress": dataclasses.asdict(trainer.progress),
                                   "recent": {g: list(q) for g, q in trainer.recent.items()},
@@ -276,22 +271,26 @@ class RLHFLoop:
             self.save_checkpoint()
             log.info("checkpoint of %s at %d episodes", self._stage_name(stage), trainer.progress.episodes)
 
-        trainer = ForwardTrainer(self.agent, lambda s: self.make_env(s, self.ensemble), cfg, self.settings,
+        trainer = ForwardTrainer(self.agent, lambda s: self.make_env(s, self.ensemble), schedule, self.settings,
                                  tracker=OffsetTracker(self.tracker, self.state.frames, self.state.episodes),
                                  seed=seed, should_stop=self.should_stop, save=save)
-        stopped = self.state.stopped
-        if stopped is not None and stopped["stage"] == stage:
+        if self._resuming(stage):
+            stopped = self.state.stopped
             trainer.progress = Progress(**stopped["progress"])
             for g, values in stopped["recent"].items():
                 trainer.recent[g].extend(values)
             torch.set_rng_state(stopped["torch_rng"])
             log.info("continuing the policy improvement of %s at %d episodes", self._stage_name(stage),
                      trainer.progress.episodes)
-        trainer.run(evaluate_at_end=stop_at_success is not None)  # stopped, it raises after its checkpoint
+        trainer.run(evaluate_at_end=schedule.stop_at_success is not None)  # stopped, it raises after its checkpoint
         self.state.stopped = None
         self.state.frames += trainer.progress.frames
         self.state.episodes += trainer.progress.episodes
         return trainer
+
+    def _resuming(self, stage: int | None) -> bool:
+        """True if the last checkpoint stopped inside the policy improvement of ``stage``."""
+        return self.state.stopped is not None and self.state.stopped["stage"] == stage
 
     def _stage_name(self, stage: int | None) -> str:
         return f"round {stage}" if stage is not None and stage < len(self.counts) else "the final training"
@@ -302,15 +301,12 @@ class RLHFLoop:
         metrics = {}
         if not self.state.finished:
             start = time.perf_counter()
-            stopped = self.state.stopped
-            if self.cfg.final_policy == "fresh" and not (stopped is not None and stopped["stage"] == len(self.counts)):
+            if self.cfg.final_policy == "fresh" and not self._resuming(len(self.counts)):
                 torch.manual_seed(round_seed(self.seed, len(self.counts)))  # a resumed run draws the same agent
                 self.agent.reinitialise()
                 log.info("the final training starts from a new policy (rlhf.final_policy=fresh)")
-            final = final_training(self.cfg)
-            self.improve_policy(final.total_episodes, seed=round_seed(self.seed, len(self.counts)),
-                                stop_at_success=final.stop_at_success, eval_every=final.eval_every,
-                                eval_episodes=final.eval_episodes, stage=len(self.counts))
+            self.improve_policy(final_training(self.cfg), seed=round_seed(self.seed, len(self.counts)),
+                                stage=len(self.counts))
             metrics["time/final_policy_s"] = time.perf_counter() - start  # this process's share, if resumed
             self.state.finished = True
             self.save_checkpoint()
