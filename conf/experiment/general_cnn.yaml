@@ -2,12 +2,12 @@
 # The CPU-friendly CNN reward looking from the block just placed (reward_model=cnn_egocentric), taught by θ*, on
 # +experiment=general's held-out layouts, fitted so that a success is worth the same on every layout: no
 # hand-made feature in the reward (the teacher's labels come from θ*), judged on layouts training never saw.
-# +experiment=person_cnn is the same taught by the person-like teacher. Seeds 0, 1, 2 at μ 0.7 (2026-12-23): heldout
-# 1.00 1.00 0.83 1.00 0.83 0 1.00 on gaps 1-7 (mean of 3; gap 6's one held-out layout fails in every seed, the
-# person-taught seeds build it). It is the reward the 21 successive fits end with: on each of the three runs' labels,
-# one fit from scratch teaches a new agent every layout, held-out ones included, and the run's own reward does not
-# (2026-12-24, launch/audit_reward.py <run> --refit all --new-policy; docs/towers/). In the loop:
-# rlhf.reward_init=fresh rlhf.final_policy=fresh (not yet measured over whole runs). Over seeds:
+# +experiment=person_cnn is the same taught by the person-like teacher. Every round's reward is fitted from scratch
+# and the final training starts from a new agent (rlhf.reward_init and rlhf.final_policy below). Seeds 0, 1, 2 at
+# μ 0.7 (2026-12-24): heldout and layouts 1.00 on every gap 1-7 in each seed. With the report's warm-started fits
+# and final training (reward_init=continue final_policy=continue; 2026-12-23) gap 6's one held-out layout failed in
+# every seed: the reward the 21 successive fits ended with ranked failures there above the bridge (README, docs/towers/).
+# Over seeds:
 #   python launch/rlhf.py -m +experiment=general_cnn seed=0,1,2 hydra/launcher=workstation threads=1
 defaults:
   - general
@@ -29,6 +29,8 @@ reward_model:
     outcome: added
     outcome_lr: 1.0e-2
 rlhf:
+  reward_init: fresh          # every round's fit from the members' initial parameters (the report's: continue)
+  final_policy: fresh         # the final training from a new agent on the final reward (the report's: continue)
   reward_buffer: 400          # ≥ schedule.total_queries: every label counts (the default loop: the last 100)
   reward_epochs: 250
   final_probe_episodes: 20    # the final training's probe: 20 training layouts a gap, not 1 (one let μ 0.7's stop

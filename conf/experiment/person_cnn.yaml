@@ -10,3 +10,10 @@ defaults:
   - override /feedback: person
 
 name: person_cnn-mu${sim.friction}-seed${seed}
+
+# Measured with the report's warm-started fits and final training (the figures above, and the towers at μ 0.4): their
+# final rewards ranked 2, 0 and 4 sampled held-out failures at least as high as the bridge, θ*'s 21, 16 and 10
+# (docs/towers/). +experiment=general_cnn's fits from scratch are not measured with this teacher.
+rlhf:
+  reward_init: continue
+  final_policy: continue
