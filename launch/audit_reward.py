@@ -34,6 +34,7 @@ import argparse
 import copy
 import logging
 import sys
+import time
 from pathlib import Path
 
 import torch
@@ -124,8 +125,6 @@ def train_new_policy(cfg, reward, seed: int, report=print):
     """A new agent of ``cfg.agent`` trained on ``reward`` alone, as the run's final training would train it
     (:func:`bridge.rlhf.loop.final_training`); returns it and its training's progress. ``report`` gets a line
     per probe."""
-    import time
-
     from bridge.agents.training import ForwardTrainer
     from bridge.experiment import make_agent, make_env_factory, task_settings
     from bridge.rlhf.loop import RLHFConfig, final_training, round_seed

@@ -4,7 +4,6 @@ import importlib.util
 from pathlib import Path
 
 import pytest
-import torch
 
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACAgent, SACConfig, expand

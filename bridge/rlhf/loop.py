@@ -300,13 +300,12 @@ class RLHFLoop:
         training's wall-clock (``time/final_policy_s``)."""
         metrics = {}
         if not self.state.finished:
-            start = time.perf_counter()
-            if self.cfg.final_policy == "fresh" and not self._resuming(len(self.counts)):
-                torch.manual_seed(round_seed(self.seed, len(self.counts)))  # a resumed run draws the same agent
+            start, stage = time.perf_counter(), len(self.counts)
+            if self.cfg.final_policy == "fresh" and not self._resuming(stage):
+                torch.manual_seed(round_seed(self.seed, stage))  # a resumed run draws the same agent
                 self.agent.reinitialise()
                 log.info("the final training starts from a new policy (rlhf.final_policy=fresh)")
-            self.improve_policy(final_training(self.cfg), seed=round_seed(self.seed, len(self.counts)),
-                                stage=len(self.counts))
+            self.improve_policy(final_training(self.cfg), seed=round_seed(self.seed, stage), stage=stage)
             metrics["time/final_policy_s"] = time.perf_counter() - start  # this process's share, if resumed
             self.state.finished = True
             self.save_checkpoint()

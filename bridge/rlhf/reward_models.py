@@ -12,7 +12,6 @@ what the comparisons leave open rather than the noise of one optimum reached L t
 from __future__ import annotations
 
 import copy
-
 import dataclasses
 import math
 import warnings
