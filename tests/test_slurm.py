@@ -30,6 +30,7 @@ TRAIN_TINY = [
     "envs=4", "sim.gaps=[1,2]", "train.frames_per_batch=32", "train.eval_episodes=2", "progress=false",
     "agent.network.conv_layers=1", "agent.network.channels=8", "agent.network.fc_layers=1",
     "agent.sac.warmup=64", "agent.sac.batch_size=32", "agent.sac.buffer_capacity=5000",
+    "agent.sac.updates_per_step=0.25",  # 8 updates a batch of 32: the stop tests below count calls with it
     "final_eval.report.episodes_per_gap=2", "~final_eval.sampled",
 ]
 RLHF_TINY = [
