@@ -31,6 +31,7 @@ rlhf:
   final_stop_at_success: 0.95 # ... stopping once a greedy probe reaches this on every gap (null: never)
   final_eval_every: 10000     # transitions between probes (the reported figures come from final_eval afterwards)
   final_probe_episodes: 1     # greedy probe episodes per gap, training tasks (the report's task is one episode a gap)
+  final_patience: 30000       # ... or once no probe has beaten its best mean success for this many transitions (null: never)
   checkpoint_every: 10000     # transitions between checkpoints inside a round's or the final SAC training
   eval_episodes: 20           # sampled episodes per gap in each round's evaluation
   heldout_pairs: 200          # random-play pairs labelled by θ*, for preference accuracy

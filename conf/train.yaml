@@ -20,6 +20,7 @@ train:
   eval_episodes: 100     # probe episodes per gap, on training tasks
   checkpoint_every: 20000
   stop_at_success: 0.95  # stop once the probe's greedy success reaches this on every gap; null: the whole budget
+  patience: null         # or once no probe has beaten its best mean success for this many transitions (null: never)
   success_window: 100    # episodes in the training-success moving average
 
 mlflow:

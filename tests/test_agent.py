@@ -286,3 +286,60 @@ def test_training_on_gap_one_beats_random_play():
     assert before < 0.35  # an untrained policy is about as good as random play (0.24)
     assert greedy == 1.0
     assert sampled > before + 0.3
+
+
+def scripted_probes(monkeypatch, means):
+    """Make the trainer's probe report ``means`` (one a probe, the same on every gap), and count the probes."""
+    import bridge.agents.training as training
+    from bridge.agents.evaluate import GapEvaluation
+
+    played = []
+
+    def probe(logits_fn, settings, episodes_per_gap, **kwargs):
+        value = means[min(len(played), len(means) - 1)]
+        played.append(value)
+        return {g: GapEvaluation(g, episodes_per_gap, value, 0.0, 0.0, 1.0) for g in settings.gaps}
+
+    monkeypatch.setattr(training, "evaluate", probe)
+    return played
+
+
+def plateau_trainer(patience, checkpoint_path=None, total_frames=640):
+    return ForwardTrainer(
+        tiny_agent(), lambda s: BridgeEnv(batch_size=(4,), settings=GAP_1, seed=s),
+        TrainConfig(total_frames=total_frames, frames_per_batch=32, eval_every=32, eval_episodes=1,
+                    checkpoint_every=10**6, stop_at_success=0.95, patience=patience),
+        GAP_1, checkpoint_path=checkpoint_path, seed=0)
+
+
+def test_patience_stops_a_training_whose_probe_stopped_rising_and_not_one_still_rising(monkeypatch):
+    played = scripted_probes(monkeypatch, [0.2, 0.5, 0.5, 0.4, 0.5, 0.5, 0.9])  # best 0.5 at the second probe
+    stuck = plateau_trainer(patience=96).run()
+    assert stuck.plateaued and not stuck.solved
+    assert (stuck.best_probe, stuck.best_probe_frames) == (0.5, 64)
+    assert stuck.frames == 64 + 96 and len(played) == 5  # three probes after the best, none above it
+
+    played = scripted_probes(monkeypatch, [i / 40 for i in range(20)])
+    rising = plateau_trainer(patience=96).run()
+    assert not rising.plateaued and rising.frames == 640  # a new best at every probe: the whole budget
+
+    played = scripted_probes(monkeypatch, [0.5])
+    patient = plateau_trainer(patience=None).run()
+    assert not patient.plateaued and patient.frames == 640 and len(played) == 20
+
+
+def test_a_resumed_training_remembers_its_best_probe(tmp_path, monkeypatch):
+    scripted_probes(monkeypatch, [0.5, 0.3])
+    first = plateau_trainer(patience=96, checkpoint_path=tmp_path, total_frames=96)
+    first.run()
+    assert first.progress.best_probe_frames == 32 and not first.progress.plateaued  # 64 transitions since
+    scripted_probes(monkeypatch, [0.3])
+    resumed = plateau_trainer(patience=96, checkpoint_path=tmp_path)
+    assert resumed.load_checkpoint()
+    done = resumed.run()
+    assert done.plateaued and done.frames == 32 + 96  # counted from the first run's best, not from the restart
+
+
+def test_a_patience_that_is_not_a_positive_count_is_refused():
+    with pytest.raises(ValueError, match="patience=0"):
+        TrainConfig(patience=0)

@@ -427,6 +427,20 @@ def test_a_cnn_reward_model_is_seeded_without_reseeding_torch():
     assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))
 
 
+def test_a_final_training_stuck_below_its_target_stops_on_its_plateau_and_says_so(tmp_path, recorder):
+    loop = tiny_loop(tmp_path, rounds=1)
+    loop.tracker = recorder
+    loop.cfg = dataclasses.replace(loop.cfg, final_episodes=1500, final_eval_every=16, final_patience=48,
+                                   final_stop_at_success=1.1)  # never reached
+    loop.run()
+    final = {k: v for _, metrics in recorder.logged for k, v in metrics.items() if k.startswith("final/")}
+    assert final["final/plateaued"] == 1.0 and final["final/episodes"] < 12 + 1500  # the rounds', and far fewer
+    probes = [(step, m["probe/success_mean"]) for step, m in recorder.logged if "probe/success_mean" in m]
+    best = max(range(len(probes)), key=lambda i: (probes[i][1], -i))  # the first probe at the best mean
+    assert all(value <= probes[best][1] for _, value in probes[best:])
+    assert probes[-1][0] - probes[best][0] >= 48 > probes[-2][0] - probes[best][0]  # stopped at the first chance
+
+
 def test_the_final_trainings_probe_plays_final_probe_episodes_a_gap(tmp_path, monkeypatch):
     import bridge.agents.training as training
 

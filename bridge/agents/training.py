@@ -32,6 +32,9 @@ class TrainConfig:
         eval_episodes: episodes per gap in each probe.
         checkpoint_every: write a checkpoint every this many transitions.
         stop_at_success: stop once the probe's greedy success of every gap reaches this (``None``: never).
+        patience: also stop once the probe's mean greedy success over gaps has not risen above its best for this
+            many transitions (``None``: never): a policy stuck below ``stop_at_success`` stops instead of spending
+            the rest of its budget without changing (see :attr:`Progress.plateaued`).
         success_window: episodes in the moving average of the training success per gap.
     """
 
@@ -42,7 +45,12 @@ class TrainConfig:
     eval_episodes: int = 100
     checkpoint_every: int = 20_000
     stop_at_success: float | None = 0.95
+    patience: int | None = None
     success_window: int = 100
+
+    def __post_init__(self):
+        if self.patience is not None and self.patience <= 0:
+            raise ValueError(f"patience={self.patience}: allowed are a positive number of transitions or None (never)")
 
 
 class Tracker(Protocol):
@@ -75,6 +83,9 @@ class Progress:
     solved: bool = False
     greedy_success: dict = dataclasses.field(default_factory=dict)
     pending_updates: float = 0.0  # updates owed to collected transitions (a stop between updates leaves some)
+    best_probe: float = -1.0  # the best mean greedy success of a probe so far, and the transition count it came at
+    best_probe_frames: int = 0
+    plateaued: bool = False  # stopped by ``patience``: no probe above ``best_probe`` for that many transitions
 
 
 class TrainingStopped(Exception):
@@ -180,7 +191,7 @@ class ForwardTrainer:
                     self.evaluate_now()
                 if self.checkpointing and p.frames - p.last_checkpoint >= cfg.checkpoint_every:
                     self.save_checkpoint()
-                if p.solved or spent:
+                if p.solved or p.plateaued or spent:
                     break
         finally:
             collector.shutdown()
@@ -219,6 +230,14 @@ class ForwardTrainer:
         self.tracker.log_metrics(gap_metrics(results, "probe/"), step=p.frames)
         threshold = self.cfg.stop_at_success
         p.solved = threshold is not None and min(p.greedy_success.values()) >= threshold
+        mean = sum(p.greedy_success.values()) / len(p.greedy_success)
+        if mean > p.best_probe:
+            p.best_probe, p.best_probe_frames = mean, p.frames
+        patience = self.cfg.patience
+        p.plateaued = not p.solved and patience is not None and p.frames - p.best_probe_frames >= patience
+        if p.plateaued:
+            log.info("stopping at %d transitions: no probe above its best mean success %.3f (at %d) for %d transitions",
+                     p.frames, p.best_probe, p.best_probe_frames, p.frames - p.best_probe_frames)
         if self.on_evaluation:
             self.on_evaluation(results, p)
         return results

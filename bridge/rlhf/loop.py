@@ -66,6 +66,8 @@ class RLHFConfig:
         final_probe_episodes: greedy episodes per gap in each of those evaluations, on training tasks. The report's
             task is one deterministic episode a gap, so one is all of it; on random layouts one episode sees one
             layout a gap, and the probe can pass while other layouts fail.
+        final_patience: also stop that training once no probe's mean success over gaps has risen above its best
+            for this many transitions (``None``: never; the report trained on to the end of its budget).
         checkpoint_every: transitions between checkpoints inside a policy improvement, so that a run killed
             in the final training (hours at low friction) loses no more than this.
         eval_episodes: sampled episodes per gap in each round's evaluation.
@@ -84,6 +86,7 @@ class RLHFConfig:
     final_stop_at_success: float | None = 0.95
     final_eval_every: int = 10_000
     final_probe_episodes: int = 1
+    final_patience: int | None = None
     checkpoint_every: int = 10_000
     eval_episodes: int = 20
     heldout_pairs: int = 200
@@ -97,16 +100,18 @@ class RLHFConfig:
 
 def final_training(cfg: RLHFConfig) -> TrainConfig:
     """The schedule of the final training: up to ``final_episodes`` episodes, probed every ``final_eval_every``
-    transitions with ``final_probe_episodes`` a gap, stopped at ``final_stop_at_success``."""
+    transitions with ``final_probe_episodes`` a gap, stopped at ``final_stop_at_success`` or, without a new best
+    probe for ``final_patience`` transitions, on its plateau."""
     return policy_schedule(cfg.final_episodes, cfg.checkpoint_every, cfg.final_stop_at_success, cfg.final_eval_every,
-                           cfg.final_probe_episodes)
+                           cfg.final_probe_episodes, cfg.final_patience)
 
 
 def policy_schedule(episodes: int, checkpoint_every: int, stop_at_success: float | None = None, eval_every: int = 0,
-                    eval_episodes: int = 1) -> TrainConfig:
+                    eval_episodes: int = 1, patience: int | None = None) -> TrainConfig:
     """A policy improvement of the loop: ``episodes`` SAC episodes (no transition budget), 64 transitions a batch."""
     return TrainConfig(total_frames=10**9, total_episodes=episodes, frames_per_batch=64, eval_every=eval_every,
-                       eval_episodes=eval_episodes, checkpoint_every=checkpoint_every, stop_at_success=stop_at_success)
+                       eval_episodes=eval_episodes, checkpoint_every=checkpoint_every, stop_at_success=stop_at_success,
+                       patience=patience)
 
 
 class OffsetTracker:
@@ -296,8 +301,9 @@ class RLHFLoop:
         return f"round {stage}" if stage is not None and stage < len(self.counts) else "the final training"
 
     def finish(self) -> None:
-        """Train on the final reward (stopped by its own probe); log the final reward, the counts and that
-        training's wall-clock (``time/final_policy_s``)."""
+        """Train on the final reward (stopped by its own probe); log the final reward, the counts, that
+        training's wall-clock (``time/final_policy_s``) and whether it stopped on a plateau (``final/plateaued``:
+        1 when ``final_patience`` stopped it, 0 when it was solved or spent its budget)."""
         metrics = {}
         if not self.state.finished:
             start, stage = time.perf_counter(), len(self.counts)
@@ -305,8 +311,9 @@ class RLHFLoop:
                 torch.manual_seed(round_seed(self.seed, stage))  # a resumed run draws the same agent
                 self.agent.reinitialise()
                 log.info("the final training starts from a new policy (rlhf.final_policy=fresh)")
-            self.improve_policy(final_training(self.cfg), seed=round_seed(self.seed, stage), stage=stage)
+            trainer = self.improve_policy(final_training(self.cfg), seed=round_seed(self.seed, stage), stage=stage)
             metrics["time/final_policy_s"] = time.perf_counter() - start  # this process's share, if resumed
+            metrics["final/plateaued"] = float(trainer.progress.plateaued)
             self.state.finished = True
             self.save_checkpoint()
         metrics.update({f"final/{k}": v for k, v in self.reward_metrics().items()})

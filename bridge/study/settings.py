@@ -33,7 +33,7 @@ LOOP = {
     "schedule.kind": "hyperbolic", "schedule.total_queries": 400, "schedule.rounds": 21,
     "schedule.initial_fraction": 0.1, "rlhf.policy_episodes": 1000, "rlhf.reward_epochs": 1000,
     "rlhf.reward_batch_size": 1, "rlhf.reward_buffer": 100, "rlhf.final_episodes": 20000,
-    "rlhf.final_stop_at_success": None, "rlhf.gamma": 0.9,
+    "rlhf.final_stop_at_success": None, "rlhf.final_patience": None, "rlhf.gamma": 0.9,
 }
 SYNTHETIC_TEACHER = {
     "feedback._target_": "bridge.rlhf.feedback.SyntheticTeacher", "feedback.beta": None, "feedback.myopic": 1.0,

@@ -39,4 +39,5 @@ rlhf:
   reward_buffer: 100
   final_episodes: 20000
   final_stop_at_success: null # the report always trained the 20 000 episodes
+  final_patience: null
 name: report-${hydra:runtime.choices.reward_model}-${hydra:runtime.choices.query}-seed${seed}
