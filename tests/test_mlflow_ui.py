@@ -60,6 +60,14 @@ def store(tmp_path_factory):
     return folder, f"sqlite:///{folder / 'mlflow.db'}", run_id, out
 
 
+def test_a_description_says_when_the_final_training_stopped_on_a_plateau():
+    from bridge.tracking.describe import result_summary
+
+    assert "stopped on a plateau" in result_summary({}, {"final/plateaued": 1.0})
+    assert "plateau" not in result_summary({}, {"final/plateaued": 0.0})
+    assert "plateau" not in result_summary({}, {})  # forward RL logs no such metric
+
+
 def test_a_run_says_where_it_came_from_and_what_it_found(store):
     from mlflow.tracking import MlflowClient
 

@@ -114,7 +114,8 @@ def result_summary(results: Mapping, metrics: Mapping[str, float]) -> str:
 
     Args:
         results: protocol name → condition → gap → :class:`~bridge.agents.evaluate.GapEvaluation`.
-        metrics: the run's latest metrics (``final/w_*``, ``final/cosine_theta``, ``final/queries``).
+        metrics: the run's latest metrics (``final/w_*``, ``final/cosine_theta``, ``final/queries``,
+            ``final/plateaued``).
     """
     sentences = []
     for name, by_condition in results.items():
@@ -137,4 +138,7 @@ def result_summary(results: Mapping, metrics: Mapping[str, float]) -> str:
         text += (" Learned reward: " + ", ".join(f"{name} {v:.2f}" for name, v in weights.items())
                  + (f" (cosine with θ* {cosine:.3f})" if cosine is not None else "")
                  + (f", from {int(queries)} comparisons." if queries is not None else "."))
+    if metrics.get("final/plateaued") == 1:
+        text += (" The final training stopped on a plateau: its probe had not improved for `rlhf.final_patience`"
+                 " transitions.")
     return text + " Per-gap table: artifact `results/`."
