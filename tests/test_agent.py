@@ -340,6 +340,11 @@ def test_a_resumed_training_remembers_its_best_probe(tmp_path, monkeypatch):
     assert done.plateaued and done.frames == 32 + 96  # counted from the first run's best, not from the restart
 
 
-def test_a_patience_that_is_not_a_positive_count_is_refused():
-    with pytest.raises(ValueError, match="patience=0"):
-        TrainConfig(patience=0)
+@pytest.mark.parametrize("patience", [0, -5, 2.5, "soon", True])
+def test_a_patience_that_is_not_a_positive_count_is_refused_with_what_is_allowed(patience):
+    from bridge.rlhf.loop import RLHFConfig
+
+    with pytest.raises(ValueError, match=r"^patience=.*allowed are a positive whole number of transitions, or null"):
+        TrainConfig(patience=patience)
+    with pytest.raises(ValueError, match=r"^rlhf\.final_patience=.*allowed are a positive whole number"):
+        RLHFConfig(final_patience=patience)

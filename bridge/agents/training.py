@@ -49,8 +49,30 @@ class TrainConfig:
     success_window: int = 100
 
     def __post_init__(self):
-        if self.patience is not None and self.patience <= 0:
-            raise ValueError(f"patience={self.patience}: allowed are a positive number of transitions or None (never)")
+        check_patience("patience", self.patience)
+
+
+def check_patience(key: str, patience) -> None:
+    """Refuse a patience that is not a positive whole number of transitions or ``None``, naming ``key``.
+
+    Raises:
+        ValueError: naming the key and what is allowed.
+    """
+    if patience is not None and (isinstance(patience, bool) or not isinstance(patience, int) or patience <= 0):
+        raise ValueError(f"{key}={patience!r}: allowed are a positive whole number of transitions, or null (never)")
+
+
+def plateau(best: float, best_frames: int, frames: int, mean: float,
+            patience: int | None) -> tuple[float, int, bool]:
+    """The plateau rule of :attr:`TrainConfig.patience`, after a probe of mean success ``mean`` at ``frames``.
+
+    Returns:
+        the best mean so far and the transition count it came at (a probe above ``best`` replaces it), and
+        whether no probe has beaten it for ``patience`` transitions (never with ``None``).
+    """
+    if mean > best:
+        best, best_frames = mean, frames
+    return best, best_frames, patience is not None and frames - best_frames >= patience
 
 
 class Tracker(Protocol):
@@ -231,10 +253,9 @@ class ForwardTrainer:
         threshold = self.cfg.stop_at_success
         p.solved = threshold is not None and min(p.greedy_success.values()) >= threshold
         mean = sum(p.greedy_success.values()) / len(p.greedy_success)
-        if mean > p.best_probe:
-            p.best_probe, p.best_probe_frames = mean, p.frames
-        patience = self.cfg.patience
-        p.plateaued = not p.solved and patience is not None and p.frames - p.best_probe_frames >= patience
+        p.best_probe, p.best_probe_frames, stuck = plateau(p.best_probe, p.best_probe_frames, p.frames, mean,
+                                                           self.cfg.patience)
+        p.plateaued = not p.solved and stuck
         if p.plateaued:
             log.info("stopping at %d transitions: no probe above its best mean success %.3f (at %d) for %d transitions",
                      p.frames, p.best_probe, p.best_probe_frames, p.frames - p.best_probe_frames)

@@ -24,7 +24,8 @@ import torch
 from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
 from bridge.agents.evaluate import evaluate, gap_metrics, play_episodes, policy_logits
 from bridge.agents.sac import SACAgent
-from bridge.agents.training import ForwardTrainer, NullTracker, Progress, TrainConfig, Tracker, TrainingStopped
+from bridge.agents.training import (ForwardTrainer, NullTracker, Progress, TrainConfig, Tracker, TrainingStopped,
+                                    check_patience)
 from bridge.rlhf.feedback import FeedbackSource, SyntheticTeacher
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
 from bridge.rlhf.queries import QueryStrategy
@@ -96,6 +97,7 @@ class RLHFConfig:
         for key in ("reward_init", "final_policy"):
             if getattr(self, key) not in STARTS:
                 raise ValueError(f"rlhf.{key}={getattr(self, key)!r}: allowed are {', '.join(map(repr, STARTS))}")
+        check_patience("rlhf.final_patience", self.final_patience)
 
 
 def final_training(cfg: RLHFConfig) -> TrainConfig:
