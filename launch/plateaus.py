@@ -8,7 +8,7 @@ For every run with at least two probes (``probe/success_mean``, logged by the tr
 line per patience: the transitions it trained, where the patience (``rlhf.final_patience``, ``train.patience``)
 would have stopped it, the probe there, and the best probe after that point: a best above the probe at the stop
 is an improvement the stop would have cut. The rule replayed is the trainer's own
-(``bridge.agents.training.plateau``); a probe that passed ``--solved-at`` on every gap ends the replay as
+(``bridge.agents.plateau.plateau``); a probe that passed ``--solved-at`` on every gap ends the replay as
 solved. Runs trained with a patience already stopped where it told them to: their replay shows it.
 Argparse, not Hydra: it reads runs and has no configuration of its own.
 """
@@ -56,7 +56,7 @@ def probe_history(client, run) -> tuple[int, list[tuple[int, float]], list[float
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from bridge.study.plateaus import replay
+    from bridge.agents.plateau import replay
     from bridge.tracking import resolve_tracking_uri
     from bridge.tracking.runs import ReportError, open_client, select_runs
 

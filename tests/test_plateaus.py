@@ -1,11 +1,11 @@
-"""Replaying a patience over finished runs' probes (bridge.study.plateaus, launch/plateaus.py)."""
+"""Replaying a patience over finished runs' probes (bridge.agents.plateau, launch/plateaus.py)."""
 
 import importlib.util
 from pathlib import Path
 
 import pytest
 
-from bridge.study.plateaus import replay
+from bridge.agents.plateau import replay
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -14,6 +14,7 @@ from torchrl.collectors import Collector
 
 from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
 from bridge.agents.evaluate import GapEvaluation, evaluate, gap_metrics, policy_logits, stream_seed
+from bridge.agents.plateau import check_patience, plateau
 from bridge.agents.sac import SACAgent
 from bridge.sim import Feature, TaskSettings
 
@@ -50,29 +51,6 @@ class TrainConfig:
 
     def __post_init__(self):
         check_patience("patience", self.patience)
-
-
-def check_patience(key: str, patience) -> None:
-    """Refuse a patience that is not a positive whole number of transitions or ``None``, naming ``key``.
-
-    Raises:
-        ValueError: naming the key and what is allowed.
-    """
-    if patience is not None and (isinstance(patience, bool) or not isinstance(patience, int) or patience <= 0):
-        raise ValueError(f"{key}={patience!r}: allowed are a positive whole number of transitions, or null (never)")
-
-
-def plateau(best: float, best_frames: int, frames: int, mean: float,
-            patience: int | None) -> tuple[float, int, bool]:
-    """The plateau rule of :attr:`TrainConfig.patience`, after a probe of mean success ``mean`` at ``frames``.
-
-    Returns:
-        the best mean so far and the transition count it came at (a probe above ``best`` replaces it), and
-        whether no probe has beaten it for ``patience`` transitions (never with ``None``).
-    """
-    if mean > best:
-        best, best_frames = mean, frames
-    return best, best_frames, patience is not None and frames - best_frames >= patience
 
 
 class Tracker(Protocol):

@@ -24,8 +24,8 @@ import torch
 from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
 from bridge.agents.evaluate import evaluate, gap_metrics, play_episodes, policy_logits
 from bridge.agents.sac import SACAgent
-from bridge.agents.training import (ForwardTrainer, NullTracker, Progress, TrainConfig, Tracker, TrainingStopped,
-                                    check_patience)
+from bridge.agents.plateau import check_patience
+from bridge.agents.training import ForwardTrainer, NullTracker, Progress, TrainConfig, Tracker, TrainingStopped
 from bridge.rlhf.feedback import FeedbackSource, SyntheticTeacher
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
 from bridge.rlhf.queries import QueryStrategy

@@ -1,10 +1,12 @@
-"""What a plateau stop (``rlhf.final_patience``, ``train.patience``) would have done to finished runs.
+"""When a training stops on its plateau (``train.patience``, ``rlhf.final_patience``), and what that rule would
+have done to finished runs.
 
-A run logs every probe of its final training as ``probe/success_mean`` at its transition count; replaying the
-trainer's own rule (:func:`bridge.agents.training.plateau`) over that history says where a given patience
-would have stopped the run, how many transitions it would have saved, and whether any later probe beat the
-one it would have stopped at (what the stop would have cost). ``launch/plateaus.py`` prints it for the runs of
-an MLflow store.
+The rule (:func:`plateau`): after each probe, the best mean greedy success over gaps so far and the transition
+count it came at; the training stops once no probe has beaten it for ``patience`` transitions. A run logs every
+probe as ``probe/success_mean`` at its transition count, so :func:`replay` can run the same rule over a finished
+run's history: where a patience would have stopped it, how many transitions that saves, and whether a later
+probe beat the one it would have stopped at (what the stop would have cost). ``launch/plateaus.py`` prints it for
+the runs of an MLflow store.
 """
 
 from __future__ import annotations
@@ -12,7 +14,28 @@ from __future__ import annotations
 import dataclasses
 from typing import Sequence
 
-from bridge.agents.training import plateau
+
+def check_patience(key: str, patience) -> None:
+    """Refuse a patience that is not a positive whole number of transitions or ``None``, naming ``key``.
+
+    Raises:
+        ValueError: naming the key and what is allowed.
+    """
+    if patience is not None and (isinstance(patience, bool) or not isinstance(patience, int) or patience <= 0):
+        raise ValueError(f"{key}={patience!r}: allowed are a positive whole number of transitions, or null (never)")
+
+
+def plateau(best: float, best_frames: int, frames: int, mean: float,
+            patience: int | None) -> tuple[float, int, bool]:
+    """The plateau rule of :attr:`bridge.agents.training.TrainConfig.patience`, after a probe of mean success ``mean`` at ``frames``.
+
+    Returns:
+        the best mean so far and the transition count it came at (a probe above ``best`` replaces it), and
+        whether no probe has beaten it for ``patience`` transitions (never with ``None``).
+    """
+    if mean > best:
+        best, best_frames = mean, frames
+    return best, best_frames, patience is not None and frames - best_frames >= patience
 
 
 @dataclasses.dataclass(frozen=True)
