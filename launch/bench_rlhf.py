@@ -8,7 +8,10 @@ Each run is ``launch/rlhf.py`` as a user starts it (its own process, MLflow into
 with the baseline's code (checked out into a temporary git worktree) and once with this tree's, one after the
 other; ``--order`` alternates them so that a change of load on a shared machine does not favour one side. It
 prints per run the minutes, transitions, final success per gap and the reward's cosine with θ*, and the ratio
-this tree / baseline. Only the ratios of one invocation compare: the machine may be shared.
+this tree / baseline; then where each run's minutes went, as the run logged them to MLflow: its rounds (the sum
+of ``time/round_s``), its final training (``time/final_policy_s``) and the rest (start-up, the final
+evaluation and its pictures), so that a phase slowed by other work on the machine shows as such. Only the
+ratios of one invocation compare: the machine may be shared.
 """
 
 from __future__ import annotations
@@ -87,9 +90,26 @@ def run_once(tree: Path, run: str, args: argparse.Namespace, work: Path, label: 
     found = SUMMARY.search(text)
     cosines = COSINE.findall(text)
     success = {} if not found else dict(tuple(map(float, p.split(":"))) for p in found["success"].split())
-    return {"minutes": minutes, "frames": int(found["frames"]) if found else 0,
+    rounds, final = phases(f"sqlite:///{work / (label + '.db')}")
+    return {"minutes": minutes, "rounds": rounds, "final": final, "frames": int(found["frames"]) if found else 0,
             "success": success, "return": float(found["ret"]) if found else float("nan"),
             "cosine": float(cosines[-1]) if cosines else float("nan")}
+
+
+def phases(tracking_uri: str) -> tuple[float, float]:
+    """``(rounds, final training)`` in minutes, from the one run in the store at ``tracking_uri``: the sum of its
+    ``time/round_s`` and its ``time/final_policy_s`` (NaN where the run logged none)."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=tracking_uri)
+    experiment = client.get_experiment_by_name("bridge-rlhf")
+    runs = [] if experiment is None else client.search_runs([experiment.experiment_id])
+    if len(runs) != 1:
+        return float("nan"), float("nan")
+    rounds = client.get_metric_history(runs[0].info.run_id, "time/round_s")
+    final = runs[0].data.metrics.get("time/final_policy_s")
+    return (sum(m.value for m in rounds) / 60 if rounds else float("nan"),
+            float("nan") if final is None else final / 60)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -114,6 +134,10 @@ def main(argv: list[str] | None = None) -> None:
         for run in args.runs.split(","):
             ratio = results["tree", run]["minutes"] / results["baseline", run]["minutes"]
             print(f"{run}: this tree / baseline = {ratio:.2f} of the wall-clock ({1 / ratio:.2f}x faster)")
+        print(f"\n{'run':<7} {'code':<9} {'rounds':>8} {'final':>8} {'rest':>8}   minutes, as the runs logged them")
+        for (label, run), r in results.items():
+            rest = r["minutes"] - r["rounds"] - r["final"]
+            print(f"{run:<7} {label:<9} {r['rounds']:>8.2f} {r['final']:>8.2f} {rest:>8.2f}")
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(work / "baseline-tree")],
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

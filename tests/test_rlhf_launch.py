@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,14 +24,18 @@ def run(tmp_path, *overrides):
 
 
 def test_rlhf_logs_coefficients_per_round_and_the_final_evaluation(tmp_path):
+    started = time.perf_counter()
     out, env = run(tmp_path, "query=disagreement", "feedback.mistake=0.1", "name=smoke")
+    minutes = (time.perf_counter() - started) / 60
     assert out.returncode == 0, out.stderr[-3000:]
     assert "comparisons" in out.stdout and "w = (" in out.stdout
     sys.path.insert(0, str(ROOT / "launch"))
-    from bench_rlhf import SUMMARY  # what launch/bench_rlhf.py reads of a run's last lines
+    from bench_rlhf import SUMMARY, phases  # what launch/bench_rlhf.py reads of a run's last lines and its store
 
     found = SUMMARY.search(out.stdout)
     assert found and int(found["queries"]) == 12 and len(found["success"].split()) == 2
+    rounds, final = phases(env["MLFLOW_TRACKING_URI"])
+    assert 0 < rounds and 0 < final and rounds + final < minutes  # parts of the run's wall-clock
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=env["MLFLOW_TRACKING_URI"])
@@ -62,6 +67,8 @@ def test_rlhf_bad_overrides_name_the_key_and_allowed_values(tmp_path):
     assert bad_norm.returncode != 0 and "allowed: report, ball, none" in bad_norm.stderr
     bad_init, _ = run(tmp_path, "rlhf.reward_init=restart")
     assert bad_init.returncode != 0 and "rlhf.reward_init='restart': allowed are 'continue', 'fresh'" in bad_init.stderr
+    bad_patience, _ = run(tmp_path, "rlhf.final_patience=soon")
+    assert bad_patience.returncode != 0 and "rlhf.final_patience='soon': allowed are a positive whole number" in bad_patience.stderr
 
 
 def test_a_run_folder_refuses_to_continue_with_other_settings(tmp_path):
