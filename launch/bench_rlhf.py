@@ -74,9 +74,9 @@ def checkout(ref: str, into: Path) -> Path:
 
 def run_once(tree: Path, run: str, args: argparse.Namespace, work: Path, label: str) -> dict:
     """Start ``tree``'s ``launch/rlhf.py`` as a user would; its minutes and final figures."""
-    folder = work / f"{label}-{run}"
+    folder, store = work / f"{label}-{run}", f"sqlite:///{work / (label + '.db')}"
     command = [sys.executable, str(tree / "launch" / "rlhf.py"), *overrides(run, args),
-               f"hydra.run.dir={folder}", f"mlflow.tracking_uri=sqlite:///{work / (label + '.db')}"]
+               f"hydra.run.dir={folder}", f"mlflow.tracking_uri={store}"]
     env = {**os.environ, "PYTHONPATH": str(tree)}  # this tree's bridge package, before the installed one
     print(f"  {label:<8} {run:<7} started {time.strftime('%H:%M:%S')} …", flush=True)
     start = time.perf_counter()
@@ -90,7 +90,7 @@ def run_once(tree: Path, run: str, args: argparse.Namespace, work: Path, label: 
     found = SUMMARY.search(text)
     cosines = COSINE.findall(text)
     success = {} if not found else dict(tuple(map(float, p.split(":"))) for p in found["success"].split())
-    rounds, final = phases(f"sqlite:///{work / (label + '.db')}")
+    rounds, final = phases(store)
     return {"minutes": minutes, "rounds": rounds, "final": final, "frames": int(found["frames"]) if found else 0,
             "success": success, "return": float(found["ret"]) if found else float("nan"),
             "cosine": float(cosines[-1]) if cosines else float("nan")}

@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from bridge.tracking.runs import add_selection_arguments
+
 DEFAULT_EXPERIMENTS = ("bridge-rlhf",)
 
 
@@ -25,12 +27,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--patience", action="append", type=int, default=[], metavar="TRANSITIONS",
                         help="a patience to replay (repeatable; default 30000, rlhf.final_patience's default)")
-    parser.add_argument("--experiment", action="append", default=[], metavar="NAME",
-                        help=f"an MLflow experiment (repeatable; default: {', '.join(DEFAULT_EXPERIMENTS)})")
-    parser.add_argument("--parent", action="append", default=[], metavar="SWEEP_DIR_OR_RUN_ID",
-                        help="a sweep's parent run: its sweep folder or run id (repeatable)")
-    parser.add_argument("--tracking-uri", default=None,
-                        help="MLflow store (default: $MLFLOW_TRACKING_URI, else sqlite:///outputs/mlflow.db)")
+    add_selection_arguments(parser, DEFAULT_EXPERIMENTS)
     parser.add_argument("--solved-at", type=float, default=0.95,
                         help="the runs' stop_at_success: a probe at or above it on every gap ends the replay (0.95)")
     args = parser.parse_args(argv)
@@ -45,13 +42,14 @@ def probe_history(client, run) -> tuple[int, list[tuple[int, float]], list[float
     ``start`` is where the probed training began in the run's transition count: for an RLHF run the transitions
     of its rounds (its last ``policy/frames``), for forward RL 0.
     """
-    means = sorted(client.get_metric_history(run.run_id, "probe/success_mean"), key=lambda m: m.step)
-    rounds = sorted(client.get_metric_history(run.run_id, "policy/frames"), key=lambda m: m.step)
-    start = int(rounds[-1].value) if rounds else 0
-    gaps = [k for k in run.metrics if k.startswith("probe/success_gap")]
-    per_gap = {k: {m.step: m.value for m in client.get_metric_history(run.run_id, k)} for k in gaps}
-    lowest = [min((h[m.step] for h in per_gap.values() if m.step in h), default=m.value) for m in means]
-    return start, [(m.step, m.value) for m in means], lowest
+    from bridge.tracking.runs import metric_history
+
+    means = metric_history(client, run.run_id, "probe/success_mean")
+    rounds = metric_history(client, run.run_id, "policy/frames")
+    start = int(rounds[-1][1]) if rounds else 0
+    per_gap = [dict(metric_history(client, run.run_id, k)) for k in run.metrics if k.startswith("probe/success_gap")]
+    lowest = [min((h[step] for h in per_gap if step in h), default=mean) for step, mean in means]
+    return start, means, lowest
 
 
 def main(argv: list[str] | None = None) -> int:

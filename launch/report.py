@@ -22,18 +22,15 @@ import argparse
 import sys
 from pathlib import Path
 
+from bridge.tracking.runs import add_selection_arguments
+
 DEFAULT_EXPERIMENTS = ("bridge-forward-rl", "bridge-rlhf")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--experiment", action="append", default=[], metavar="NAME",
-                        help=f"an MLflow experiment (repeatable; default: {', '.join(DEFAULT_EXPERIMENTS)})")
-    parser.add_argument("--parent", action="append", default=[], metavar="SWEEP_DIR_OR_RUN_ID",
-                        help="a sweep's parent run: its sweep folder or run id (repeatable)")
-    parser.add_argument("--tracking-uri", default=None,
-                        help="MLflow store (default: $MLFLOW_TRACKING_URI, else sqlite:///outputs/mlflow.db)")
+    add_selection_arguments(parser, DEFAULT_EXPERIMENTS)
     parser.add_argument("--out", type=Path, default=Path("outputs/report"), help="output folder")
     parser.add_argument("--include-unfinished", action="store_true",
                         help="also use runs that are still running or failed (their logged metrics so far)")

@@ -62,6 +62,17 @@ class Selection:
     notes: list[str] = dataclasses.field(default_factory=list)
 
 
+def add_selection_arguments(parser, default_experiments: Sequence[str]) -> None:
+    """The command-line options of a tool that reads runs: ``--experiment`` and ``--parent`` (both repeatable,
+    for :func:`select_runs`) and ``--tracking-uri`` (for ``resolve_tracking_uri``)."""
+    parser.add_argument("--experiment", action="append", default=[], metavar="NAME",
+                        help=f"an MLflow experiment (repeatable; default: {', '.join(default_experiments)})")
+    parser.add_argument("--parent", action="append", default=[], metavar="SWEEP_DIR_OR_RUN_ID",
+                        help="a sweep's parent run: its sweep folder or run id (repeatable)")
+    parser.add_argument("--tracking-uri", default=None,
+                        help="MLflow store (default: $MLFLOW_TRACKING_URI, else sqlite:///outputs/mlflow.db)")
+
+
 def open_client(tracking_uri: str):
     """An MLflow client; a sqlite URI must name an existing database (reading never creates one).
 
