@@ -179,6 +179,27 @@ def test_soft_target_update_moves_targets_towards_the_critics():
     assert any(not torch.equal(a, b) for a, b in zip(target, moved))
 
 
+def test_fused_soft_update_is_torchrls_bit_for_bit():
+    from torchrl.objectives import SoftUpdate
+
+    fused, reference = tiny_agent(tau=0.1), tiny_agent(tau=0.1)
+    reference.loss.load_state_dict(fused.loss.state_dict())
+    reference.target_updater = SoftUpdate(reference.loss, tau=0.1)
+    with torch.no_grad():  # critics away from their targets, as after some updates
+        for agent in (fused, reference):
+            for p in agent.loss.qvalue_network_params.flatten_keys().values():
+                p.add_(torch.linspace(-1.0, 1.0, p.numel()).reshape(p.shape))
+    fused.loss.load_state_dict({k: v.clone() for k, v in fused.loss.state_dict().items()})  # as a resume does
+    before = {k: v.clone() for k, v in fused.loss.state_dict().items()}
+    for _ in range(3):
+        fused.target_updater.step()
+        reference.target_updater.step()
+    state, expected = fused.loss.state_dict(), reference.loss.state_dict()
+    targets = [k for k in state if k.startswith("target_qvalue")]
+    assert targets and all(torch.equal(state[k], expected[k]) for k in state)
+    assert all(not torch.equal(state[k], before[k]) for k in targets)  # every target moved
+
+
 def test_replay_buffer_stores_observations_compactly_and_returns_them_exactly():
     agent = tiny_agent(batch_size=16)
     # μ drawn per episode: the friction plane is no multiple of ½ and must come back exactly too.

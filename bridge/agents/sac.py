@@ -202,6 +202,25 @@ def make_loss(actor: ProbabilisticActor, qnet: TensorDictModule, cfg: SACConfig,
     return loss
 
 
+class FusedSoftUpdate(SoftUpdate):
+    """torchrl's ``SoftUpdate`` (every target parameter ``lerp_`` towards its source by τ) as one foreach call.
+
+    torchrl's :meth:`SoftUpdate.step` walks its TensorDicts of parameters at every update (about 0.3 ms on this
+    project's CPU, 2 % of a default update); the same ``lerp_`` of the same tensors over two fixed lists of them
+    takes a tenth of that, bit for bit the same (``tests/test_agent.py``). The lists hold the parameters themselves,
+    so a ``load_state_dict`` (which copies into them) keeps them valid; a new agent builds new ones.
+    """
+
+    def __init__(self, loss: DiscreteSACLoss, tau: float):
+        super().__init__(loss, tau=tau)
+        keys = [k if isinstance(k, tuple) else (k,) for k in self._sources.keys(True, True)]
+        self._targets_list = [self._targets.get((f"target_{k[0]}", *k[1:])).data for k in keys]
+        self._sources_list = [self._sources.get(k).data for k in keys]
+
+    def step(self) -> None:
+        torch._foreach_lerp_(self._targets_list, self._sources_list, 1 - self.eps)
+
+
 def make_replay_buffer(capacity: int, batch_size: int, device: str = "cpu") -> TensorDictReplayBuffer:
     """Uniform replay (prioritised replay does not load with torch 2.13; docs/contributing.md#torchrl-traps), read
     row by row (:class:`RowStorage`)."""
@@ -291,7 +310,7 @@ class SACAgent:
         self.actor = make_actor(in_planes, grid, network)
         self.loss = make_loss(self.actor, make_qnet(in_planes, grid, network), cfg, network.batch_norm)
         self.loss.to(self.device)
-        self.target_updater = SoftUpdate(self.loss, tau=cfg.tau)
+        self.target_updater = FusedSoftUpdate(self.loss, tau=cfg.tau)
         self.optimizers = make_optimizers(self.loss, cfg)
         self.buffer = make_replay_buffer(cfg.buffer_capacity, cfg.batch_size)
         self.num_updates = 0
