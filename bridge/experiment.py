@@ -114,12 +114,12 @@ def make_tracker(cfg: DictConfig, run_dir: Path, entry_point: str) -> MlflowRun:
     """
     from omegaconf import OmegaConf
 
-    from bridge.tracking.describe import configuration_summary, source_tags
+    from bridge.tracking.describe import configuration_summary, machine_tags, source_tags
     from bridge.tracking.mlflow_run import NOTE_TAG
 
     check_preset(cfg, entry_point)
     parent = sweep_parent_run_id()
-    tags = {**config_tags(cfg, entry_point), **sweep_tags(parent), **source_tags(entry_point)}
+    tags = {**config_tags(cfg, entry_point), **sweep_tags(parent), **source_tags(entry_point), **machine_tags()}
     # No override is no tag at all, rather than a tag without a value (the reports read a missing one as "").
     written = {k: v for k, v in tags.items() if not (k == "overrides" and not v)}
     tracker = MlflowRun(cfg.mlflow.experiment, run_dir, resolve_tracking_uri(cfg.mlflow.tracking_uri),

@@ -74,7 +74,8 @@ def checkout(ref: str, into: Path) -> Path:
 
 def run_once(tree: Path, run: str, args: argparse.Namespace, work: Path, label: str) -> dict:
     """Start ``tree``'s ``launch/rlhf.py`` as a user would; its minutes and final figures."""
-    folder, store = work / f"{label}-{run}", f"sqlite:///{work / (label + '.db')}"
+    # A store of its own per run: phases() reads the one run in it.
+    folder, store = work / f"{label}-{run}", f"sqlite:///{work / f'{label}-{run}.db'}"
     command = [sys.executable, str(tree / "launch" / "rlhf.py"), *overrides(run, args),
                f"hydra.run.dir={folder}", f"mlflow.tracking_uri={store}"]
     env = {**os.environ, "PYTHONPATH": str(tree)}  # this tree's bridge package, before the installed one

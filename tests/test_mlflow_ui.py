@@ -84,6 +84,11 @@ def test_a_run_says_where_it_came_from_and_what_it_found(store):
     assert tags["mlflow.user"]
     if (ROOT / ".git").exists():
         assert len(tags["mlflow.source.git.commit"]) == 40 and tags["mlflow.source.git.dirty"] in ("true", "false")
+    import torch
+
+    # What computed it: two hosts' CPUs can round the same run differently.
+    assert tags["machine.cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert tags["machine.torch"] == torch.__version__ and tags["machine.cpu"]
     # What was varied is a tag of its own, so the runs table filters and groups by it.
     assert tags["sim.friction"] == "0.6" and tags["schedule.rounds"] in ("3", "4")
     (found,) = client.search_runs([run.info.experiment_id], "tags.`sim.friction` = '0.6'")

@@ -454,3 +454,16 @@ def test_configurations_told_apart_by_an_override_are_labelled_by_it_once():
     older = report_configurations([run(0, 0.4, 0, False), run(1, 0.3, 0, False)])  # only the overrides line
     assert sorted(c.label for c in older) == ["forward RL (θ*) (overrides=sim.friction=0.3)",
                                               "forward RL (θ*) (overrides=sim.friction=0.4)"]
+
+
+def test_seeds_run_on_different_machines_are_one_configuration():
+    from bridge.study.rows import report_configurations
+    from bridge.tracking.runs import RunRecord
+
+    def run(i, seed, cpu, capability):
+        tags = {**FORWARD, "seed": str(seed), "machine.cpu": cpu, "machine.cpu_capability": capability}
+        return RunRecord(f"r{i}", f"run{i}", "FINISHED", i, tags, {"final/success_mean": 1.0})
+
+    configs = report_configurations([run(0, 0, "AMD EPYC (cpu family 26, model 2)", "AVX512"),
+                                     run(1, 1, "Intel Xeon (cpu family 6, model 85)", "AVX2")])
+    assert len(configs) == 1 and len(configs[0].runs) == 2

@@ -6,6 +6,11 @@ The provenance tags are MLflow's own (``mlflow.source.name``, ``mlflow.source.ty
 tags, which the reports leave out when they group runs into configurations (``bridge.tracking.runs``): two seeds
 of one configuration stay one configuration when they ran at different commits.
 
+The machine tags (``machine.cpu``, ``machine.cpu_capability``, ``machine.torch``, ``machine.gpu``) say what computed
+the run: on these small networks the kernels torch picks for a CPU's instruction set sum floats in their own order,
+and a run parts from the same run elsewhere at its first differently rounded action (docs/performance.md). The
+reports leave them out of a configuration too. A resumed run's machine tags are those of its latest process.
+
 The description (``mlflow.note.content``) is a configuration sentence set when the run starts and a result
 sentence added by the final evaluation (:func:`result_summary`).
 """
@@ -15,6 +20,7 @@ from __future__ import annotations
 import getpass
 import math
 import os
+import platform
 import re
 import subprocess
 from pathlib import Path
@@ -59,6 +65,38 @@ def source_tags(entry_point: str, root: Path = ROOT) -> dict[str, str]:
         tags.update({"mlflow.source.git.commit": git["commit"], "mlflow.source.git.dirty": git["dirty"]})
         if "branch" in git:
             tags["mlflow.source.git.branch"] = git["branch"]
+    return tags
+
+
+MACHINE_TAGS = "machine."
+
+
+def cpu_name(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU's model name with its family and model numbers (Linux's ``/proc/cpuinfo``; two hosts that both say
+    "AMD EPYC" can be different generations), else what :func:`platform.processor` says, else "unknown"."""
+    try:
+        fields = {}
+        for line in cpuinfo.read_text().splitlines():
+            key, _, value = line.partition(":")
+            if not key.strip():
+                break  # the first processor's block is enough
+            fields.setdefault(key.strip(), value.strip())
+    except OSError:
+        fields = {}
+    name = fields.get("model name") or platform.processor() or "unknown"
+    numbers = ", ".join(f"{k} {fields[k]}" for k in ("cpu family", "model") if fields.get(k))
+    return f"{name} ({numbers})" if numbers else name
+
+
+def machine_tags() -> dict[str, str]:
+    """``machine.*`` tags of the process: its CPU, the instruction set of torch's CPU kernels, torch's version, and
+    the GPU when torch sees one."""
+    import torch
+
+    tags = {f"{MACHINE_TAGS}cpu": cpu_name(), f"{MACHINE_TAGS}cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            f"{MACHINE_TAGS}torch": torch.__version__}
+    if torch.cuda.is_available():
+        tags[f"{MACHINE_TAGS}gpu"] = torch.cuda.get_device_name()
     return tags
 
 

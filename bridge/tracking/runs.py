@@ -2,7 +2,7 @@
 
 Runs come from MLflow experiments or from the parent runs of sweeps (``bridge.tracking.sweep``). Runs that
 differ only in their seed form one *configuration*: their tags less the seed and the bookkeeping tags
-(``mlflow.*``, ``sweep*``). Where a seed was run more than once (a repeated sweep), its latest run counts.
+(``mlflow.*``, ``sweep*``) and the machine's (``machine.*``). Where a seed was run more than once (a repeated sweep), its latest run counts.
 
 Everything reads MLflow through the client API; a :class:`ReportError` carries every message meant for the
 user (an empty experiment, an unknown run, runs missing a metric a report needs).
@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Mapping, Sequence
 from urllib.parse import urlsplit, urlunsplit
 
+from bridge.tracking.describe import MACHINE_TAGS
 from bridge.tracking.mlflow_run import sqlite_path
 from bridge.tracking.sweep import PARENT_ROLE
 
@@ -233,8 +234,8 @@ def select_runs(client, experiments: Sequence[str] = (), parents: Sequence[str] 
 
 
 def configuration_tags(tags: Mapping[str, str]) -> dict[str, str]:
-    """The tags that define a configuration: all but the seed and the bookkeeping ones."""
-    return {k: v for k, v in tags.items() if k != "seed" and not k.startswith(("mlflow.", "sweep"))}
+    """The tags that define a configuration: all but the seed, the bookkeeping ones and the machine's."""
+    return {k: v for k, v in tags.items() if k != "seed" and not k.startswith(("mlflow.", "sweep", MACHINE_TAGS))}
 
 
 def group_by_configuration(runs: Sequence[RunRecord], notes: list[str] | None = None) -> list[Configuration]:
