@@ -10,7 +10,8 @@ other; ``--order`` alternates them so that a change of load on a shared machine 
 prints per run the minutes, transitions, final success per gap and the reward's cosine with θ*, and the ratio
 this tree / baseline; then where each run's minutes went, as the run logged them to MLflow: its rounds (the sum
 of ``time/round_s``), its final training (``time/final_policy_s``) and the rest (start-up, the final
-evaluation and its pictures), so that a phase slowed by other work on the machine shows as such. Only the
+evaluation and its pictures), so that a phase slowed by other work on the machine shows as such; and whether the
+two runs made the same computation (every metric they logged alike, timings aside) or where they part. Only the
 ratios of one invocation compare: the machine may be shared.
 """
 
@@ -92,23 +93,39 @@ def run_once(tree: Path, run: str, args: argparse.Namespace, work: Path, label: 
     cosines = COSINE.findall(text)
     success = {} if not found else dict(tuple(map(float, p.split(":"))) for p in found["success"].split())
     rounds, final = phases(store)
-    return {"minutes": minutes, "rounds": rounds, "final": final, "frames": int(found["frames"]) if found else 0,
+    return {"store": store, "minutes": minutes, "rounds": rounds, "final": final, "frames": int(found["frames"]) if found else 0,
             "success": success, "return": float(found["ret"]) if found else float("nan"),
             "cosine": float(cosines[-1]) if cosines else float("nan")}
 
 
-def phases(tracking_uri: str) -> tuple[float, float]:
-    """``(rounds, final training)`` in minutes, from the one run in the store at ``tracking_uri``: the sum of its
-    ``time/round_s`` and its ``time/final_policy_s`` (NaN where the run logged none)."""
+def the_run(tracking_uri: str):
+    """``(client, run id)`` of the one run in the store at ``tracking_uri``, or ``(client, None)``."""
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=tracking_uri)
     experiment = client.get_experiment_by_name("bridge-rlhf")
     runs = [] if experiment is None else client.search_runs([experiment.experiment_id])
-    if len(runs) != 1:
+    return client, (runs[0].info.run_id if len(runs) == 1 else None)
+
+
+def sameness(store_a: str, store_b: str) -> str:
+    """Whether the runs in two stores made the same computation (``bridge.tracking.runs.compare_runs``)."""
+    from bridge.tracking.runs import compare_runs
+
+    (client_a, run_a), (client_b, run_b) = the_run(store_a), the_run(store_b)
+    if run_a is None or run_b is None:
+        return "not compared (a store without exactly one run)"
+    return compare_runs(client_a, run_a, client_b, run_b).sentence()
+
+
+def phases(tracking_uri: str) -> tuple[float, float]:
+    """``(rounds, final training)`` in minutes, from the one run in the store at ``tracking_uri``: the sum of its
+    ``time/round_s`` and its ``time/final_policy_s`` (NaN where the run logged none)."""
+    client, run_id = the_run(tracking_uri)
+    if run_id is None:
         return float("nan"), float("nan")
-    rounds = client.get_metric_history(runs[0].info.run_id, "time/round_s")
-    final = runs[0].data.metrics.get("time/final_policy_s")
+    rounds = client.get_metric_history(run_id, "time/round_s")
+    final = client.get_run(run_id).data.metrics.get("time/final_policy_s")
     return (sum(m.value for m in rounds) / 60 if rounds else float("nan"),
             float("nan") if final is None else final / 60)
 
@@ -134,7 +151,8 @@ def main(argv: list[str] | None = None) -> None:
                   f"{r['cosine']:>7.2f}  {gaps}")
         for run in args.runs.split(","):
             ratio = results["tree", run]["minutes"] / results["baseline", run]["minutes"]
-            print(f"{run}: this tree / baseline = {ratio:.2f} of the wall-clock ({1 / ratio:.2f}x faster)")
+            print(f"{run}: this tree / baseline = {ratio:.2f} of the wall-clock ({1 / ratio:.2f}x faster); "
+                  f"{sameness(results['baseline', run]['store'], results['tree', run]['store'])}")
         print(f"\n{'run':<7} {'code':<9} {'rounds':>8} {'final':>8} {'rest':>8}   minutes, as the runs logged them")
         for (label, run), r in results.items():
             rest = r["minutes"] - r["rounds"] - r["final"]

@@ -467,3 +467,29 @@ def test_seeds_run_on_different_machines_are_one_configuration():
     configs = report_configurations([run(0, 0, "AMD EPYC (cpu family 26, model 2)", "AVX512"),
                                      run(1, 1, "Intel Xeon (cpu family 6, model 85)", "AVX2")])
     assert len(configs) == 1 and len(configs[0].runs) == 2
+
+
+def test_two_runs_are_compared_value_for_value_timings_aside(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    from bridge.tracking.runs import compare_runs
+
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    experiment = client.create_experiment("bridge-rlhf")
+
+    def run(name, loss_at_3=0.25, extra=False):
+        run_id = client.create_run(experiment, run_name=name).info.run_id
+        for step in range(5):
+            client.log_metric(run_id, "train/loss_qvalue", loss_at_3 if step == 3 else 1.0 / (step + 1), step=step)
+            client.log_metric(run_id, "time/round_s", 10.0 + step + len(name), step=step)  # a timing: never compared
+        if extra:
+            client.log_metric(run_id, "final/success_mean", 1.0, step=5)
+        return run_id
+
+    first, again, other, longer = run("a"), run("again"), run("b", loss_at_3=0.2500001), run("c", extra=True)
+    same = compare_runs(client, first, client, again)
+    assert same.same and same.values == 5 and "bit for bit (5 metric values" in same.sentence()
+    parted = compare_runs(client, first, client, other)
+    assert parted.first == (3, "train/loss_qvalue", 0.25, 0.2500001) and parted.differing == 1
+    assert parted.sentence().startswith("the runs part at step 3, train/loss_qvalue: 0.25 against 0.2500001")
+    assert compare_runs(client, first, client, longer).first == (5, "final/success_mean", None, 1.0)

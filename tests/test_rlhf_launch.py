@@ -30,12 +30,13 @@ def test_rlhf_logs_coefficients_per_round_and_the_final_evaluation(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     assert "comparisons" in out.stdout and "w = (" in out.stdout
     sys.path.insert(0, str(ROOT / "launch"))
-    from bench_rlhf import SUMMARY, phases  # what launch/bench_rlhf.py reads of a run's last lines and its store
+    from bench_rlhf import SUMMARY, phases, sameness  # what launch/bench_rlhf.py reads of a run's lines and store
 
     found = SUMMARY.search(out.stdout)
     assert found and int(found["queries"]) == 12 and len(found["success"].split()) == 2
     rounds, final = phases(env["MLFLOW_TRACKING_URI"])
     assert 0 < rounds and 0 < final and rounds + final < minutes  # parts of the run's wall-clock
+    assert sameness(env["MLFLOW_TRACKING_URI"], env["MLFLOW_TRACKING_URI"]).startswith("the same run bit for bit")
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=env["MLFLOW_TRACKING_URI"])

@@ -262,3 +262,50 @@ def metric_history(client, run_id: str, key: str) -> list[tuple[int, float]]:
     for m in sorted(client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp)):
         latest[m.step] = m.value
     return sorted(latest.items())
+
+
+# What two runs of the same computation may log differently: how long things took, and the machine's load.
+TIMING_METRICS = ("time/", "system/", "train/frames_per_second")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunComparison:
+    """Two runs' logged metrics side by side (:func:`compare_runs`).
+
+    Attributes:
+        values: ``(key, step)`` values logged by either run (timings aside).
+        differing: how many of them differ, or were logged by one run only.
+        first: the first ``(step, key, value of the first run, of the second)`` of those, in step order (a value
+            that one run did not log is ``None``); ``None`` when every value is the same, bit for bit.
+    """
+
+    values: int
+    differing: int
+    first: tuple[int, str, float | None, float | None] | None
+
+    @property
+    def same(self) -> bool:
+        return self.first is None
+
+    def sentence(self) -> str:
+        if self.same:
+            return f"the same run bit for bit ({self.values} metric values alike, timings aside)"
+        step, key, a, b = self.first
+        return (f"the runs part at step {step}, {key}: {a!r} against {b!r} "
+                f"({self.differing} of {self.values} metric values differ, timings aside)")
+
+
+def compare_runs(client_a, run_a: str, client_b, run_b: str,
+                 ignore: Sequence[str] = TIMING_METRICS) -> RunComparison:
+    """Whether two runs computed the same: every metric each logged (a step's latest value, as
+    :func:`metric_history`), but those whose key starts with one of ``ignore``, compared value for value."""
+    def values(client, run_id):
+        keys = client.get_run(run_id).data.metrics.keys()
+        return {(key, step): value for key in keys if not key.startswith(tuple(ignore))
+                for step, value in metric_history(client, run_id, key)}
+
+    a, b = values(client_a, run_a), values(client_b, run_b)
+    logged = a.keys() | b.keys()
+    differ = sorted((k for k in logged if a.get(k) != b.get(k)), key=lambda k: (k[1], k[0]))
+    first = None if not differ else (differ[0][1], differ[0][0], a.get(differ[0]), b.get(differ[0]))
+    return RunComparison(len(logged), len(differ), first)
