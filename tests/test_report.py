@@ -456,7 +456,7 @@ def test_configurations_told_apart_by_an_override_are_labelled_by_it_once():
                                               "forward RL (θ*) (overrides=sim.friction=0.4)"]
 
 
-def test_seeds_run_on_different_machines_are_one_configuration():
+def test_seeds_run_on_different_machines_or_requeued_are_one_configuration():
     from bridge.study.rows import report_configurations
     from bridge.tracking.runs import RunRecord
 
@@ -464,9 +464,11 @@ def test_seeds_run_on_different_machines_are_one_configuration():
         tags = {**FORWARD, "seed": str(seed), "machine.cpu": cpu, "machine.cpu_capability": capability}
         return RunRecord(f"r{i}", f"run{i}", "FINISHED", i, tags, {"final/success_mean": 1.0})
 
+    requeued = run(2, 2, "AMD EPYC (cpu family 26, model 2)", "AVX512")
+    requeued.tags["preempted"] = "SIGTERM at round 3: requeued by Slurm"  # a seed Slurm stopped and restarted
     configs = report_configurations([run(0, 0, "AMD EPYC (cpu family 26, model 2)", "AVX512"),
-                                     run(1, 1, "Intel Xeon (cpu family 6, model 85)", "AVX2")])
-    assert len(configs) == 1 and len(configs[0].runs) == 2
+                                     run(1, 1, "Intel Xeon (cpu family 6, model 85)", "AVX2"), requeued])
+    assert len(configs) == 1 and len(configs[0].runs) == 3
 
 
 def test_two_runs_are_compared_value_for_value_timings_aside(tmp_path):

@@ -2,7 +2,8 @@
 
 Runs come from MLflow experiments or from the parent runs of sweeps (``bridge.tracking.sweep``). Runs that
 differ only in their seed form one *configuration*: their tags less the seed and the bookkeeping tags
-(``mlflow.*``, ``sweep*``) and the machine's (``machine.*``). Where a seed was run more than once (a repeated sweep), its latest run counts.
+(``mlflow.*``, ``sweep*``, ``preempted``) and the machine's (``machine.*``). Where a seed was run more than
+once (a repeated sweep), its latest run counts.
 
 Everything reads MLflow through the client API; a :class:`ReportError` carries every message meant for the
 user (an empty experiment, an unknown run, runs missing a metric a report needs).
@@ -234,8 +235,10 @@ def select_runs(client, experiments: Sequence[str] = (), parents: Sequence[str] 
 
 
 def configuration_tags(tags: Mapping[str, str]) -> dict[str, str]:
-    """The tags that define a configuration: all but the seed, the bookkeeping ones and the machine's."""
-    return {k: v for k, v in tags.items() if k != "seed" and not k.startswith(("mlflow.", "sweep", MACHINE_TAGS))}
+    """The tags that define a configuration: all but the seed, the bookkeeping ones (a requeued job's ``preempted``
+    among them) and the machine's."""
+    return {k: v for k, v in tags.items()
+            if k not in ("seed", "preempted") and not k.startswith(("mlflow.", "sweep", MACHINE_TAGS))}
 
 
 def group_by_configuration(runs: Sequence[RunRecord], notes: list[str] | None = None) -> list[Configuration]:
