@@ -328,7 +328,7 @@ def test_the_project_presets_differ_from_the_report_where_the_readme_says():
     assert unlogged == []
     by_key = {d.key: (d.values, d.report) for d in found}
     assert by_key["agent.sac.batch_size"] == (("128",), "512")
-    assert by_key["agent.sac.updates_per_step"] == (("0.25",), "1.0")
+    assert by_key["agent.sac.updates_per_step"] == (("0.15",), "1.0")
     assert by_key["reward_model.model.lr"] == (("0.01",), "0.0001")
     assert by_key["rlhf.reward_batch_size"] == (("32",), "1") and "agent.sac.gamma" not in by_key
     _, _, cnn = composed("rlhf_cnn")

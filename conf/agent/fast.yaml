@@ -17,7 +17,7 @@ sac:
   alpha_lr: 1.0e-3
   target_entropy: 0.5
   target_lower_bound: -2.0
-  updates_per_step: 0.25
+  updates_per_step: 0.15  # 0.25 until 2026-12-24: the same Table 2 in distribution over seeds, 0.7 of the time (docs/performance.md)
   warmup: 1000
   buffer_capacity: 300000
   loss_function: smooth_l1
