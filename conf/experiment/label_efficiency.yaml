@@ -21,8 +21,9 @@
 # 25 labels in 44 min, the 24 of 100 and 400 labels in 64 min (2026-12-23, one at a time beside another run: the
 # 24 of 50 and 200 labels in 68 min); a final training that never reaches 0.95 trains
 # all 3 000 episodes (9 of those 36 did). The 60 jobs: about 3 h two at a time.
-# The study below was run with the default agent in grid coordinates (agent=fast), kept here so that its figures
-# hold; +experiment=general itself now uses agent=egocentric (add agent=egocentric to the command for it).
+# The study below was run with the default agent in grid coordinates (agent=fast) at its then 0.25 SAC updates per
+# transition, both kept here so that its figures hold; +experiment=general itself now uses agent=egocentric (add
+# agent=egocentric to the command for it).
 defaults:
   - general
   - override /agent: fast
@@ -33,6 +34,9 @@ defaults:
   - _self_
 
 entry_point: rlhf
+agent:
+  sac:
+    updates_per_step: 0.25    # the study's (agent=fast's default until 2026-12-24, 0.15 since)
 query:
   ensemble_size: 3            # every strategy's, random's too: query.ensemble_size=5 changes them all
 schedule:
