@@ -93,19 +93,19 @@ def run_once(tree: Path, run: str, args: argparse.Namespace, work: Path, label: 
     cosines = COSINE.findall(text)
     success = {} if not found else dict(tuple(map(float, p.split(":"))) for p in found["success"].split())
     rounds, final = phases(store)
-    return {"store": store, "minutes": minutes, "rounds": rounds, "final": final, "frames": int(found["frames"]) if found else 0,
-            "success": success, "return": float(found["ret"]) if found else float("nan"),
+    return {"store": store, "minutes": minutes, "rounds": rounds, "final": final,
+            "frames": int(found["frames"]) if found else 0, "success": success, "return": float(found["ret"]) if found else float("nan"),
             "cosine": float(cosines[-1]) if cosines else float("nan")}
 
 
 def the_run(tracking_uri: str):
-    """``(client, run id)`` of the one run in the store at ``tracking_uri``, or ``(client, None)``."""
+    """``(client, run)`` of the one run in the store at ``tracking_uri``, or ``(client, None)``."""
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri=tracking_uri)
     experiment = client.get_experiment_by_name("bridge-rlhf")
     runs = [] if experiment is None else client.search_runs([experiment.experiment_id])
-    return client, (runs[0].info.run_id if len(runs) == 1 else None)
+    return client, (runs[0] if len(runs) == 1 else None)
 
 
 def sameness(store_a: str, store_b: str) -> str:
@@ -115,17 +115,17 @@ def sameness(store_a: str, store_b: str) -> str:
     (client_a, run_a), (client_b, run_b) = the_run(store_a), the_run(store_b)
     if run_a is None or run_b is None:
         return "not compared (a store without exactly one run)"
-    return compare_runs(client_a, run_a, client_b, run_b).sentence()
+    return compare_runs(client_a, run_a.info.run_id, client_b, run_b.info.run_id).sentence()
 
 
 def phases(tracking_uri: str) -> tuple[float, float]:
     """``(rounds, final training)`` in minutes, from the one run in the store at ``tracking_uri``: the sum of its
     ``time/round_s`` and its ``time/final_policy_s`` (NaN where the run logged none)."""
-    client, run_id = the_run(tracking_uri)
-    if run_id is None:
+    client, run = the_run(tracking_uri)
+    if run is None:
         return float("nan"), float("nan")
-    rounds = client.get_metric_history(run_id, "time/round_s")
-    final = client.get_run(run_id).data.metrics.get("time/final_policy_s")
+    rounds = client.get_metric_history(run.info.run_id, "time/round_s")
+    final = run.data.metrics.get("time/final_policy_s")
     return (sum(m.value for m in rounds) / 60 if rounds else float("nan"),
             float("nan") if final is None else final / 60)
 

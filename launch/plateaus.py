@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bridge.tracking.runs import add_selection_arguments
+from bridge.tracking.runs import add_selection_arguments, metric_history
 
 DEFAULT_EXPERIMENTS = ("bridge-rlhf",)
 
@@ -42,8 +42,6 @@ def probe_history(client, run) -> tuple[int, list[tuple[int, float]], list[float
     ``start`` is where the probed training began in the run's transition count: for an RLHF run the transitions
     of its rounds (its last ``policy/frames``), for forward RL 0.
     """
-    from bridge.tracking.runs import metric_history
-
     means = metric_history(client, run.run_id, "probe/success_mean")
     rounds = metric_history(client, run.run_id, "policy/frames")
     start = int(rounds[-1][1]) if rounds else 0

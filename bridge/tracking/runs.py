@@ -302,10 +302,11 @@ def compare_runs(client_a, run_a: str, client_b, run_b: str,
                  ignore: Sequence[str] = TIMING_METRICS) -> RunComparison:
     """Whether two runs computed the same: every metric each logged (a step's latest value, as
     :func:`metric_history`), but those whose key starts with one of ``ignore``, compared value for value."""
+    ignore = tuple(ignore)
+
     def values(client, run_id):
-        keys = client.get_run(run_id).data.metrics.keys()
-        return {(key, step): value for key in keys if not key.startswith(tuple(ignore))
-                for step, value in metric_history(client, run_id, key)}
+        keys = [k for k in client.get_run(run_id).data.metrics if not k.startswith(ignore)]
+        return {(key, step): value for key in keys for step, value in metric_history(client, run_id, key)}
 
     a, b = values(client_a, run_a), values(client_b, run_b)
     logged = a.keys() | b.keys()
