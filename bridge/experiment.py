@@ -11,10 +11,13 @@ from typing import TYPE_CHECKING, Callable, Mapping
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from bridge.checks import ConfigError, check_preset
 from bridge.configs import task_settings
 from bridge.sim.observation import NUM_PLANES
 from bridge.tracking import MlflowRun, preemption, resolve_tracking_uri
-from bridge.tracking.sweep import sweep_parent_run_id, sweep_tags
+from bridge.tracking.sweep import sweep_tags
+from bridge.tracking.sweep_jobs import COSMETIC_KEYS as JOB_COSMETIC_KEYS
+from bridge.tracking.sweep_jobs import job_run_name, sweep_parent, swept_values
 
 if TYPE_CHECKING:
     from bridge.agents.sac import SACAgent
@@ -63,7 +66,7 @@ def make_ensemble(cfg: DictConfig, size: int) -> RewardEnsemble:
 
 
 # Overrides that change where or how visibly a run goes, not what it computes: left out of the ``overrides`` tag.
-COSMETIC_KEYS = ("seed", "name", "progress", "threads", "device", "resume", "mlflow")
+COSMETIC_KEYS = ("seed",) + JOB_COSMETIC_KEYS
 
 
 def config_tags(cfg: DictConfig, entry_point: str) -> dict[str, str]:
@@ -91,18 +94,6 @@ def _is_group_or_cosmetic(override: str, choices) -> bool:
     return selection in choices or key in choices or key.split(".", 1)[0] in COSMETIC_KEYS
 
 
-def check_preset(cfg: DictConfig, entry_point: str) -> None:
-    """Refuse a preset written for the other entry point (it would compose, and run the wrong experiment).
-
-    Raises:
-        ValueError: when the config's ``entry_point`` key (set by the ``experiment`` presets) names another one.
-    """
-    expected = cfg.get("entry_point")
-    if expected is not None and expected != entry_point:
-        preset = HydraConfig.get().runtime.choices.get("experiment")
-        raise ValueError(f"+experiment={preset} is a preset for launch/{expected}.py, not launch/{entry_point}.py")
-
-
 def make_tracker(cfg: DictConfig, run_dir: Path, entry_point: str) -> MlflowRun:
     """The job's MLflow run (continued if ``run_dir`` already has one; a sweep's job is its parent's child).
 
@@ -118,18 +109,24 @@ def make_tracker(cfg: DictConfig, run_dir: Path, entry_point: str) -> MlflowRun:
     from bridge.tracking.mlflow_run import NOTE_TAG
 
     check_preset(cfg, entry_point)
-    parent = sweep_parent_run_id()
+    parent, sweep_store, swept = sweep_parent()
     tags = {**config_tags(cfg, entry_point), **sweep_tags(parent), **source_tags(entry_point), **machine_tags()}
     # No override is no tag at all, rather than a tag without a value (the reports read a missing one as "").
     written = {k: v for k, v in tags.items() if not (k == "overrides" and not v)}
-    tracker = MlflowRun(cfg.mlflow.experiment, run_dir, resolve_tracking_uri(cfg.mlflow.tracking_uri),
-                        run_name=cfg.name, tags=written, parent_run_id=parent, system_metrics=True)
+    # Resolved once, here: a sweep's job goes to its parent's store, whatever the process's environment says by now.
+    tracking_uri = sweep_store or resolve_tracking_uri(cfg.mlflow.tracking_uri)
+    tracker = MlflowRun(cfg.mlflow.experiment, run_dir, tracking_uri,
+                        run_name=job_run_name(cfg.name, swept_values(HydraConfig.get().overrides.task, swept)),
+                        tags=written, parent_run_id=parent, system_metrics=True)
     tracker.summary = configuration_summary(entry_point, tags, OmegaConf.to_container(cfg, resolve=True))
     existing = tracker.client.get_run(tracker.run_id).data.tags if tracker.resumed else {}
     if "overrides" in existing and not existing["overrides"]:
         tracker.client.delete_tag(tracker.run_id, "overrides")  # written empty before this version
     if NOTE_TAG not in existing:
         tracker.describe("The run is in progress; its result is added when it finishes.")
+    # Each group choice also as a short parameter (query=disagreement): parallel coordinates and the runs table's
+    # columns offer parameters, not tags, and a class path (query._target_) reads "bridge.rlh…" there.
+    tracker.log_params({k[len("choice."):]: v for k, v in tags.items() if k.startswith("choice.")})
     preemption.interrupt_on_sigterm()
     return tracker
 
@@ -179,7 +176,7 @@ def final_evaluation(actor, protocols: Mapping, settings, seed: int, gamma: floa
     from bridge.agents.evaluate import policy_logits
     from bridge.agents.protocols import format_results, protocol_metrics
     from bridge.tracking.describe import result_summary
-    from bridge.tracking.results import log_evaluation
+    from bridge.tracking.results import log_evaluation, log_success_by_gap, summary_metrics
 
     everything = {}
     for name, protocol in protocols.items():
@@ -187,9 +184,11 @@ def final_evaluation(actor, protocols: Mapping, settings, seed: int, gamma: floa
         tracker.log_metrics(protocol_metrics(name, results), step=step)
         print(format_results(name, results))
         log_evaluation(tracker, name, results, folder, greedy=protocol.greedy)
+        log_success_by_gap(tracker, name, results)
         for condition, per_gap in results.items():
             log_pictures(per_gap, tracker, folder, prefix="_".join(filter(None, (name, condition))), failures=True)
         everything[name] = results
+    tracker.log_metrics(summary_metrics(everything, tracker.latest), step=step)
     tracker.describe(result_summary(everything, tracker.latest))
     return everything
 
@@ -223,7 +222,7 @@ RESUMABLE_CHANGES = ("progress", "threads", "device", "mlflow.", "report_row", "
                      "rlhf.checkpoint_every", "rlhf.final_probe_episodes", "rlhf.final_patience")
 # Settings added after runs were started, with the value those runs had without the key: such a run goes on.
 ADDED_SETTINGS = {"reward_model.model.outcome": "joined", "reward_model.model.outcome_lr": "None",
-                  "rlhf.reward_init": "continue", "rlhf.final_policy": "continue"}
+                  "rlhf.reward_init": "continue", "rlhf.final_policy": "continue", "feedback.wait_seconds": "None"}
 RUN_CONFIG = "run_config.yaml"
 
 
@@ -233,8 +232,11 @@ def check_resumed_config(cfg: DictConfig, run_dir: Path) -> None:
     A start with no checkpoint yet (re)writes the resolved config to ``run_dir/run_config.yaml``; a rerun that
     would continue from a checkpoint compares against it.
 
+    A folder whose run was refused or failed before its first checkpoint, rerun with other settings, starts a new
+    MLflow run (the old one keeps its settings and its FAILED status): a run's parameters always say what it ran.
+
     Raises:
-        ValueError: naming the keys that differ, when a rerun would silently mix two configurations.
+        ConfigError: naming the keys that differ, when a rerun would silently mix two configurations.
     """
     from omegaconf import OmegaConf
 
@@ -244,6 +246,10 @@ def check_resumed_config(cfg: DictConfig, run_dir: Path) -> None:
     path = Path(run_dir) / RUN_CONFIG
     checkpoint = Path(run_dir) / "checkpoint"
     if not path.exists() or not (checkpoint.exists() or checkpoint.with_name("checkpoint.old").exists()):
+        from bridge.tracking.mlflow_run import RUN_ID_FILE
+
+        if path.exists() and {k: str(v) for k, v in OmegaConf.to_container(OmegaConf.load(path)).items()} != current:
+            (Path(run_dir) / RUN_ID_FILE).unlink(missing_ok=True)  # nothing trained yet: a new run, new settings
         path.parent.mkdir(parents=True, exist_ok=True)
         OmegaConf.save(OmegaConf.create(current), path)
         return
@@ -255,7 +261,6 @@ def check_resumed_config(cfg: DictConfig, run_dir: Path) -> None:
                      if started.get(k) != current.get(k) and not k.startswith(RESUMABLE_CHANGES))
     if changed:
         details = ", ".join(f"{k}: {started.get(k)} → {current.get(k)}" for k in changed[:8])
-        raise ValueError(
-            f"{run_dir} was started with other settings ({details}{', …' if len(changed) > 8 else ''}); "
-            f"rerunning continues a run, so pass another name=... for a new run, or delete that folder"
-        )
+        raise ConfigError("name", cfg.get("name", Path(run_dir).name),
+                          f"{run_dir} was started with other settings ({details}{', …' if len(changed) > 8 else ''})"
+                          f"; rerunning continues a run, so pass another name=... for a new run, or delete that folder")

@@ -49,6 +49,6 @@ hydra:
     dir: outputs/rlhf/${name}
   sweep:
     dir: outputs/rlhf-sweeps/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${name}
+    subdir: ${name}-${sweep_job_key:${hydra:overrides.task}}  # a folder per job, whatever the sweep varies
   job:
     chdir: false

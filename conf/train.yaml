@@ -36,6 +36,6 @@ hydra:
     dir: outputs/train/${name}
   sweep:
     dir: outputs/train-sweeps/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${name}
+    subdir: ${name}-${sweep_job_key:${hydra:overrides.task}}  # a folder per job, whatever the sweep varies
   job:
     chdir: false

@@ -54,6 +54,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error(f"--runs: unknown {', '.join(unknown)}; allowed: {', '.join(RUNS)}")
     if not 0 < args.scale <= 1:
         parser.error("--scale must be in (0, 1]")
+    known = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", "--quiet", f"{args.baseline}^{{commit}}"],
+                           capture_output=True, text=True)
+    if known.returncode != 0:
+        parser.error(f"--baseline={args.baseline}: allowed: a commit of this repository (a hash, a branch, a tag)")
+    if args.threads < 1:
+        parser.error(f"--threads={args.threads}: allowed: an integer ≥ 1")
     return args
 
 

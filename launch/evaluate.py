@@ -20,6 +20,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from bridge.checks import check_before_work, refusing_bad_settings
 from bridge.agents.checkpoint import load_checkpoint
 from bridge.experiment import log_pictures, make_agent, task_settings
 from bridge.tracking import MlflowRun, resolve_tracking_uri
@@ -43,10 +44,12 @@ def run_config(run_dir: Path) -> DictConfig:
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
+@refusing_bad_settings
 def main(cfg: DictConfig) -> None:
     """Load the run's policy, play the protocol's episodes, print and log the figures."""
     if OmegaConf.is_missing(cfg, "run_dir"):
         sys.exit("error: name the run to evaluate: python launch/evaluate.py run_dir=outputs/train/<name>")
+    check_before_work(cfg, "evaluate")
     run_dir = Path(cfg.run_dir).resolve()
     try:
         run_cfg = run_config(run_dir)

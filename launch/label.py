@@ -13,6 +13,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from bridge.checks import check_before_work, refusing_bad_settings
 from bridge.feedback.access import is_loopback
 from bridge.feedback.server import serve
 
@@ -35,10 +36,12 @@ def store_path(run_dir: str | Path) -> Path:
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="label")
+@refusing_bad_settings
 def main(cfg: DictConfig) -> None:
     """Check the run folder, print the page's URL and serve it."""
     if OmegaConf.is_missing(cfg, "run_dir"):
         sys.exit("error: name the RLHF run to label: python launch/label.py run_dir=outputs/rlhf/<name>")
+    check_before_work(cfg, "label")
     try:
         path = store_path(cfg.run_dir)
     except FileNotFoundError as err:

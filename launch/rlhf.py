@@ -21,6 +21,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from bridge.agents.training import TrainingStopped
+from bridge.checks import ConfigError, building, check_before_work, refusing_bad_settings
 from bridge.experiment import (
     check_resumed_config,
     final_evaluation,
@@ -31,7 +32,6 @@ from bridge.experiment import (
     make_protocols,
     make_tracker,
     summary_line,
-    task_settings,
 )
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.preferences import Comparison
@@ -63,23 +63,47 @@ def log_pairs(round: int, comparisons: list[Comparison], tracker: MlflowRun, fol
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="rlhf")
+@refusing_bad_settings
 def main(cfg: DictConfig) -> None:
     """Run (or continue) the RLHF loop and log everything to MLflow."""
+    settings = check_before_work(cfg, "rlhf")  # the whole config, before any run or training exists
     run_dir = Path(HydraConfig.get().runtime.output_dir).resolve()
     check_resumed_config(cfg, run_dir)
-    settings = task_settings(cfg.sim)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     counts = query_schedule(cfg.schedule.total_queries, cfg.schedule.rounds, cfg.schedule.initial_fraction,
                             cfg.schedule.kind)
     query = instantiate(cfg.query)
-    ensemble = make_ensemble(cfg, query.ensemble_size or cfg.reward_model.ensemble_size)
-    agent = make_agent(cfg)
+    with building("reward_model"):
+        ensemble = make_ensemble(cfg, query.ensemble_size or cfg.reward_model.ensemble_size)
+    with building("agent"):
+        agent = make_agent(cfg)
     loop_cfg = RLHFConfig(**cfg.rlhf)
-    tracker = make_tracker(cfg, run_dir, entry_point="rlhf")
+    feedback = open_feedback(cfg)  # a labelling page's port in use is refused here, before the run exists
+    try:
+        tracker = make_tracker(cfg, run_dir, entry_point="rlhf")
+        with tracker.marking_failures():
+            run(cfg, settings, run_dir, counts, query, ensemble, agent, loop_cfg, feedback, tracker)
+    finally:
+        feedback.close()
+
+
+def open_feedback(cfg: DictConfig):
+    """The feedback source of ``cfg.feedback``; a labelling page that cannot be served is a refused setting."""
+    try:
+        return instantiate(cfg.feedback)
+    except OSError as error:
+        raise ConfigError("feedback.port", cfg.feedback.get("port"),
+                          f"the labelling page cannot be served there ({error.strerror or error}); "
+                          f"allowed: a free port, or 0 (any free one)") from error
+
+
+def run(cfg, settings, run_dir: Path, counts, query, ensemble, agent, loop_cfg: RLHFConfig, feedback,
+        tracker: MlflowRun) -> None:
+    """The loop, its final evaluation and its artifacts, in the run ``tracker`` (which the caller marks FAILED
+    or KILLED should anything here raise)."""
     tracker.log_params(flatten_config(OmegaConf.to_container(cfg, resolve=True)))
     tracker.log_params({"schedule.counts": counts})
-    feedback = instantiate(cfg.feedback)
     bar = None
     if cfg.progress:
         from tqdm import tqdm
@@ -107,32 +131,32 @@ def main(cfg: DictConfig) -> None:
         if bar is not None:
             bar.update(loop.state.next_round)
     try:
-        with tracker.marking_failures():
-            try:
-                loop.run()
-            except TrainingStopped:  # a Slurm pre-emption, checkpointed (mid-round): the launcher requeues the job
-                k = loop.state.next_round
-                preemption.stopped(tracker, f"round {k}" if k < len(counts) else "the final training")
-                return
-            results = final_evaluation(agent.actor, make_protocols(cfg), settings, cfg.seed, loop_cfg.gamma, tracker,
-                                       run_dir / "constructions", step=len(counts))
+        try:
+            loop.run()
+        except TrainingStopped:  # a Slurm pre-emption, checkpointed (mid-round): the launcher requeues the job
+            k = loop.state.next_round
+            preemption.stopped(tracker, f"round {k}" if k < len(counts) else "the final training")
+            return
+        results = final_evaluation(agent.actor, make_protocols(cfg), settings, cfg.seed, loop_cfg.gamma, tracker,
+                                   run_dir / "constructions", step=len(counts))
     finally:
         if bar is not None:
             bar.close()
-        feedback.close()
     torch.save(ensemble.state_dict(), run_dir / "reward_model.pt")
     log_run_artifacts(tracker, run_dir, {"reward_model.pt": "reward_model", "preferences.jsonl": "preferences"})
-    with tracker.marking_failures():
-        log_policy(tracker, agent.actor, settings, step=len(counts))
-        if len(loop.preferences):
-            log_reward_model(tracker, ensemble, loop.preferences.comparisons[-1].first, loop_cfg.gamma,
-                             step=len(counts))
-            log_preference_dataset(tracker, loop.preferences.comparisons, loop_cfg.gamma)
+    log_policy(tracker, agent.actor, settings, step=len(counts))
+    if len(loop.preferences):
+        log_reward_model(tracker, ensemble, loop.preferences.comparisons[-1].first, loop_cfg.gamma, step=len(counts))
+        log_preference_dataset(tracker, loop.preferences.comparisons, loop_cfg.gamma)
     tracker.finish()
     w = ensemble.coefficients
     coefficients = "" if w is None else " w = (" + ", ".join(f"{v:.2f}" for v in w) + ");"
+    labels = f"labels: {loop.labels_used} used, {loop.labels_missing} unanswered"
+    warning = "" if loop.labels_used else (
+        f"\nWARNING: no labels were used ({loop.labels_missing} queries unanswered): the reward was never fitted, "
+        "and the policy learned from the reward models' initial reward")
     print(f"\n{cfg.name}: {len(loop.preferences)} comparisons, {loop.state.frames} transitions;{coefficients} "
-          f"{summary_line(results)}\nMLflow: {tracker.url_hint}")
+          f"{summary_line(results)}; {labels}{warning}\nMLflow: {tracker.url_hint}")
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ import numpy as np
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from bridge.checks import check_before_work, refusing_bad_settings
 from bridge.configs import task_settings
 from bridge.sim import BridgeSim, TaskSettings, play_random_episode
 from bridge.sim.stability_cache import new_cache
@@ -60,10 +61,11 @@ def format_table(rows: list[dict]) -> str:
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="simulate")
+@refusing_bad_settings
 def main(cfg: DictConfig) -> None:
     """Play, print the table, write pictures of one successful construction per gap."""
+    settings = check_before_work(cfg, "simulate")
     out = Path(HydraConfig.get().runtime.output_dir)
-    settings = task_settings(cfg.sim)
     rng = np.random.default_rng(cfg.seed)
     rows = []
     for gap in settings.gaps:

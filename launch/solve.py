@@ -22,6 +22,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 from tqdm import tqdm
 
+from bridge.checks import check_before_work, refusing_bad_settings
 from bridge.configs import task_settings  # first: registers the sim schema that conf/sim checks against
 from bridge.sim import THETA_STAR
 from bridge.sim.search import (
@@ -80,10 +81,11 @@ def format_summary(solutions: list[LayoutSolution], seconds: float) -> str:
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="solve")
+@refusing_bad_settings
 def main(cfg: DictConfig) -> None:
     """Solve every layout asked for; print and write the table, the summary and the pictures."""
+    settings = check_before_work(cfg, "solve")
     out = Path(HydraConfig.get().runtime.output_dir)
-    settings = task_settings(cfg.sim)
     tasks = layout_tasks(settings, list(cfg.gaps), cfg.layouts)
     start = time.perf_counter()
     solutions = []

@@ -36,6 +36,7 @@ from matplotlib.patches import Patch, Rectangle
 from omegaconf import DictConfig
 from tqdm import tqdm
 
+from bridge.checks import check_before_work, refusing_bad_settings
 from bridge.configs import task_settings  # first: registers the sim schema that conf/sim checks against
 from bridge.sim.search import ALL_LAYOUTS, REPORT_LAYOUT, layouts_of, report_layout, solve_layout
 from bridge.sim.towers import no_starting_tower, starts_with_a_tower
@@ -270,9 +271,10 @@ def write_layouts_map(cells: list[Cell], settings, out: Path, seconds: float) ->
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="towers_map")
+@refusing_bad_settings
 def main(cfg: DictConfig) -> None:
     """Solve every cell, print the tables, draw the map (and, on the report's layout, the tower-first constructions)."""
-    settings = task_settings(cfg.sim)
+    settings = check_before_work(cfg, "towers_map")
     out = Path(HydraConfig.get().runtime.output_dir)
     jobs = map_jobs(cfg, settings)
     start, cells = time.perf_counter(), []

@@ -19,6 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from bridge.agents.evaluate import GapEvaluation
 from bridge.agents.training import ForwardTrainer, Progress, TrainConfig, TrainingStopped
+from bridge.checks import building, check_before_work, refusing_bad_settings
 from bridge.envs import make_reward
 from bridge.experiment import (
     check_resumed_config,
@@ -29,7 +30,6 @@ from bridge.experiment import (
     make_protocols,
     make_tracker,
     summary_line,
-    task_settings,
 )
 from bridge.tracking import flatten_config, preemption
 from bridge.tracking.models import log_policy
@@ -38,20 +38,30 @@ log = logging.getLogger("train")
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
+@refusing_bad_settings
 def main(cfg: DictConfig) -> None:
     """Train, evaluate as in Table 2, and log everything to MLflow."""
+    settings = check_before_work(cfg, "train")  # the whole config, before any run or training exists
     run_dir = Path(cfg.resume or HydraConfig.get().runtime.output_dir).resolve()
     check_resumed_config(cfg, run_dir)
-    settings = task_settings(cfg.sim)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     train_cfg = TrainConfig(**cfg.train)
-    agent = make_agent(cfg)
-    tracker = make_tracker(cfg, run_dir, entry_point="train")
-    tracker.log_params(flatten_config(OmegaConf.to_container(cfg, resolve=True)))
+    with building("agent"):
+        agent = make_agent(cfg)
     make_env, reward = make_env_factory(cfg), make_reward(cfg.reward)
+    protocols = make_protocols(cfg)
+    tracker = make_tracker(cfg, run_dir, entry_point="train")
+    with tracker.marking_failures():
+        run(cfg, settings, run_dir, train_cfg, agent, lambda seed: make_env(seed, reward), protocols, tracker)
+
+
+def run(cfg, settings, run_dir: Path, train_cfg: TrainConfig, agent, make_env, protocols, tracker) -> None:
+    """Training, its final evaluation and its artifacts, in the run ``tracker`` (which the caller marks FAILED or
+    KILLED should anything here raise)."""
+    tracker.log_params(flatten_config(OmegaConf.to_container(cfg, resolve=True)))
     trainer = ForwardTrainer(
-        agent, lambda seed: make_env(seed, reward), train_cfg, settings, tracker=tracker,
+        agent, make_env, train_cfg, settings, tracker=tracker,
         checkpoint_path=run_dir / "checkpoint", seed=cfg.seed, should_stop=preemption.stop_requested,
     )
     if trainer.load_checkpoint():
@@ -63,7 +73,6 @@ def main(cfg: DictConfig) -> None:
         tracker.finish()
         return
     # Trained but not finished (killed during its final evaluation): the evaluation runs again, not the training.
-    protocols = make_protocols(cfg)
     bar = _progress_bar(cfg, trainer.progress, train_cfg.total_frames)
 
     def on_evaluation(results: dict[int, GapEvaluation], progress: Progress) -> None:
@@ -75,26 +84,23 @@ def main(cfg: DictConfig) -> None:
     trainer.on_evaluation = on_evaluation
     progress = trainer.progress
     try:
-        with tracker.marking_failures():
-            try:
-                if not trained:
-                    progress = trainer.run(progress_bar=bar)
-            except KeyboardInterrupt:
-                trainer.save_checkpoint()  # Ctrl-C loses nothing either
-                raise
-            except TrainingStopped as stop:  # a Slurm pre-emption, checkpointed: the launcher requeues the job
-                preemption.stopped(tracker, f"{stop.progress.frames} transitions")
-                return
+        if not trained:
+            progress = trainer.run(progress_bar=bar)
+    except KeyboardInterrupt:
+        trainer.save_checkpoint()  # Ctrl-C loses nothing either
+        raise
+    except TrainingStopped as stop:  # a Slurm pre-emption, checkpointed: the launcher requeues the job
+        preemption.stopped(tracker, f"{stop.progress.frames} transitions")
+        return
     finally:
         if bar is not None:
             bar.close()
     tracker.log_metrics({"final/frames": progress.frames, "final/updates": agent.num_updates,
                          "final/episodes": progress.episodes, "final/seconds": progress.seconds}, step=progress.frames)
-    with tracker.marking_failures():
-        results = final_evaluation(agent.actor, protocols, settings, cfg.seed, agent.cfg.gamma, tracker,
-                                   run_dir / "constructions", step=progress.frames)
-        log_run_artifacts(tracker, run_dir)
-        log_policy(tracker, agent.actor, settings, step=progress.frames)
+    results = final_evaluation(agent.actor, protocols, settings, cfg.seed, agent.cfg.gamma, tracker,
+                               run_dir / "constructions", step=progress.frames)
+    log_run_artifacts(tracker, run_dir)
+    log_policy(tracker, agent.actor, settings, step=progress.frames)
     tracker.finish()
     print(f"\n{cfg.name}: {progress.frames} transitions, {agent.num_updates} updates, {progress.seconds / 60:.1f} min; "
           f"{summary_line(results)}\nMLflow: {tracker.url_hint}")

@@ -18,6 +18,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -77,8 +78,8 @@ def test_a_run_says_where_it_came_from_and_what_it_found(store):
     tags = run.data.tags
     assert client.get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"] == "custom_model_development"
     note = tags["mlflow.note.content"]
-    assert note.startswith("**RLHF from preferences** (`launch/rlhf.py`), seed 0")
-    assert "sim.friction=0.6" in note and "**Result** — report: success per gap 1: " in note
+    assert note.startswith("**Result** — report: success per gap 1: ")  # the result first, above "Show more"
+    assert "sim.friction=0.6" in note and "**RLHF from preferences** (`launch/rlhf.py`), seed 0" in note
     assert "Learned reward: action " in note and "cosine with θ*" in note
     assert tags["mlflow.source.name"] == "launch/rlhf.py" and tags["mlflow.source.type"] == "LOCAL"
     assert tags["mlflow.user"]
@@ -110,7 +111,10 @@ def test_results_are_tables_and_pictures_with_rounded_values(store):
     report = client.load_table(run.info.experiment_id, "results/report.json", run_ids=[run_id])
     assert list(report.columns[:6]) == ["gap", "success", "95 % interval", "distinct", "return", "optimum"]
     assert sorted(report["gap"]) == [1, 2] and report["optimum"].notna().all()
-    assert [float(v) for v in report["optimum"]] == [run.data.metrics[f"final/optimum_gap{g}"] for g in report["gap"]]
+    assert sum(float(v) for v in report["optimum"]) / len(report) == pytest.approx(run.data.metrics["final/optimum_mean"])
+    assert "layouts left out" in report.columns and "final/excluded_layouts_gap1" not in run.data.metrics
+    assert {"summary/success", "summary/return_share", "summary/cosine", "summary/labels"} <= set(run.data.metrics)
+    assert run.data.params["query"] == "random" and run.data.params["reward_model"] == "linear"
     preferences = client.load_table(run.info.experiment_id, "preferences/table.json", run_ids=[run_id])
     assert len(preferences) == int(run.data.metrics["final/queries"])
     assert set(preferences["preferred"]) <= {"first preferred", "second preferred", "equally good"}
@@ -276,3 +280,47 @@ def test_the_run_page_shows_its_description_results_table_and_coefficients(store
     expect(picture).to_be_visible()
     assert picture.evaluate("image => image.naturalWidth") == 750  # the chart drawn, not a broken image
     screenshot(page, "coefficients")
+
+
+@pytest.fixture(scope="module")
+def sweep(store):
+    """``(experiment id, parent id, child ids)`` of a tiny two-seed sweep into the same store (its own experiment)."""
+    from mlflow.tracking import MlflowClient
+
+    folder, uri, _, _ = store
+    env = dict(os.environ, MLFLOW_TRACKING_URI=uri, MLFLOW_DISABLE_TELEMETRY="true", MLFLOW_LOGGING_LEVEL="WARNING")
+    cmd = [sys.executable, str(ROOT / "launch" / "rlhf.py"), "-m", *TINY, "seed=0,1",
+           "mlflow.experiment=bridge-rlhf-sweep", f"hydra.sweep.dir={folder / 'sweep'}"]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600, cwd=folder)
+    assert out.returncode == 0, out.stderr[-3000:]
+    client = MlflowClient(tracking_uri=uri)
+    parent = (folder / "sweep" / "mlflow_run_id").read_text().strip()
+    experiment = client.get_run(parent).info.experiment_id
+    children = [r.info.run_id for r in client.search_runs([experiment], order_by=["tags.seed ASC"],
+                                                          filter_string=f"tags.mlflow.parentRunId = '{parent}'")]
+    assert len(children) == 2
+    return experiment, parent, children
+
+
+def test_two_runs_compare_by_their_summary_and_a_sweep_parent_shows_its_mean_over_seeds(sweep, server, browser):
+    from playwright.sync_api import expect
+
+    experiment, parent, children = sweep
+    expect.set_options(timeout=60_000)
+    page = browser.new_context(viewport=VIEWPORT).new_page()
+    page.set_default_timeout(60_000)
+    runs = urllib.parse.quote(json.dumps(children))
+    page.goto(f"{server}/#/compare-runs?runs={runs}&experiments={urllib.parse.quote(json.dumps([experiment]))}")
+    # Both runs, named by their swept value, and their summary metrics and short group choices side by side.
+    expect(page.get_by_text("seed=0 ", exact=False).first).to_be_visible()
+    expect(page.get_by_text("seed=1 ", exact=False).first).to_be_visible()
+    expect(page.get_by_text("summary/success", exact=True).first).to_be_visible()
+    expect(page.get_by_text("summary/return_share", exact=True).first).to_be_visible()
+    expect(page.get_by_role("cell", name="query", exact=True).first).to_be_visible()
+    screenshot(page, "compare")
+
+    page.goto(f"{server}/#/experiments/{experiment}/runs/{parent}?workflowType=machine_learning")
+    expect(page.get_by_text("mean ± standard error over seeds", exact=False).first).to_be_visible()
+    expect(page.get_by_text("summary/success", exact=True).first).to_be_visible()
+    expect(page.get_by_text("sweep.swept", exact=True).first).to_be_visible()
+    screenshot(page, "sweep_parent")

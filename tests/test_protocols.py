@@ -53,7 +53,7 @@ def test_a_greedy_evaluation_of_one_task_rests_on_one_construction():
         assert (r.episodes, r.distinct, r.independent) == (5, 1, 1)
         assert r.interval == wilson_interval(r.success_rate, 1)
     metrics = protocol_metrics("report", {"": results})
-    assert metrics["final/distinct_gap1"] == 1 and "final/success_low_gap2" in metrics
+    assert metrics["final/distinct_gap1"] == 1 and "final/success_low_gap2" not in metrics  # the interval: a table
 
 
 def test_a_sampled_evaluation_counts_every_episode():
@@ -238,4 +238,6 @@ def test_every_protocol_says_how_many_layouts_it_left_out():
                                                      seed=0)[""]
     assert (results[1].excluded_layouts, results[3].excluded_layouts) == (2, 3)  # x = 2, 3; x = 4, 5, 6
     assert all(sim_x not in (2, 3) for sim_x in [results[1].example.right_support_x])
-    assert protocol_metrics("report", {"": results})["final/excluded_layouts_gap3"] == 3
+    from bridge.tracking.results import evaluation_table
+
+    assert list(evaluation_table({"": results})["layouts left out"]) == [2, 3]

@@ -63,13 +63,13 @@ def test_rlhf_bad_overrides_name_the_key_and_allowed_values(tmp_path):
     bad_query, _ = run(tmp_path, "query=greedy")
     assert bad_query.returncode != 0 and "query/greedy" in bad_query.stderr and "disagreement" in bad_query.stderr
     bad_mistake, _ = run(tmp_path, "feedback.mistake=2")
-    assert bad_mistake.returncode != 0 and "feedback.mistake must be a probability" in bad_mistake.stderr
+    assert bad_mistake.returncode != 0 and "error: feedback.mistake=2: allowed: a number in [0, 1]" in bad_mistake.stderr
     bad_norm, _ = run(tmp_path, "reward_model.model.normalisation=unit")
-    assert bad_norm.returncode != 0 and "allowed: report, ball, none" in bad_norm.stderr
+    assert bad_norm.returncode != 0 and "error: reward_model.model.normalisation=unit: allowed: one of report, ball, none" in bad_norm.stderr
     bad_init, _ = run(tmp_path, "rlhf.reward_init=restart")
-    assert bad_init.returncode != 0 and "rlhf.reward_init='restart': allowed are 'continue', 'fresh'" in bad_init.stderr
+    assert bad_init.returncode != 0 and "error: rlhf.reward_init=restart: allowed: one of continue, fresh" in bad_init.stderr
     bad_patience, _ = run(tmp_path, "rlhf.final_patience=soon")
-    assert bad_patience.returncode != 0 and "rlhf.final_patience='soon': allowed are a positive whole number" in bad_patience.stderr
+    assert bad_patience.returncode != 0 and "error: rlhf.final_patience=soon: allowed: an integer ≥ 1 or null" in bad_patience.stderr
 
 
 def test_a_run_folder_refuses_to_continue_with_other_settings(tmp_path):
@@ -115,7 +115,7 @@ def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(t
     (run_,) = client.search_runs([client.get_experiment_by_name("bridge-rlhf").experiment_id])
     assert run_.data.tags["choice.feedback"] == "person" and run_.data.tags["choice.final_eval.heldout"] == "heldout"
     for key in ("reward/cosine_theta", "final/heldout/success_gap1", "final/heldout/distinct_gap2",
-                "final/excluded_layouts_gap1"):
+                "final/success_by_gap", "summary/success", "summary/heldout_success", "summary/labels"):
         assert key in run_.data.metrics, key
     sources = {line.split('"source": "')[1].split('"')[0]
                for line in (tmp_path / "run" / "preferences.jsonl").read_text().splitlines()}

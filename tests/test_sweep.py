@@ -91,7 +91,7 @@ def test_the_launcher_presets_compose():
 
 def test_a_preset_for_the_other_entry_point_is_refused_with_a_clear_message(as_current_job):
     cfg = as_current_job(compose_hydra("rlhf", ["+experiment=forward_rl"], "rlhf"))
-    with pytest.raises(ValueError, match=r"\+experiment=forward_rl is a preset for launch/train.py, not launch/rlhf.py"):
+    with pytest.raises(ValueError, match=r"^\+experiment=forward_rl: a preset for launch/train.py, not launch/rlhf.py$"):
         check_preset(cfg, "rlhf")
     check_preset(cfg, "train")
 
@@ -112,7 +112,7 @@ def test_the_callback_creates_the_parent_run_and_terminates_it(tmp_path, trackin
     callback.on_multirun_start(cfg)
     parent = tracking["client"].get_run(callback.run_id)
     assert (sweep_dir / "mlflow_run_id").read_text() == callback.run_id
-    assert parent.info.status == "RUNNING" and parent.info.run_name == "sweep rlhf/table2 sweep"
+    assert parent.info.status == "RUNNING" and parent.info.run_name == "sweep rlhf/table2 over experiment, seed sweep"
     assert parent.data.tags["sweep.role"] == "parent" and parent.data.tags["sweep"] == callback.run_id
     assert parent.data.tags["choice.experiment"] == "table2" and parent.data.tags["entry_point"] == "rlhf"
     assert tracking["client"].get_experiment(parent.info.experiment_id).name == "bridge-rlhf"

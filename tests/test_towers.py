@@ -107,17 +107,19 @@ def test_the_map_on_every_layout_has_a_row_per_layout_and_agrees_on_the_report_l
 
 def test_the_map_refuses_an_unknown_layouts_setting(tmp_path):
     out = run_map(tmp_path, "frictions=[0.4]", "block_caps=[7]", "gaps=[3]", "layouts=random")
-    assert out.returncode != 0 and "layouts must be one of all, report; got 'random'" in out.stderr
+    assert out.returncode != 0 and out.stderr.strip() == "error: layouts=random: allowed: one of all, report"
 
 
 def test_an_evaluation_counts_the_successes_that_begin_with_a_tower():
-    from bridge.agents.evaluate import gap_metrics, summarize
+    from bridge.agents.evaluate import summarize
 
     tower, arch, unfinished = built(1, [1, 1, 3, 3]), built(1, [1, 2, 3]), built(2, [1, 1])
     assert tower.success and arch.success and starts_with_a_tower(tower) and not starts_with_a_tower(arch)
     results = summarize([tower, arch, tower, unfinished], greedy=False)
     assert results[1].tower_first == pytest.approx(2 / 3)
     assert math.isnan(results[2].tower_first)  # no success on gap 2: no share
-    metrics = gap_metrics(results, "final/", detail=True)
-    assert metrics["final/tower_first_gap1"] == pytest.approx(2 / 3) and "final/tower_first_gap2" not in metrics
+    from bridge.tracking.results import evaluation_table
+
+    table = evaluation_table({"": results})
+    assert table["tower first"][0] == pytest.approx(2 / 3, abs=1e-3) and table["tower first"].isna()[1]
     assert summarize([arch], greedy=True)[1].tower_first == 0.0

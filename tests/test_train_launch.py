@@ -53,13 +53,13 @@ def test_train_logs_metrics_params_tags_and_artifacts(tmp_path, mlflow_env):
     assert run.data.tags["choice.agent"] == "fast" and run.data.tags["seed"] == "3"
     metrics = run.data.metrics
     for key in ("probe/success_gap1", "probe/success_gap2", "final/success_mean", "final/return_mean",
-                "final/distinct_gap1", "final/success_low_gap1", "final/sampled/success_gap1",
+                "final/distinct_gap1", "final/success_by_gap", "final/sampled/success_gap1", "summary/success",
                 "train/frames_per_second", "train/loss_qvalue", "train/alpha", "train/entropy"):
         assert key in metrics, key
     assert metrics["final/frames"] == 256
     assert len(client.get_metric_history(run.info.run_id, "probe/success_gap1")) == 2  # at 128 and 256
     # The report protocol on the gap at the right, greedy: one construction per gap, however often replayed.
-    assert metrics["final/distinct_gap1"] == 1 and metrics["final/independent_gap1"] == 1
+    assert metrics["final/distinct_gap1"] == 1 and "summary/cosine" not in metrics  # forward RL: no learned reward
     artifacts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert {"constructions", "checkpoint", "config"} <= artifacts
     pictures = {Path(a.path).name for a in client.list_artifacts(run.info.run_id, "constructions")}
@@ -70,7 +70,7 @@ def test_train_logs_metrics_params_tags_and_artifacts(tmp_path, mlflow_env):
     assert evaluated.returncode == 0, evaluated.stderr[-3000:]
     assert "sampled: gap  success [95 % interval]" in evaluated.stdout
     run = client.get_run(run.info.run_id)
-    assert run.info.status == "FINISHED" and run.data.metrics["final/sampled/independent_gap1"] == 5
+    assert run.info.status == "FINISHED" and run.data.metrics["final/sampled/distinct_gap1"] >= 1
     assert (run_dir / "evaluation" / "sampled" / "sampled_gap1.png").exists()
     assert any(a.path.startswith("evaluation") for a in client.list_artifacts(run.info.run_id))
     nothing_held_out = evaluate_command(run_dir, mlflow_env, "eval=heldout")
@@ -146,7 +146,7 @@ def test_a_bad_override_names_the_key_or_the_allowed_values(tmp_path, mlflow_env
     assert bad_key.returncode != 0 and "total_framez" in bad_key.stderr
     bad_reward = subprocess.run(train_command(tmp_path / "c", "reward=sparse"), env=mlflow_env,
                                 capture_output=True, text=True, timeout=120, cwd=ROOT)
-    assert bad_reward.returncode != 0 and "allowed: linear, modular" in bad_reward.stderr
+    assert bad_reward.returncode != 0 and "allowed: one of linear, modular" in bad_reward.stderr
 
 
 @pytest.mark.parametrize("error,status", [(RuntimeError, "FAILED"), (KeyboardInterrupt, "KILLED")])

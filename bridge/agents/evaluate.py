@@ -214,12 +214,11 @@ def gap_metrics(results: dict[int, GapEvaluation], prefix: str, mean_suffix: str
     The one place that names these metrics: ``{prefix}success_gap<g>``, ``{prefix}return_gap<g>``, and the
     means ``{prefix}success{mean_suffix}``, ``{prefix}return{mean_suffix}``,
     ``{prefix}discounted_return{mean_suffix}``. A greedy evaluation with ``prefix="final/"`` is the report's
-    Table 2 (``final/success_mean``, ``final/return_mean``). With ``detail``, also what each rate rests on:
-    ``{prefix}distinct_gap<g>``, ``{prefix}independent_gap<g>``, the interval ``{prefix}success_low_gap<g>`` /
-    ``{prefix}success_high_gap<g>``, ``{prefix}blocks_gap<g>`` (hexagons per success), ``{prefix}tower_first_gap<g>``
-    (the share of successes that begin with a tower), and where the
-    planner baseline was computed ``{prefix}fewest_blocks_gap<g>``, ``{prefix}optimum_gap<g>`` and
-    ``{prefix}optimum{mean_suffix}`` (the best return under θ* the same tasks allow).
+    Table 2 (``final/success_mean``, ``final/return_mean``). With ``detail``, also the distinct constructions of
+    every gap, ``{prefix}distinct_gap<g>`` (what a success rate rests on), and where the planner baseline was
+    computed ``{prefix}optimum{mean_suffix}`` (the best return under θ* the same tasks allow); the rest of each
+    gap's detail (interval, blocks, towers, layouts left out) is the protocol's table
+    (:func:`bridge.tracking.results.evaluation_table`), not a chart of one point each.
     """
     metrics = {f"{prefix}success_gap{g}": r.success_rate for g, r in results.items()}
     metrics.update({f"{prefix}return_gap{g}": r.mean_return for g, r in results.items()})
@@ -227,14 +226,7 @@ def gap_metrics(results: dict[int, GapEvaluation], prefix: str, mean_suffix: str
                             ("discounted_return", "mean_discounted_return")):
         metrics[f"{prefix}{name}{mean_suffix}"] = float(np.mean([getattr(r, attribute) for r in results.values()]))
     if detail:
-        for g, r in results.items():
-            metrics.update({f"{prefix}distinct_gap{g}": r.distinct, f"{prefix}independent_gap{g}": r.independent,
-                            f"{prefix}excluded_layouts_gap{g}": r.excluded_layouts,
-                            f"{prefix}success_low_gap{g}": r.interval[0], f"{prefix}success_high_gap{g}": r.interval[1]})
-            for name, value in (("blocks", r.mean_blocks), ("fewest_blocks", r.fewest_blocks),
-                                ("optimum", r.optimum), ("tower_first", r.tower_first)):
-                if not math.isnan(value):
-                    metrics[f"{prefix}{name}_gap{g}"] = value
+        metrics.update({f"{prefix}distinct_gap{g}": r.distinct for g, r in results.items()})
         optima = [r.optimum for r in results.values()]
         if not any(math.isnan(o) for o in optima):
             metrics[f"{prefix}optimum{mean_suffix}"] = float(np.mean(optima))

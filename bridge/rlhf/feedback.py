@@ -1,9 +1,10 @@
 """Feedback sources: who labels a pair (docs/algorithm.md#feedback-sources).
 
-Contract: ``label(round, pairs, rng) -> list[Comparison]``: the answers available now (a skipped or "not sure"
-pair gets none; a human source may return answers to earlier rounds' pairs too); ``acknowledge(comparisons)``
-once they are durably logged; ``pending()`` counts pairs still out. Adding a source = one class here + one
-YAML in ``conf/feedback/``.
+Contract: ``label(round, pairs, rng, last=False, should_stop=None) -> list[Comparison]``: the answers
+available now (a skipped or "not sure" pair gets none; a human source may return answers to earlier rounds'
+pairs too, and in the ``last`` round, whose fit is the final reward, waits for every answer it was asked);
+``acknowledge(comparisons)`` once they are durably logged; ``pending()`` counts pairs still out. Adding a
+source = one class here + one YAML in ``conf/feedback/``.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -25,8 +26,16 @@ log = logging.getLogger(__name__)
 class FeedbackSource:
     """Base class of feedback sources."""
 
-    def label(self, round: int, pairs: Sequence[tuple[Episode, Episode]], rng: np.random.Generator
-              ) -> list[Comparison]:
+    def label(self, round: int, pairs: Sequence[tuple[Episode, Episode]], rng: np.random.Generator,
+              last: bool = False, should_stop: Callable[[], bool] | None = None) -> list[Comparison]:
+        """The answers available now: to ``pairs``, asked in ``round``, and for a source whose answers come
+        later, to earlier rounds' pairs.
+
+        Args:
+            last: ``round`` is the run's last, whose fit is the final reward: a source whose answers come later
+                waits for every pair it was asked (or, given a limit, until it gives up).
+            should_stop: asked while a source waits; True ends the wait (the loop then stops the run).
+        """
         raise NotImplementedError
 
     def acknowledge(self, comparisons: Sequence[Comparison]) -> None:
@@ -90,7 +99,7 @@ class SyntheticTeacher(FeedbackSource):
             label = 1.0 - label
         return label
 
-    def label(self, round, pairs, rng):
+    def label(self, round, pairs, rng, last=False, should_stop=None):
         out = []
         for i, (first, second) in enumerate(pairs):
             mu = self.preference(first, second, rng)
@@ -124,7 +133,7 @@ class PersonLikeTeacher(SyntheticTeacher):
             return self.SUCCESS_SCORE - len(episode)  # a success places a block at every action
         return -float(episode.replay().min_dist)
 
-    def label(self, round, pairs, rng):
+    def label(self, round, pairs, rng, last=False, should_stop=None):
         return [Comparison(c.round, c.index, c.first, c.second, c.label, "person-like", c.time)
                 for c in super().label(round, pairs, rng)]
 
@@ -134,24 +143,41 @@ class HumanFeedback(FeedbackSource):
 
     The loop never waits longer than needed: it queues the round's pairs, then waits only while more than
     ``max_pending`` queries are unanswered (0: wait for every answer, like the original; large: never wait).
-    Answers that arrive later are used at the next reward update.
+    Answers that arrive later are used at the next reward update. The last round's update is the final reward,
+    so there the loop waits for every answer. While it waits it logs how many answers are pending, whenever
+    that changes and at least every :attr:`REPORT_SECONDS`. A wait ends early after ``wait_seconds`` (the loop
+    goes on; what is still unanswered at the last round's wait is what the run counts as missing) or on a stop
+    request (the loop then stops the run before the fit; resumed, the round asks nothing again and waits for
+    the same answers).
 
     Args:
         store_path: the queue (``<run dir>/feedback/queries.sqlite``).
         max_pending: unanswered queries tolerated before the loop waits.
         poll_seconds: how often to look for answers while waiting.
+        wait_seconds: the longest one wait lasts (``None``: as long as it takes).
         serve: start the web page in this process (prints its URL).
         host, port, show_outcome, show_gap: the page's settings (a non-loopback host requires a token).
+
+    Raises:
+        ValueError: for a negative ``max_pending`` or ``wait_seconds``, or ``poll_seconds`` ≤ 0.
     """
 
-    def __init__(self, store_path: Path, max_pending: int = 0, poll_seconds: float = 2.0, serve: bool = True,
-                 host: str = "127.0.0.1", port: int = 0, show_outcome: bool = False, show_gap: bool = True):
+    REPORT_SECONDS = 60.0  # while nothing changes, how often a wait says it is still waiting
+
+    def __init__(self, store_path: Path, max_pending: int = 0, poll_seconds: float = 2.0,
+                 wait_seconds: float | None = None, serve: bool = True, host: str = "127.0.0.1", port: int = 0,
+                 show_outcome: bool = False, show_gap: bool = True):
         from bridge.feedback.store import QueryStore
 
         if max_pending < 0:
             raise ValueError(f"feedback.max_pending must be ≥ 0, got {max_pending}")
+        if poll_seconds <= 0:
+            raise ValueError(f"feedback.poll_seconds must be > 0, got {poll_seconds}")
+        if wait_seconds is not None and wait_seconds < 0:
+            raise ValueError(f"feedback.wait_seconds must be ≥ 0 (or null: wait as long as it takes), "
+                             f"got {wait_seconds}")
         self.store = QueryStore(Path(store_path))
-        self.max_pending, self.poll_seconds = max_pending, poll_seconds
+        self.max_pending, self.poll_seconds, self.wait_seconds = max_pending, poll_seconds, wait_seconds
         self._stop = None
         self.url = None
         if serve:
@@ -162,15 +188,10 @@ class HumanFeedback(FeedbackSource):
             print(f"\nLabel the constructions at {self.url}\n", flush=True)
         self._answered: dict[tuple[int, int], int] = {}
 
-    def label(self, round, pairs, rng):
+    def label(self, round, pairs, rng, last=False, should_stop=None):
         if self.store.counts(round)["round_total"] == 0:  # a resumed round does not ask again
             self.store.add(round, pairs)
-        waited = False
-        while self.store.counts()["pending"] > self.max_pending:
-            if not waited:
-                log.info("waiting for answers: %s", self.store.counts(round))
-                waited = True
-            time.sleep(self.poll_seconds)
+        self.wait(round, 0 if last else self.max_pending, should_stop, final=last)
         answers, self._answered = [], {}
         for q in self.store.unconsumed_answers():
             self._answered[(q.round, q.id)] = q.id
@@ -178,6 +199,53 @@ class HumanFeedback(FeedbackSource):
                 source = f"human:{q.labeller or 'anonymous'}"
                 answers.append(Comparison(q.round, q.id, q.first, q.second, q.label, source, q.answered_at))
         return answers
+
+    def wait(self, round: int, most: int, should_stop: Callable[[], bool] | None = None, final: bool = False) -> int:
+        """Wait until at most ``most`` queries are unanswered, for ``wait_seconds`` at most, logging the count.
+
+        Args:
+            round: the round that waits (its own counts are in the messages).
+            most: the unanswered queries it may go on with (0: every answer).
+            should_stop: asked at every poll; True ends the wait.
+            final: the wait is that of the final reward (for the messages).
+
+        Returns:
+            The queries still unanswered (more than ``most`` when the wait ended early, with a warning).
+        """
+        pending = self.pending()
+        if pending <= most:
+            return pending
+        start = reported_at = time.monotonic()
+        self._report(round, most, pending, final)
+        reported = pending
+        while pending > most:
+            waited = time.monotonic() - start
+            if should_stop is not None and should_stop():
+                log.warning("stopped waiting for answers on request after %.0f s: %d queries unanswered",
+                            waited, pending)
+                return pending
+            if self.wait_seconds is not None and waited >= self.wait_seconds:
+                log.warning("stopped waiting for answers after %.0f s (feedback.wait_seconds=%s): %d queries "
+                            "unanswered%s", waited, self.wait_seconds, pending,
+                            ", the final reward is fitted without them" if final else "")
+                return pending
+            pause = self.poll_seconds
+            if self.wait_seconds is not None:
+                pause = min(pause, max(self.wait_seconds - waited, 0.0))
+            time.sleep(pause)
+            pending = self.pending()
+            if pending != reported or time.monotonic() - reported_at >= self.REPORT_SECONDS:
+                self._report(round, most, pending, final)
+                reported, reported_at = pending, time.monotonic()
+        return pending
+
+    def _report(self, round: int, most: int, pending: int, final: bool) -> None:
+        counts = self.store.counts(round)
+        until = "every answer" if most == 0 else f"at most {most} unanswered"
+        until += " (the final reward's fit)" if final else ""
+        # Not the page's URL: with a token in it, it would be written into the run's log file.
+        log.info("waiting for answers, until %s: %d pending, %d answered in all, round %d: %d of %d answered",
+                 until, pending, counts["answered"], round, counts["round_answered"], counts["round_total"])
 
     def acknowledge(self, comparisons):
         # Every answer read (dropped "not sure" ones included) is marked, now that the log holds it.

@@ -140,6 +140,7 @@ class LoopState:
     episodes: int = 0
     finished: bool = False
     stopped: dict | None = None  # the SAC training a stop interrupted: its stage (round, or rounds for the final)
+    missing: int = 0  # queries still unanswered when the last round's reward (the final reward) was fitted
 
 
 class RLHFLoop:
@@ -226,7 +227,16 @@ class RLHFLoop:
         return metrics
 
     def learn_reward(self, k: int) -> tuple[float, list[Comparison]]:
-        """Round ``k``'s reward learning: generate, pair, label, fit, relabel. Returns the loss and the answers."""
+        """Round ``k``'s reward learning: generate, pair, label, fit, relabel. Returns the loss and the answers.
+
+        The feedback source is told when ``k`` is the last round (a source whose answers come later then waits
+        for all of them: that fit is the final reward); the queries still unanswered after that are
+        :attr:`labels_missing`.
+
+        Raises:
+            TrainingStopped: ``should_stop`` returned True while the source waited for answers (before the fit,
+                with no new checkpoint: the round starts again when resumed).
+        """
         rng = np.random.default_rng([self.seed, k])
         torch.manual_seed(round_seed(self.seed, k))
         if k == 0 and (initial := self.ensemble.coefficient_metrics()):  # Table 3's initial coefficients
@@ -236,10 +246,22 @@ class RLHFLoop:
             episodes = self.generate(self.query.episodes_needed(n), seed=round_seed(self.seed, k))
         with self._timed("query"):
             pairs = self.query.select(episodes, n, self.ensemble, self.cfg.gamma, rng)
+        last, stop_asked = k == len(self.counts) - 1, []
+
+        def stop_waiting() -> bool:  # asked only by a source that waits for its answers
+            if self.should_stop():
+                stop_asked.append(True)
+            return bool(stop_asked)
+
         with self._timed("label"):
-            answered = self.feedback.label(k, [(episodes[i], episodes[j]) for i, j in pairs], rng)
+            answered = self.feedback.label(k, [(episodes[i], episodes[j]) for i, j in pairs], rng, last=last,
+                                           should_stop=stop_waiting)
+        if stop_asked:  # stopped while answers were awaited: resumed, the round asks nothing again and waits
+            raise TrainingStopped(Progress(frames=self.state.frames, episodes=self.state.episodes))
         self.preferences.add(answered)
         self.feedback.acknowledge(answered)
+        if last:  # what the final reward's fit goes without
+            self.state.missing = self.feedback.pending()
         with self._timed("reward_fit"):
             if self.cfg.reward_init == "fresh":
                 self.ensemble.reset()
@@ -302,11 +324,34 @@ class RLHFLoop:
     def _stage_name(self, stage: int | None) -> str:
         return f"round {stage}" if stage is not None and stage < len(self.counts) else "the final training"
 
+    @property
+    def labels_used(self) -> int:
+        """The labels the reward learning got: the comparisons in the preference log (a skipped or "not sure"
+        pair is none)."""
+        return len(self.preferences)
+
+    @property
+    def labels_missing(self) -> int:
+        """The queries still unanswered when the final reward was fitted (a source that stopped waiting)."""
+        return self.state.missing
+
     def finish(self) -> None:
         """Train on the final reward (stopped by its own probe); log the final reward, the counts, that
         training's wall-clock (``time/final_policy_s``) and whether it stopped on a plateau (``final/plateaued``:
-        1 when ``final_patience`` stopped it, 0 when it was solved or spent its budget)."""
+        1 when ``final_patience`` stopped it, 0 when it was solved or spent its budget).
+
+        Also logs ``labels/used`` (:attr:`labels_used`) and ``labels/missing`` (:attr:`labels_missing`), with a
+        warning when queries went unanswered, and a louder one when no label was used at all (the final reward
+        is then the reward models' initial one).
+        """
         metrics = {}
+        if not self.labels_used:
+            log.warning("NO LABELS WERE USED: %d queries asked, %d unanswered when the final reward was fitted; "
+                        "the reward was never fitted and the final training learns from the initial one",
+                        sum(self.counts), self.labels_missing)
+        elif self.labels_missing:
+            log.warning("%d queries went unanswered: the final reward was fitted on %d labels without them",
+                        self.labels_missing, self.labels_used)
         if not self.state.finished:
             start, stage = time.perf_counter(), len(self.counts)
             if self.cfg.final_policy == "fresh" and not self._resuming(stage):
@@ -320,7 +365,8 @@ class RLHFLoop:
             self.save_checkpoint()
         metrics.update({f"final/{k}": v for k, v in self.reward_metrics().items()})
         metrics.update({"final/frames": self.state.frames, "final/episodes": self.state.episodes,
-                        "final/queries": len(self.preferences)})
+                        "final/queries": len(self.preferences), "labels/used": self.labels_used,
+                        "labels/missing": self.labels_missing})
         self.tracker.log_metrics(metrics, step=len(self.counts))
         self.tracker.flush()
 

@@ -122,7 +122,13 @@ class EpisodeBatch:
 
     @classmethod
     def of(cls, episodes: Sequence[Episode], gamma: float, with_observations: bool = False) -> "EpisodeBatch":
-        """Build the batch; observations (replayed from the simulator) only when asked for."""
+        """Build the batch; observations (replayed from the simulator) only when asked for.
+
+        Raises:
+            ValueError: for no episodes (a batch has at least one).
+        """
+        if not episodes:
+            raise ValueError("an EpisodeBatch needs at least one episode; got none")
         length = max(len(e) for e in episodes)
         features = np.zeros((len(episodes), length, NUM_FEATURES), dtype=np.float32)
         mask = np.zeros((len(episodes), length), dtype=bool)

@@ -1,7 +1,8 @@
 """Query strategies: which pairs of the round's episodes to ask about (docs/algorithm.md#query-strategies).
 
 Contract: ``episodes_needed(n)`` says how many episodes to generate for ``n`` queries; ``select`` returns
-``n`` index pairs into them and leaves in ``statistics`` what it measured of the ensemble on its candidates
+``n`` index pairs into them (none for ``n = 0``: a round the schedule gives no query generates no episode and
+asks nothing) and leaves in ``statistics`` what it measured of the ensemble on its candidates
 (the loop logs it as ``queries/<name>``). Adding a strategy = one class here + one YAML in ``conf/query/``.
 """
 
@@ -195,6 +196,9 @@ class _ScoredQuery(QueryStrategy):
         if len(ensemble.members) < 2:
             raise ValueError(_ensemble_error(f"an ensemble of {len(ensemble.members)}"))
         pairs = self.candidates(len(episodes), rng)
+        if n <= 0 or not pairs:  # a round that asks nothing (its schedule gave it no query): nothing to score
+            self.statistics = {}
+            return []
         probabilities = self.probabilities(episodes, pairs, ensemble, gamma)
         best = torch.argsort(self.score(probabilities), descending=True, stable=True)[:n]
         self._measure(probabilities, best)

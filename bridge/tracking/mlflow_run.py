@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 RUN_ID_FILE = "mlflow_run_id"
-SIGNIFICANT_DIGITS = 10
+SIGNIFICANT_DIGITS = 6
 # MLflow's experiment-level setting of what kind of work an experiment holds ("custom_model_development":
 # training runs, "genai_development": traces). MLflow 3.18's own UI lets its sidebar switch (GenAI | Model
 # training) decide which page an experiment opens on, so the README says where to click as well.
@@ -41,9 +41,12 @@ ENDINGS = {"FAILED": "failed", "KILLED": "was stopped"}
 
 
 def meaningful(value: float) -> float:
-    """``value`` rounded to 10 significant digits: what a float computed as a mean or a ratio means."""
+    """``value`` rounded to :data:`SIGNIFICANT_DIGITS` significant digits (what a float computed as a mean or a
+    ratio means: 0.000214, not 0.0002139999999); a whole number (a count of frames, of episodes) stays whole."""
     value = float(value)
-    return value if not math.isfinite(value) or value == 0 else float(f"{value:.{SIGNIFICANT_DIGITS}g}")
+    if not math.isfinite(value) or value == 0 or value.is_integer():
+        return value
+    return float(f"{value:.{SIGNIFICANT_DIGITS}g}")
 
 
 def default_tracking_uri(outputs: Path) -> str:
@@ -264,37 +267,47 @@ class MlflowRun:
                                                                                           context)])])
 
     def describe(self, result: str | None = None) -> None:
-        """Set the run's description: :attr:`summary`, then ``result`` (what the run found) if given."""
+        """Set the run's description: ``result`` (what the run found) first if given, then :attr:`summary` (what
+        the run is), so that the UI shows the result above its "Show more"."""
         if self.summary is None:
             return
-        self.set_tags({NOTE_TAG: " ".join(filter(None, (self.summary, result)))})
+        self.set_tags({NOTE_TAG: " ".join(filter(None, (result, self.summary)))})
         self._described = result is not None
 
     @contextlib.contextmanager
     def marking_failures(self):
-        """Within it, an exception closes the run as FAILED (KILLED for Ctrl-C) and goes on; success leaves it open."""
+        """Within it, an exception closes the run as FAILED (KILLED for Ctrl-C), with the error in its description
+        and as the tag ``error``, and goes on; success leaves it open."""
         try:
             yield self
         except KeyboardInterrupt:
-            self.finish("KILLED")
+            self.finish("KILLED", error="stopped by Ctrl-C (KeyboardInterrupt)")
             raise
-        except BaseException:
-            self.finish("FAILED")
+        except BaseException as exception:
+            message = str(exception).strip().splitlines()
+            self.finish("FAILED", error=f"{type(exception).__name__}: {message[0] if message else ''}"[:500])
             raise
 
-    def finish(self, status: str = "FINISHED") -> None:
+    def finish(self, status: str = "FINISHED", error: str | None = None) -> None:
         """Stop the system metrics, flush and close the run (``"FINISHED"``, ``"FAILED"`` or ``"KILLED"``).
 
-        A run that fails or is stopped before its result was described says so after its summary.
+        A run that fails or is stopped says so first in its description (with ``error``, what stopped it), then
+        what it is and what it had found.
         """
         if self._monitor is not None:
             self._monitor.finish()
             self._monitor = None
         self.flush()
-        if status in ENDINGS and not self._described:
-            self.describe(f"The run {ENDINGS[status]} before its final evaluation.")
+        if status in ENDINGS:
+            when = "after" if self._described else "before"
+            ending = f"The run {ENDINGS[status]} {when} its final evaluation" + (f": {error}." if error else ".")
+            self.set_tags({NOTE_TAG: " ".join(filter(None, (ending, self._note()))), **({"error": error} if error
+                                                                                      else {})})
         self.client.set_terminated(self.run_id, status=status)
 
+    def _note(self) -> str | None:
+        """The description as it stands (:meth:`describe`'s), without an earlier ending's sentence."""
+        return self.client.get_run(self.run_id).data.tags.get(NOTE_TAG) if self._described else self.summary
 
 def _system_metrics_monitor(run_id: str, tracking_uri: str, resumed: bool):
     """MLflow's system metrics monitor on ``run_id``, started; ``None`` (with a warning) without ``psutil``."""

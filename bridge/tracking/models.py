@@ -13,8 +13,10 @@ pickled, so it loads where this package is installed. The checkpoint stays the w
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import logging
+import os
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -118,19 +120,40 @@ def log_model(tracker: "MlflowRun", module: nn.Module, name: str, example: np.nd
     import mlflow
     import mlflow.pytorch
     from mlflow.models import infer_signature
-    from mlflow.tracking._tracking_service.utils import _use_tracking_uri
 
     with torch.no_grad():
         output = module(torch.from_numpy(example)).numpy()
     signature = infer_signature(example, output)
     requirements = [f"torch=={torch.__version__}", f"mlflow=={mlflow.__version__}", f"numpy=={np.__version__}"]
     tracker.flush()  # the metrics at ``step`` must be in the store to be linked
-    # mlflow.pytorch.log_model writes through the fluent API's tracking URI; this run's may be another one.
-    with _use_tracking_uri(tracker.tracking_uri):
-        model = tracker.client.create_logged_model(tracker.experiment_id, name=name, source_run_id=tracker.run_id)
+    model = tracker.client.create_logged_model(tracker.experiment_id, name=name, source_run_id=tracker.run_id)
+    with fluent_store(tracker.tracking_uri):
         return mlflow.pytorch.log_model(module, name=name, model_id=model.model_id, run_id=tracker.run_id,
                                         signature=signature, input_example=example, pip_requirements=requirements,
                                         step=step)
+
+
+@contextlib.contextmanager
+def fluent_store(tracking_uri: str):
+    """Point MLflow's fluent API (which ``mlflow.pytorch.log_model`` writes through) at ``tracking_uri``, and leave
+    ``$MLFLOW_TRACKING_URI`` as it was afterwards.
+
+    ``mlflow.set_tracking_uri`` also writes the environment variable, and resetting it with ``None`` deletes it: the
+    next job of the same process (a Hydra multirun) would then log to the default store. Every run of this project
+    names its store explicitly (:func:`bridge.tracking.mlflow_run.resolve_tracking_uri`), so the fluent URI left
+    set afterwards reaches none of them; the environment, which the next job resolves its store from, is restored.
+    """
+    import mlflow
+
+    before = os.environ.get("MLFLOW_TRACKING_URI")
+    mlflow.set_tracking_uri(tracking_uri)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+        else:
+            os.environ["MLFLOW_TRACKING_URI"] = before
 
 
 def log_policy(tracker: "MlflowRun", actor, settings: "TaskSettings", step: int = 0) -> "ModelInfo":

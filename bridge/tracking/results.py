@@ -69,6 +69,7 @@ def evaluation_table(results: Mapping) -> "pandas.DataFrame":
                 "return": _rounded(r.mean_return, 2), "optimum": _rounded(r.optimum, 2),
                 "blocks": _rounded(r.mean_blocks, 1), "fewest blocks": _rounded(r.fewest_blocks, 1),
                 "tower first": _rounded(r.tower_first, 3), "independent": r.independent, "episodes": r.episodes,
+                "layouts left out": r.excluded_layouts,
             })
     frame = pd.DataFrame(rows)
     if not any(results):
@@ -211,4 +212,60 @@ def log_preference_dataset(tracker: "MlflowRun", comparisons: Sequence["Comparis
     target), its rows being the artifact ``preferences/preferences.jsonl``."""
     frame = preference_table(comparisons, gamma).drop(columns="picture")
     source = f"{tracker.client.get_run(tracker.run_id).info.artifact_uri}/preferences/preferences.jsonl"
+    if source.startswith("mlflow-artifacts:"):  # a server's proxied artifacts: MLflow resolves no dataset source there
+        path = source.split(":", 1)[1].lstrip("/")
+        source = f"{tracker.tracking_uri.rstrip('/')}/api/2.0/mlflow-artifacts/artifacts/{path}"
     tracker.log_dataset(frame, "preferences", source, targets="label")
+
+
+SUMMARY_PREFIX = "summary/"
+
+
+def _first_protocol(results: Mapping) -> str | None:
+    return "report" if "report" in results else next(iter(results), None)
+
+
+def _mean_success(by_condition: Mapping) -> float | None:
+    rates = [r.success_rate for per_gap in by_condition.values() for r in per_gap.values()]
+    return sum(rates) / len(rates) if rates else None
+
+
+def summary_metrics(results: Mapping, latest: Mapping[str, float]) -> dict[str, float]:
+    """The handful of ``summary/*`` metrics a runs table compares runs by (and a sweep's parent averages):
+
+    - ``summary/success``: the first protocol's (``report``'s) success, the mean over gaps;
+    - ``summary/return_share``: its return under θ* as a share of the best return the same tasks allow (the
+      exact search's optimum, where the protocol computed it);
+    - ``summary/<protocol>_success``: every other protocol's mean success;
+    - ``summary/cosine``: the learned reward's cosine with θ* (a reward with coefficients),
+      ``summary/preference_accuracy``: how often it sides with θ* on the held-out pairs, ``summary/labels``: the
+      comparisons it was fitted on (RLHF runs only).
+    """
+    metrics: dict[str, float] = {}
+    first = _first_protocol(results)
+    for name, by_condition in results.items():
+        mean = _mean_success(by_condition)
+        if mean is not None:
+            metrics[f"{SUMMARY_PREFIX}success" if name == first else f"{SUMMARY_PREFIX}{name}_success"] = mean
+    if first is not None:
+        per_gap = [r for by_gap in results[first].values() for r in by_gap.values()]
+        optimum = sum(r.optimum for r in per_gap)
+        if per_gap and math.isfinite(optimum) and optimum > 0:
+            metrics[f"{SUMMARY_PREFIX}return_share"] = sum(r.mean_return for r in per_gap) / optimum
+    if "final/cosine_theta" in latest:
+        metrics[f"{SUMMARY_PREFIX}cosine"] = latest["final/cosine_theta"]
+    if "final/heldout_accuracy" in latest:
+        metrics[f"{SUMMARY_PREFIX}preference_accuracy"] = latest["final/heldout_accuracy"]
+    labels = latest.get("labels/used", latest.get("final/queries"))
+    if labels is not None:
+        metrics[f"{SUMMARY_PREFIX}labels"] = labels
+    return metrics
+
+
+def log_success_by_gap(tracker: "MlflowRun", name: str, results: Mapping) -> None:
+    """Success per gap as one metric stepped over the gap (``final/[<protocol>/][<condition>/]success_by_gap``,
+    step = gap): one chart of the run page, in which compared runs overlay."""
+    for condition, per_gap in results.items():
+        key = "/".join(filter(None, ("final", None if name == "report" else name, condition, "success_by_gap")))
+        for gap, r in per_gap.items():
+            tracker.log_metrics({key: r.success_rate}, step=int(gap))

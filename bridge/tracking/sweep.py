@@ -3,12 +3,15 @@
 The callback (``hydra.callbacks``, see ``conf/hydra/callbacks/mlflow_sweep.yaml``) runs in the process that
 launches the sweep:
 
-- ``on_multirun_start`` creates the parent run and writes its id into the sweep folder
-  (``<hydra.sweep.dir>/mlflow_run_id``). A file rather than an environment variable because it reaches
-  every launcher alike (joblib's worker processes, submitit's local subprocesses, Slurm jobs on other nodes
-  of a shared file system) and a rerun of the same sweep folder continues the same parent.
-- each job's :func:`bridge.experiment.make_tracker` reads it back with :func:`sweep_parent_run_id` and
-  starts its run with ``parent_run_id=`` and :func:`sweep_tags`.
+- ``on_multirun_start`` resolves the sweep's MLflow store once, creates the parent run there and writes both,
+  with the keys the sweep varies, into the sweep folder (``mlflow_run_id``, ``sweep.json``;
+  :mod:`bridge.tracking.sweep_jobs`).
+  Files rather than environment variables because they reach every launcher alike (joblib's worker processes,
+  submitit's local subprocesses, Slurm jobs on other nodes of a shared file system) and a rerun of the same
+  sweep folder continues the same parent.
+- each job's :func:`bridge.experiment.make_tracker` reads them back with :func:`sweep_parent` and starts its
+  run in its parent's store with ``parent_run_id=`` and :func:`sweep_tags`: whatever a job or a library does to
+  the process's environment, every job of a sweep lands beside its parent.
 - ``on_job_start`` resets what a reused worker process carries over from its previous job (joblib reuses
   them): the global seeds, torch's thread count and any fluent MLflow run.
 - ``on_multirun_end`` marks the parent FINISHED. Hydra skips it when a job fails (the sweeper re-raises the
@@ -45,25 +48,13 @@ from hydra_plugins.hydra_submitit_launcher.submitit_launcher import SlurmLaunche
 from omegaconf import DictConfig, OmegaConf
 
 from bridge.tracking import preemption
-from bridge.tracking.mlflow_run import RUN_ID_FILE, MlflowRun, resolve_tracking_uri
+from bridge.tracking.mlflow_run import MlflowRun, resolve_tracking_uri
+from bridge.tracking.sweep_jobs import register_resolvers, swept_keys, write_sweep_file
 
 log = logging.getLogger(__name__)
 
 PARENT_ROLE, JOB_ROLE = "parent", "job"
-
-
-def sweep_parent_run_id() -> str | None:
-    """The parent run id of the current Hydra job's sweep (``None`` outside a sweep or without the callback)."""
-    from hydra.core.hydra_config import HydraConfig
-    from hydra.types import RunMode
-
-    if not HydraConfig.initialized():
-        return None
-    hydra_cfg = HydraConfig.get()
-    if hydra_cfg.mode != RunMode.MULTIRUN:
-        return None
-    id_file = Path(hydra_cfg.sweep.dir) / RUN_ID_FILE
-    return id_file.read_text().strip() if id_file.exists() else None
+register_resolvers()  # the sweep folders' ${sweep_job_key:...}, in every process that unpickles this module's classes
 
 
 def sweep_tags(parent_run_id: str | None) -> dict[str, str]:
@@ -89,6 +80,7 @@ class MlflowSweepCallback(Callback):
         register_slurm_launcher()  # Hydra creates the callbacks before the launcher
         self.run_id: str | None = None
         self.tracking_uri: str | None = None
+        self._summary: dict = {}  # what on_multirun_end summarises (plain values: the callback is pickled)
         self._open = False
         self._stopped_by: str | None = None  # the signal that stopped the launching process
         self._previous_handlers: dict = {}
@@ -100,13 +92,19 @@ class MlflowSweepCallback(Callback):
         choices = OmegaConf.to_container(config.hydra.runtime.choices)
         preset = choices.get("experiment")
         entry_point = config.hydra.job.name
-        name = f"sweep {entry_point}{'/' + preset if preset else ''} {sweep_dir.name}"
+        swept = swept_keys(config.hydra.overrides.task, config.hydra.sweeper.get("params"))
+        over = f" over {', '.join(swept)}" if swept else ""
+        name = f"sweep {entry_point}{'/' + preset if preset else ''}{over} {sweep_dir.name}"
         tags = {"sweep.role": PARENT_ROLE, "sweep.dir": str(sweep_dir), "entry_point": entry_point,
-                "sweep.overrides": " ".join(config.hydra.overrides.task),
+                "sweep.overrides": " ".join(config.hydra.overrides.task), "sweep.swept": " ".join(swept),
                 # A group selected into another package ("eval@final_eval.report") is tagged by that package, as
                 # the jobs' own tags are (MLflow refuses "@" in a tag name).
                 **{f"choice.{k.split('@', 1)[-1]}": str(v) for k, v in choices.items() if not k.startswith("hydra")}}
         parent = MlflowRun(config.mlflow.experiment, sweep_dir, self.tracking_uri, run_name=name, tags=tags)
+        write_sweep_file(sweep_dir, self.tracking_uri, swept)
+        self._summary = {"experiment": config.mlflow.experiment, "sweep_dir": str(sweep_dir), "swept": swept,
+                         "overrides": list(config.hydra.overrides.task),
+                         "title": f"Sweep of launch/{entry_point}.py {' '.join(config.hydra.overrides.task)}"}
         self.run_id = parent.run_id
         parent.set_tags({"sweep": self.run_id})
         if not self._open:
@@ -134,15 +132,16 @@ class MlflowSweepCallback(Callback):
         import numpy as np
 
         seed = config.get("seed")
-        if seed is not None:
+        if isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0:  # the job refuses any other seed
             random.seed(seed)
             np.random.seed(seed)
             try:
                 import torch
 
                 torch.manual_seed(seed)
-                if config.get("threads"):
-                    torch.set_num_threads(int(config.threads))
+                threads = config.get("threads")
+                if isinstance(threads, int) and threads >= 1:
+                    torch.set_num_threads(threads)
             except ImportError:  # a job without torch has no torch state to reset
                 pass
         import mlflow
@@ -151,8 +150,24 @@ class MlflowSweepCallback(Callback):
             mlflow.end_run()
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        """Mark the parent run FINISHED (every job returned)."""
+        """Summarise the jobs into the parent run (:mod:`bridge.tracking.sweep_summary`) and mark it FINISHED
+        (every job returned)."""
+        self.summarise()
         self.finish("FINISHED")
+
+    def summarise(self) -> None:
+        """The parent's metrics, tables and description from its children as they stand (a failure to write them
+        is a warning: the jobs' own runs are complete)."""
+        if not self._open or self.run_id is None or not self._summary:
+            return
+        from bridge.tracking.sweep_summary import summarise_sweep
+
+        info = self._summary
+        try:
+            parent = MlflowRun(info["experiment"], Path(info["sweep_dir"]), self.tracking_uri)
+            summarise_sweep(parent, info["swept"], info["overrides"], info["title"])
+        except Exception as error:  # noqa: BLE001 (the sweep itself has succeeded)
+            log.warning("could not summarise the sweep into its parent run %s: %s", self.run_id, error)
 
     def finish(self, status: str) -> None:
         """Terminate the parent run with ``status`` (once)."""

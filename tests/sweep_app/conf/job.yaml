@@ -15,6 +15,6 @@ mlflow:
 hydra:
   sweep:
     dir: ???
-    subdir: ${name}
+    subdir: ${name}-${sweep_job_key:${hydra:overrides.task}}  # a folder per job, whatever the sweep varies
   job:
     chdir: false

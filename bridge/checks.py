@@ -1,0 +1,318 @@
+"""Settings checked before any work: every composed value in range, every group consistent with the others.
+
+Every entry point of ``launch/`` calls :func:`check_before_work` on its composed config before it creates an
+MLflow run or starts training, and is wrapped in :func:`refusing_bad_settings`, which prints a refused setting as
+one line (``error: agent.sac.gamma=2: allowed: a number in (0, 1]``) and exits with status 2, without a
+traceback. Three layers, each naming the key:
+
+- :data:`RULES`: the range and type of every numeric or enumerated key of every group (``fnmatch`` patterns over
+  the dotted keys of the composed config, so ``final_eval.*.episodes_per_gap`` covers every protocol);
+- the objects the job is about to build, built once here (task settings, query strategy, schedule, evaluation
+  protocols with their tasks), their ``ValueError`` turned into a refusal of the key they were built from;
+- contradictions between groups (:func:`check_contradictions`): a protocol that needs a held-out part of a task
+  that holds nothing out, a setting an entry point does not use.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fnmatch
+import functools
+import math
+import re
+import sys
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator, Mapping, Sequence
+
+from omegaconf import DictConfig, OmegaConf
+
+EXIT_STATUS = 2  # a refused setting (as argparse's usage errors)
+
+
+class ConfigError(ValueError):
+    """A setting refused before any work: its key, its value and what is allowed."""
+
+    def __init__(self, key: str, value: Any, allowed: str, message: str | None = None):
+        self.key, self.value, self.allowed = key, value, allowed
+        super().__init__(message or f"{key}={_show(value)}: {allowed}")
+
+
+def _show(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    return str(list(value)) if isinstance(value, (list, tuple)) else str(value)
+
+
+@dataclass(frozen=True)
+class Rule:
+    """What one key accepts: ``accepts(value)`` and the words that say it (``allowed``)."""
+
+    accepts: Callable[[Any], bool]
+    allowed: str
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _whole(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def whole(low: int = 0, high: int | None = None, optional: bool = False) -> Rule:
+    """An integer in ``[low, high]`` (``null`` too if ``optional``)."""
+    words = f"an integer ≥ {low}" if high is None else f"an integer in [{low}, {high}]"
+    return Rule(lambda v: (optional and v is None) or (_whole(v) and v >= low and (high is None or v <= high)),
+                words + (" or null" if optional else ""))
+
+
+def number(low: float | None = None, high: float | None = None, low_open: bool = False, high_open: bool = False,
+           optional: bool = False) -> Rule:
+    """A finite number between ``low`` and ``high`` (each bound closed unless ``*_open``; ``None``: unbounded)."""
+
+    def accepts(v: Any) -> bool:
+        if optional and v is None:
+            return True
+        if not _number(v):
+            return False
+        above = low is None or (v > low if low_open else v >= low)
+        below = high is None or (v < high if high_open else v <= high)
+        return above and below
+
+    if low is not None and high is not None:
+        words = f"a number in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+    elif low is not None:
+        words = f"a number {'>' if low_open else '≥'} {low:g}"
+    else:
+        words = "a finite number"
+    return Rule(accepts, words + (" or null" if optional else ""))
+
+
+def choice(*options: Any) -> Rule:
+    return Rule(lambda v: v in options, "one of " + ", ".join(_show(o) for o in options))
+
+
+def boolean() -> Rule:
+    return Rule(lambda v: isinstance(v, bool), "true or false")
+
+
+def list_of(rule: Rule, non_empty: bool = True) -> Rule:
+    """A list whose every item ``rule`` accepts (``[1, 2]``; a bare ``3`` is not a list)."""
+    items = rule.allowed.replace("an integer", "integers", 1).replace("a number", "numbers", 1)
+    return Rule(lambda v: isinstance(v, (list, tuple)) and (len(v) > 0 or not non_empty)
+                and all(rule.accepts(x) for x in v), f"a {'non-empty ' if non_empty else ''}list of {items}, e.g. [1, 2]")
+
+
+PROBABILITY = number(0, 1)
+POSITIVE = number(0, low_open=True)
+SHARE = number(0, 1, low_open=True)  # a fraction that must be above 0: a success threshold, a discount
+COUNT = whole(1)
+PORT = whole(0, 65535)
+
+# Keys of every entry point's composed config (dotted, ``fnmatch`` patterns); a key absent from a config is skipped.
+RULES: dict[str, Rule] = {
+    "seed": whole(0), "envs": COUNT, "threads": COUNT, "episodes": COUNT, "port": PORT,
+    "progress": boolean(), "pictures": boolean(),
+    "train.total_frames": COUNT, "train.frames_per_batch": COUNT, "train.eval_every": whole(0),  # 0: at the end only
+    "train.total_episodes": whole(1, optional=True),
+    "train.eval_episodes": COUNT, "train.checkpoint_every": COUNT, "train.stop_at_success": number(0, 1, True, False, True),
+    "train.patience": whole(1, optional=True), "train.success_window": COUNT,
+    "reward": choice("linear", "modular"),
+    "rlhf.policy_episodes": whole(0), "rlhf.reward_epochs": whole(0), "rlhf.reward_batch_size": COUNT,
+    "rlhf.reward_buffer": COUNT, "rlhf.reward_init": choice("continue", "fresh"), "rlhf.relabel": boolean(),
+    "rlhf.final_episodes": whole(0), "rlhf.final_policy": choice("continue", "fresh"),
+    "rlhf.final_stop_at_success": number(0, 1, True, False, True), "rlhf.final_eval_every": whole(0),
+    "rlhf.final_probe_episodes": COUNT, "rlhf.final_patience": whole(1, optional=True),
+    "rlhf.checkpoint_every": COUNT, "rlhf.eval_episodes": COUNT, "rlhf.heldout_pairs": whole(0), "rlhf.gamma": SHARE,
+    "agent.sac.gamma": SHARE, "agent.sac.batch_size": COUNT, "agent.sac.lr": POSITIVE, "agent.sac.weight_decay": number(0),
+    "agent.sac.tau": SHARE, "agent.sac.alpha_init": POSITIVE, "agent.sac.alpha_lr": POSITIVE,
+    "agent.sac.target_entropy": number(0),
+    "agent.sac.updates_per_step": POSITIVE, "agent.sac.warmup": whole(0), "agent.sac.buffer_capacity": COUNT,
+    "agent.sac.loss_function": choice("smooth_l1", "l2"),
+    "agent.network.conv_layers": whole(0), "agent.network.channels": COUNT, "agent.network.fc_layers": whole(0),
+    "agent.network.fc_width": COUNT, "agent.network.view_radius": COUNT,
+    "agent.network.batch_norm": boolean(), "agent.network.dueling": boolean(),
+    "schedule.total_queries": whole(0), "schedule.rounds": COUNT, "schedule.initial_fraction": PROBABILITY,
+    "reward_model.ensemble_size": COUNT,
+    "reward_model.model.normalisation": choice("report", "ball", "none"),
+    "reward_model.model.optimizer": choice("adam", "nadam"), "reward_model.model.outcome": choice("joined", "added"), "reward_model.model.lr": POSITIVE, "reward_model.model.weight_decay": number(0),
+    "reward_model.model.conv_layers": whole(0), "reward_model.model.channels": COUNT,
+    "reward_model.model.fc_layers": whole(0), "reward_model.model.fc_width": COUNT,
+    "reward_model.model.view_radius": COUNT, "reward_model.model.outcome_lr": number(0, low_open=True, optional=True),
+    "reward_model.model.bound": number(0, low_open=True, optional=True),
+    "query.ensemble_size": whole(1, optional=True), "query.oversampling": number(1), "query.rare_share": SHARE,
+    "feedback.mistake": PROBABILITY, "feedback.beta": number(0, low_open=True, optional=True),
+    "feedback.myopic": SHARE, "feedback.equal_threshold": number(0), "feedback.skip_threshold": number(optional=True),
+    "feedback.max_pending": whole(0), "feedback.poll_seconds": POSITIVE,
+    "feedback.wait_seconds": number(0, optional=True), "feedback.port": PORT,
+    "final_eval.*.episodes_per_gap": COUNT, "final_eval.*.frictions": list_of(POSITIVE),
+    "node_budget": COUNT, "gamma": SHARE, "layouts": choice("all", "report"),
+    "block_caps": list_of(COUNT), "frictions": list_of(POSITIVE), "gaps": list_of(COUNT),
+}
+# Where an entry point reads a key otherwise: launch/evaluate.py's ``seed: null`` is the run's own seed.
+ENTRY_RULES: dict[str, dict[str, Rule]] = {"evaluate": {"seed": whole(0, optional=True)}}
+
+
+def flat_items(config: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
+    """``(dotted key, value)`` of every leaf of a nested mapping (lists are leaves)."""
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            yield from flat_items(value, name + ".")
+        else:
+            yield name, value
+
+
+def check_values(cfg: DictConfig | Mapping[str, Any], rules: Mapping[str, Rule] = RULES) -> None:
+    """Refuse the first value outside its :data:`RULES` range.
+
+    Raises:
+        ConfigError: naming the key, its value and what is allowed.
+    """
+    values = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
+    for key, value in flat_items(values):
+        if key.startswith("hydra."):
+            continue
+        for pattern, rule in rules.items():
+            if fnmatch.fnmatchcase(key, pattern) and not rule.accepts(value):
+                raise ConfigError(key, value, f"allowed: {rule.allowed}")
+
+
+@contextlib.contextmanager
+def building(key: str, value: Any = "…") -> Iterator[None]:
+    """Turn a ``ValueError`` or ``TypeError`` raised while building from ``key`` into a refusal of it (a message
+    that already starts with a key, ``sim.friction must be …``, is kept as it is)."""
+    try:
+        yield
+    except ConfigError:
+        raise
+    except Exception as error:
+        from hydra.errors import InstantiationException
+
+        cause = error.__cause__ if isinstance(error, InstantiationException) and error.__cause__ else error
+        if not isinstance(cause, (ValueError, TypeError)):
+            raise
+        message = str(cause).splitlines()[0] if str(cause) else type(cause).__name__
+        # A message that names its key already ("sim.friction must be …", "device=tpu is not …") is kept as it is.
+        named = re.match(r"([a-z_]+(?:\.[a-z_]+)+) (?:must|is) |([a-z_]+(?:\.[a-z_]+)*)=", message)
+        if named:
+            raise ConfigError(named.group(1) or named.group(2), None, message, message=message) from error
+        raise ConfigError(key, value, message) from error
+
+
+def check_contradictions(cfg: DictConfig, entry_point: str, settings=None) -> None:
+    """Refuse settings that are each in range but do not go together (or that ``entry_point`` would ignore)."""
+    sim = cfg.get("sim")
+    if entry_point == "solve" and sim is not None and sim.get("friction_range") is not None:
+        raise ConfigError("sim.friction_range", sim.friction_range,
+                          "solve.py solves one μ, sim.friction; solve each μ of the range with sim.friction=<μ> "
+                          "(or -m sim.friction=0.3,0.4,0.5)")
+    protocols = cfg.get("final_eval") or {}
+    if settings is None or not protocols:
+        return
+    import numpy as np
+    from hydra.utils import instantiate
+
+    from bridge.sim.distribution import task_distribution
+
+    distribution = task_distribution(settings)
+    for name, spec in protocols.items():
+        if spec is None:
+            continue
+        if "_target_" not in spec:  # a preset's setting of a protocol the command line dropped
+            raise ConfigError(f"final_eval.{name}", _show(dict(spec)),
+                              f"no protocol (no eval@final_eval.{name} selected); allowed: a protocol of conf/eval/, "
+                              f"+eval@final_eval.{name}=<protocol>, or none, without the preset's settings of it")
+        with building(f"final_eval.{name}", spec.get("_target_", "").rsplit(".", 1)[-1]):
+            protocol = instantiate(spec)
+        try:
+            protocol.tasks(distribution, np.random.default_rng(0))
+        except ValueError as error:
+            if "held-out" not in str(error):
+                raise ConfigError(f"final_eval.{name}", type(protocol).__name__, str(error)) from error
+            raise ConfigError(f"final_eval.{name}", "heldout",
+                              f"the task holds nothing out (sim.heldout_fraction={settings.heldout_fraction:g} "
+                              f"holds layouts out only with sim.gap_position=random, and μ only with a "
+                              f"sim.friction_range; now sim.gap_position={settings.gap_position}, "
+                              f"sim.friction_range={_show(settings.friction_range)})") from error
+
+
+def check_preset(cfg: DictConfig, entry_point: str) -> None:
+    """Refuse a preset written for another entry point (it would compose, and run the wrong experiment).
+
+    Raises:
+        ConfigError: when the config's ``entry_point`` key (set by the ``experiment`` presets) names another one.
+    """
+    expected = cfg.get("entry_point")
+    if expected is not None and expected != entry_point:
+        from hydra.core.hydra_config import HydraConfig
+
+        preset = HydraConfig.get().runtime.choices.get("experiment") if HydraConfig.initialized() else expected
+        raise ConfigError("+experiment", preset, f"a preset for launch/{expected}.py, not launch/{entry_point}.py")
+
+
+def check_before_work(cfg: DictConfig, entry_point: str):
+    """Every check of this module on a composed config of ``entry_point`` (``rlhf``, ``train``, ``solve``, …).
+
+    Returns:
+        the task settings of ``cfg.sim`` (``None`` without one), built and validated.
+
+    Raises:
+        ConfigError: the first refused setting.
+    """
+    check_preset(cfg, entry_point)
+    check_values(cfg, {**RULES, **ENTRY_RULES.get(entry_point, {})})
+    if isinstance(cfg.get("device"), str):
+        from bridge.devices import resolve_device
+
+        with building("device", cfg.device):
+            resolve_device(cfg.device)
+    settings = None
+    if cfg.get("sim") is not None:
+        from bridge.configs import task_settings
+
+        with building("sim", None):
+            settings = task_settings(cfg.sim)
+    if cfg.get("schedule") is not None:
+        from bridge.rlhf.schedule import query_schedule
+
+        s = cfg.schedule
+        with building("schedule.kind", s.kind):
+            query_schedule(s.total_queries, s.rounds, s.initial_fraction, s.kind)
+    if cfg.get("query") is not None:
+        from hydra.utils import instantiate
+
+        with building("query", cfg.query.get("_target_", "").rsplit(".", 1)[-1]):
+            instantiate(cfg.query)
+    for group, schema in (("rlhf", "bridge.rlhf.loop:RLHFConfig"), ("train", "bridge.agents.training:TrainConfig")):
+        if cfg.get(group) is not None and entry_point in ("rlhf", "train"):
+            module, name = schema.split(":")
+            cls = getattr(__import__(module, fromlist=[name]), name)
+            with building(group, None):
+                cls(**cfg[group])
+    check_contradictions(cfg, entry_point, settings)
+    return settings
+
+
+def refusing_bad_settings(main: Callable) -> Callable:
+    """Wrap an entry point: a :class:`ConfigError` is printed as ``error: <key>=<value>: <allowed>`` (one line,
+    no traceback) and the process exits with status :data:`EXIT_STATUS`."""
+
+    @functools.wraps(main)
+    def wrapped(*args, **kwargs):
+        try:
+            return main(*args, **kwargs)
+        except ConfigError as error:
+            print(f"error: {error}", file=sys.stderr, flush=True)
+            sys.exit(EXIT_STATUS)
+
+    return wrapped
+
+
+def refuse_values(values: Sequence[tuple[str, Any, Rule]]) -> None:
+    """For arguments outside Hydra (argparse): refuse the first ``(key, value, rule)`` whose value the rule refuses."""
+    for key, value, rule in values:
+        if not rule.accepts(value):
+            raise ConfigError(key, value, f"allowed: {rule.allowed}")
