@@ -53,12 +53,16 @@ class Rule:
     allowed: str
 
 
+INT64 = 2**63  # torch and numpy hold integers in 64 bits: a larger one overflows where it is used ("Overflow when …")
+
+
 def _number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
+        and (isinstance(value, float) or -INT64 <= value < INT64)
 
 
 def _whole(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, int) and not isinstance(value, bool) and -INT64 <= value < INT64
 
 
 def whole(low: int = 0, high: int | None = None, optional: bool = False) -> Rule:
@@ -98,6 +102,11 @@ def boolean() -> Rule:
     return Rule(lambda v: isinstance(v, bool), "true or false")
 
 
+def either(*rules: Rule) -> Rule:
+    """What any of ``rules`` accepts (``a number in [-1000, 1000] or null, or lowest_reward``)."""
+    return Rule(lambda v: any(rule.accepts(v) for rule in rules), ", or ".join(rule.allowed for rule in rules))
+
+
 def list_of(rule: Rule, non_empty: bool = True) -> Rule:
     """A list whose every item ``rule`` accepts (``[1, 2]``; a bare ``3`` is not a list)."""
     items = rule.allowed.replace("an integer", "integers", 1).replace("a number", "numbers", 1)
@@ -110,10 +119,17 @@ POSITIVE = number(0, low_open=True)
 SHARE = number(0, 1, low_open=True)  # a fraction that must be above 0: a success threshold, a discount
 COUNT = whole(1)
 PORT = whole(0, 65535)
+SEED = whole(0, 2**32 - 1)  # numpy's and torch's seeds; the loop's round seeds (seed·1 000 003 + round) stay in 64 bits
+# Sizes that allocate: generous ceilings (the report's networks are 64 wide), below which the objects build.
+CHANNELS, WIDTH, LAYERS, ENSEMBLE = whole(1, 1024), whole(1, 4096), whole(0, 16), whole(1, 100)
+# Learning rates and weight decays above 1 drive float32 parameters to inf (NaN probabilities, "cannot be converted
+# to type float without overflow"); so do μ and rewards of no physical size (μ above about 1 never slides).
+RATE, DECAY, FRICTION = number(0, 1, low_open=True), number(0, 1), number(0, 10, low_open=True)
+NULL = Rule(lambda v: v is None, "null")
 
 # Keys of every entry point's composed config (dotted, ``fnmatch`` patterns); a key absent from a config is skipped.
 RULES: dict[str, Rule] = {
-    "seed": whole(0), "envs": COUNT, "threads": COUNT, "episodes": COUNT, "port": PORT,
+    "seed": SEED, "envs": whole(1, 4096), "threads": whole(1, 1024), "episodes": COUNT, "port": PORT,
     "progress": boolean(), "pictures": boolean(),
     "train.total_frames": COUNT, "train.frames_per_batch": COUNT, "train.eval_every": whole(0),  # 0: at the end only
     "train.total_episodes": whole(1, optional=True),
@@ -126,33 +142,41 @@ RULES: dict[str, Rule] = {
     "rlhf.final_stop_at_success": number(0, 1, True, False, True), "rlhf.final_eval_every": whole(0),
     "rlhf.final_probe_episodes": COUNT, "rlhf.final_patience": whole(1, optional=True),
     "rlhf.checkpoint_every": COUNT, "rlhf.eval_episodes": COUNT, "rlhf.heldout_pairs": whole(0), "rlhf.gamma": SHARE,
-    "agent.sac.gamma": SHARE, "agent.sac.batch_size": COUNT, "agent.sac.lr": POSITIVE, "agent.sac.weight_decay": number(0),
-    "agent.sac.tau": SHARE, "agent.sac.alpha_init": POSITIVE, "agent.sac.alpha_lr": POSITIVE,
-    "agent.sac.target_entropy": number(0),
-    "agent.sac.updates_per_step": POSITIVE, "agent.sac.warmup": whole(0), "agent.sac.buffer_capacity": COUNT,
+    "agent.sac.gamma": SHARE, "agent.sac.batch_size": whole(1, 65536), "agent.sac.lr": RATE, "agent.sac.weight_decay": DECAY,
+    "agent.sac.tau": SHARE, "agent.sac.alpha_init": number(0, 100, low_open=True), "agent.sac.alpha_lr": RATE,
+    # At most the entropy of a uniform choice of the six directions: a target above it drives α to inf.
+    "agent.sac.target_entropy": number(0, math.log(6)),
+    "agent.sac.target_lower_bound": either(number(-1000, 1000, optional=True),
+                                           Rule(lambda v: v == "lowest_reward", "lowest_reward")),
+    "agent.sac.updates_per_step": number(0, 100, low_open=True), "agent.sac.warmup": whole(0),
+    "agent.sac.buffer_capacity": whole(1, 10**7),  # transitions of int8 planes, allocated at the first one stored
     "agent.sac.loss_function": choice("smooth_l1", "l2"),
-    "agent.network.conv_layers": whole(0), "agent.network.channels": COUNT, "agent.network.fc_layers": whole(0),
-    "agent.network.fc_width": COUNT, "agent.network.view_radius": COUNT,
+    # conv_layers and view_radius: also against sim.grid_size (check_networks).
+    "agent.network.conv_layers": whole(0), "agent.network.channels": CHANNELS, "agent.network.fc_layers": LAYERS,
+    "agent.network.fc_width": WIDTH, "agent.network.view_radius": COUNT,
     "agent.network.batch_norm": boolean(), "agent.network.dueling": boolean(),
     "schedule.total_queries": whole(0), "schedule.rounds": COUNT, "schedule.initial_fraction": PROBABILITY,
-    "reward_model.ensemble_size": COUNT,
+    "reward_model.ensemble_size": ENSEMBLE,
     "reward_model.model.normalisation": choice("report", "ball", "none"),
-    "reward_model.model.optimizer": choice("adam", "nadam"), "reward_model.model.outcome": choice("joined", "added"), "reward_model.model.lr": POSITIVE, "reward_model.model.weight_decay": number(0),
-    "reward_model.model.conv_layers": whole(0), "reward_model.model.channels": COUNT,
-    "reward_model.model.fc_layers": whole(0), "reward_model.model.fc_width": COUNT,
-    "reward_model.model.view_radius": COUNT, "reward_model.model.outcome_lr": number(0, low_open=True, optional=True),
-    "reward_model.model.bound": number(0, low_open=True, optional=True),
-    "query.ensemble_size": whole(1, optional=True), "query.oversampling": number(1), "query.rare_share": SHARE,
+    "reward_model.model.optimizer": choice("adam", "nadam"), "reward_model.model.outcome": choice("joined", "added"), "reward_model.model.lr": RATE, "reward_model.model.weight_decay": DECAY,
+    "reward_model.model.network.conv_layers": whole(0), "reward_model.model.network.channels": CHANNELS,
+    "reward_model.model.network.fc_layers": LAYERS, "reward_model.model.network.fc_width": WIDTH,
+    "reward_model.model.network.view_radius": COUNT, "reward_model.model.outcome_lr": number(0, 1, low_open=True, optional=True),
+    "reward_model.model.bound": number(0, 1000, low_open=True, optional=True),
+    "query.ensemble_size": whole(1, 100, optional=True), "query.oversampling": number(1, 1000), "query.rare_share": SHARE,
     "feedback.mistake": PROBABILITY, "feedback.beta": number(0, low_open=True, optional=True),
     "feedback.myopic": SHARE, "feedback.equal_threshold": number(0), "feedback.skip_threshold": number(optional=True),
-    "feedback.max_pending": whole(0), "feedback.poll_seconds": POSITIVE,
+    "feedback.max_pending": whole(0), "feedback.poll_seconds": number(0, 3600, low_open=True),
     "feedback.wait_seconds": number(0, optional=True), "feedback.port": PORT,
-    "final_eval.*.episodes_per_gap": COUNT, "final_eval.*.frictions": list_of(POSITIVE),
+    # episodes_per_gap: the checks draw every protocol's tasks (a million a gap takes minutes).
+    "final_eval.*.episodes_per_gap": whole(1, 100_000), "final_eval.*.frictions": list_of(FRICTION),
+    "sim.grid_size": whole(3, 100), "sim.max_blocks": whole(2, 1000), "sim.friction": number(0, 10),
+    "sim.friction_range": either(list_of(FRICTION), NULL),  # the rest of sim: TaskSettings
     "node_budget": COUNT, "gamma": SHARE, "layouts": choice("all", "report"),
-    "block_caps": list_of(COUNT), "frictions": list_of(POSITIVE), "gaps": list_of(COUNT),
+    "block_caps": list_of(COUNT), "frictions": list_of(FRICTION), "gaps": list_of(COUNT),
 }
 # Where an entry point reads a key otherwise: launch/evaluate.py's ``seed: null`` is the run's own seed.
-ENTRY_RULES: dict[str, dict[str, Rule]] = {"evaluate": {"seed": whole(0, optional=True)}}
+ENTRY_RULES: dict[str, dict[str, Rule]] = {"evaluate": {"seed": whole(0, 2**32 - 1, optional=True)}}
 
 
 def flat_items(config: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
@@ -200,6 +224,28 @@ def building(key: str, value: Any = "…") -> Iterator[None]:
         if named:
             raise ConfigError(named.group(1) or named.group(2), None, message, message=message) from error
         raise ConfigError(key, value, message) from error
+
+
+def check_networks(cfg: DictConfig, grid_size: int) -> None:
+    """Refuse a network the task's planes cannot feed: more 3×3 convolutions than the ``grid_size + 1``-wide planes
+    take (each shrinks them by 2), an egocentric window wider than the grid, a reward model on another grid."""
+    for group in ("agent.network", "reward_model.model.network"):
+        network = OmegaConf.select(cfg, group, default=None)
+        if network is None:
+            continue
+        conv, radius = network.get("conv_layers"), network.get("view_radius")
+        if _whole(conv) and conv > grid_size // 2:
+            raise ConfigError(f"{group}.conv_layers", conv,
+                              f"allowed: an integer in [0, {grid_size // 2}] on sim.grid_size={grid_size} (each 3×3 "
+                              f"convolution shrinks the {grid_size + 1}-wide planes by 2)")
+        if _whole(radius) and radius > grid_size:
+            raise ConfigError(f"{group}.view_radius", radius,
+                              f"allowed: null or an integer in [1, {grid_size}] on sim.grid_size={grid_size} (a "
+                              f"radius of the planes' side less 1 sees all of them from anywhere)")
+    model_grid = OmegaConf.select(cfg, "reward_model.model.grid_size", default=None)
+    if model_grid is not None and not (_whole(model_grid) and model_grid == grid_size):
+        raise ConfigError("reward_model.model.grid_size", model_grid,
+                          f"allowed: the task's grid, sim.grid_size={grid_size} (the default, ${{sim.grid_size}})")
 
 
 def check_contradictions(cfg: DictConfig, entry_point: str, settings=None) -> None:
@@ -275,6 +321,7 @@ def check_before_work(cfg: DictConfig, entry_point: str):
 
         with building("sim", None):
             settings = task_settings(cfg.sim)
+        check_networks(cfg, settings.grid_size)
     if cfg.get("schedule") is not None:
         from bridge.rlhf.schedule import query_schedule
 
@@ -286,12 +333,16 @@ def check_before_work(cfg: DictConfig, entry_point: str):
 
         with building("query", cfg.query.get("_target_", "").rsplit(".", 1)[-1]):
             instantiate(cfg.query)
-    for group, schema in (("rlhf", "bridge.rlhf.loop:RLHFConfig"), ("train", "bridge.agents.training:TrainConfig")):
-        if cfg.get(group) is not None and entry_point in ("rlhf", "train"):
-            module, name = schema.split(":")
-            cls = getattr(__import__(module, fromlist=[name]), name)
-            with building(group, None):
-                cls(**cfg[group])
+    if entry_point == "rlhf" and cfg.get("rlhf") is not None:
+        from bridge.rlhf.loop import RLHFConfig
+
+        with building("rlhf", None):
+            RLHFConfig(**cfg.rlhf)
+    if entry_point == "train" and cfg.get("train") is not None:
+        from bridge.agents.training import TrainConfig
+
+        with building("train", None):
+            TrainConfig(**cfg.train)
     check_contradictions(cfg, entry_point, settings)
     return settings
 

@@ -32,7 +32,8 @@ from bridge.experiment import make_ensemble
 from bridge.rlhf.feedback import SyntheticTeacher
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
 from bridge.rlhf.reward_models import CNNRewardModel, RewardEnsemble, StepTable
-from bridge.sim import BridgeSim, StabilityCache, play_random_episode
+from bridge.sim import StabilityCache, play_random_episode
+from bridge.sim.distribution import draw_episode
 from bridge.sim.episode import Episode
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
@@ -59,7 +60,7 @@ def random_comparisons(cfg, n: int, seed: int) -> list[Comparison]:
     rng, teacher = np.random.default_rng(seed), SyntheticTeacher(gamma=cfg.rlhf.gamma)
 
     def episode() -> Episode:
-        sim = BridgeSim(int(rng.choice(settings.gaps)), settings, rng=rng, cache=cache)
+        sim = draw_episode(int(rng.choice(settings.gaps)), settings, rng, cache)
         play_random_episode(sim, rng)
         return Episode.from_sim(sim)
 

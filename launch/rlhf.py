@@ -90,11 +90,15 @@ def main(cfg: DictConfig) -> None:
 
 def open_feedback(cfg: DictConfig):
     """The feedback source of ``cfg.feedback``; a labelling page that cannot be served is a refused setting."""
+    from hydra.errors import InstantiationException
+
     try:
         return instantiate(cfg.feedback)
-    except OSError as error:
+    except InstantiationException as error:
+        if not isinstance(error.__cause__, OSError):
+            raise
         raise ConfigError("feedback.port", cfg.feedback.get("port"),
-                          f"the labelling page cannot be served there ({error.strerror or error}); "
+                          f"the labelling page cannot be served there ({error.__cause__.strerror or error.__cause__}); "
                           f"allowed: a free port, or 0 (any free one)") from error
 
 
@@ -115,7 +119,7 @@ def run(cfg, settings, run_dir: Path, counts, query, ensemble, agent, loop_cfg: 
             tracker.log_artifact(run_dir / "preferences.jsonl", "preferences")
         log_pairs(k, comparisons, tracker, run_dir / "pairs")
         log_preferences(tracker, loop.preferences.comparisons, loop_cfg.gamma, run_dir / "pairs")
-        log_coefficients(tracker, run_dir / "charts")
+        log_coefficients(tracker, run_dir / "charts", step=k)
         summary = (f"round {k}: {metrics['queries/total']} comparisons, cosine "
                    f"{metrics.get('reward/cosine_theta', float('nan')):.2f}, sampled return "
                    f"{metrics['policy/sampled_return']:.2f}, greedy success {metrics['policy/greedy_success']:.2f}")

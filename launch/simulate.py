@@ -17,8 +17,9 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
 from bridge.checks import check_before_work, refusing_bad_settings
-from bridge.configs import task_settings
-from bridge.sim import BridgeSim, TaskSettings, play_random_episode
+import bridge.configs  # noqa: F401  (first: registers the sim schema that conf/sim checks against)
+from bridge.sim import TaskSettings, play_random_episode
+from bridge.sim.distribution import draw_episode
 from bridge.sim.stability_cache import new_cache
 
 log = logging.getLogger("simulate")
@@ -30,7 +31,7 @@ def play_gap(settings: TaskSettings, episodes: int, gap: int, rng: np.random.Gen
     successes, actions, placements, trouble, best = 0, 0, 0, 0, None
     start = time.perf_counter()
     for _ in range(episodes):
-        sim = BridgeSim(gap, settings, rng=rng, cache=cache)
+        sim = draw_episode(gap, settings, rng, cache)
         steps = play_random_episode(sim, rng)
         actions += len(steps)
         placements += sim.num_blocks

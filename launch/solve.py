@@ -23,7 +23,7 @@ from omegaconf import DictConfig
 from tqdm import tqdm
 
 from bridge.checks import check_before_work, refusing_bad_settings
-from bridge.configs import task_settings  # first: registers the sim schema that conf/sim checks against
+import bridge.configs  # noqa: F401  (first: registers the sim schema that conf/sim checks against)
 from bridge.sim import THETA_STAR
 from bridge.sim.search import (
     NONE,

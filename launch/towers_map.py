@@ -37,7 +37,7 @@ from omegaconf import DictConfig
 from tqdm import tqdm
 
 from bridge.checks import check_before_work, refusing_bad_settings
-from bridge.configs import task_settings  # first: registers the sim schema that conf/sim checks against
+import bridge.configs  # noqa: F401  (first: registers the sim schema that conf/sim checks against)
 from bridge.sim.search import ALL_LAYOUTS, REPORT_LAYOUT, layouts_of, report_layout, solve_layout
 from bridge.sim.towers import no_starting_tower, starts_with_a_tower
 

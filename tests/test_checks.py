@@ -160,3 +160,17 @@ def test_a_corrected_rerun_of_a_folder_with_nothing_trained_starts_a_new_run(tmp
     assert (tmp_path / RUN_ID_FILE).exists()  # the same settings: the same run continues
     check_resumed_config(OmegaConf.merge(cfg, {"feedback": {"mistake": 0.2}}), tmp_path)
     assert not (tmp_path / RUN_ID_FILE).exists()  # other settings: a new run, whose parameters say 0.2
+
+
+def test_a_labelling_port_in_use_is_refused_before_the_run_exists(tmp_path):
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        out, store = run_entry(tmp_path, "rlhf", "feedback=human", f"feedback.port={port}")
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith(f"error: feedback.port={port}: the labelling page cannot be "
+                                                          f"served there")
+    assert not (store / "mlflow.db").exists()

@@ -311,16 +311,25 @@ def test_two_runs_compare_by_their_summary_and_a_sweep_parent_shows_its_mean_ove
     page.set_default_timeout(60_000)
     runs = urllib.parse.quote(json.dumps(children))
     page.goto(f"{server}/#/compare-runs?runs={runs}&experiments={urllib.parse.quote(json.dumps([experiment]))}")
-    # Both runs, named by their swept value, and their summary metrics and short group choices side by side.
+    # Both runs, named by their swept value, their group choices as short parameters, and their summary metrics.
     expect(page.get_by_text("seed=0 ", exact=False).first).to_be_visible()
     expect(page.get_by_text("seed=1 ", exact=False).first).to_be_visible()
-    expect(page.get_by_text("summary/success", exact=True).first).to_be_visible()
-    expect(page.get_by_text("summary/return_share", exact=True).first).to_be_visible()
-    expect(page.get_by_role("cell", name="query", exact=True).first).to_be_visible()
+    expect(page.get_by_role("rowheader", name="query", exact=True)).to_be_visible()
+    grid = page.get_by_role("grid").first  # the metrics' names: a virtualised list, rendered as it scrolls
+    expect(grid).to_be_visible()
+    found = {}
+    for top in range(0, 20_000, 300):
+        grid.evaluate(f"g => {{ g.scrollTop = {top}; }}")
+        page.wait_for_timeout(150)
+        found.update((t, top) for t in page.get_by_role("link").all_inner_texts() if t.startswith("summary/"))
+        if top > grid.evaluate("g => g.scrollHeight"):
+            break
+    assert {"summary/success", "summary/return_share", "summary/cosine", "summary/labels"} <= set(found), found
     screenshot(page, "compare")
 
     page.goto(f"{server}/#/experiments/{experiment}/runs/{parent}?workflowType=machine_learning")
     expect(page.get_by_text("mean ± standard error over seeds", exact=False).first).to_be_visible()
-    expect(page.get_by_text("summary/success", exact=True).first).to_be_visible()
-    expect(page.get_by_text("sweep.swept", exact=True).first).to_be_visible()
+    expect(page.get_by_text("seed=0 ", exact=False).first).to_be_visible()  # its child runs
+    for name in ("summary/success", "summary/success_se", "sweep.swept"):
+        assert page.get_by_text(name, exact=True).count() >= 1, name
     screenshot(page, "sweep_parent")

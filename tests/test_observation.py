@@ -9,6 +9,7 @@ import pytest
 
 from bridge.sim import BridgeSim, TaskSettings, play_random_episode
 from bridge.sim import lattice as L
+from bridge.sim.distribution import draw_episode
 from bridge.sim.observation import NUM_PLANES, PLANE_NAMES, observation_planes
 
 N = 15
@@ -117,7 +118,7 @@ def test_success_state_matches_reference(sim):
 def test_random_episodes_match_reference(gap_position):
     rng = np.random.default_rng(0)
     for _ in range(6):
-        sim = BridgeSim(int(rng.integers(1, 8)), TaskSettings(gap_position=gap_position), rng=rng)
+        sim = draw_episode(int(rng.integers(1, 8)), TaskSettings(gap_position=gap_position), rng)
         np.testing.assert_array_equal(observation_planes(sim), reference_planes(sim))
         while not sim.done:
             sim.step(int(rng.choice(np.flatnonzero(sim.valid_directions()))))

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from bridge.sim import BridgeSim, StabilityCache, TaskSettings, play_random_episode
+from bridge.sim.distribution import draw_episode
 from bridge.sim.simulator import BLOCK_CAP, BOXED_IN, UNSTABLE_RELEASE
 
 SETTINGS_KEYS = {f.name for f in dataclasses.fields(TaskSettings)}
@@ -111,7 +112,7 @@ def test_episode_has_at_most_fifteen_actions():
         ({"gap": 1, "friction": float("nan")}, r"friction must be a finite number ≥ 0"),
         ({"gap": 1, "max_blocks": 1}, r"max_blocks must be an integer ≥ 2"),
         ({"gap": 1, "gap_position": "left"}, r"gap_position must be one of right, random; got 'left'"),
-        ({"gap": 1, "gap_position": "random"}, r"needs a numpy Generator"),
+        ({"gap": 1, "gap_position": "random"}, r"leaves the task open"),
         ({"gap": 1, "backend": "scipy"}, r"sim.backend must be one of clarabel, cvxpy; got 'scipy'"),
     ],
 )
@@ -148,7 +149,7 @@ def test_random_gap_position_moves_both_supports_and_keeps_the_gap():
     rng = np.random.default_rng(3)
     positions = set()
     for _ in range(30):
-        sim = BridgeSim(4, TaskSettings(gap_position="random"), rng=rng)
+        sim = draw_episode(4, TaskSettings(gap_position="random"), rng)
         positions.add(sim.right_support_x)
         assert sim.right_support_x - (sim.left_support_cells[-1][0] + 1) == 4
         sim.step(1)
@@ -200,7 +201,7 @@ def test_an_episode_at_a_random_gap_position_replays_at_the_same_position():
     from bridge.sim.episode import Episode
 
     rng = np.random.default_rng(11)
-    sim = BridgeSim(3, TaskSettings(gap_position="random"), rng=rng)
+    sim = draw_episode(3, TaskSettings(gap_position="random"), rng)
     play_random_episode(sim, rng)
     again = Episode.from_dict(Episode.from_sim(sim).to_dict()).replay()
     assert again.right_support_x == sim.right_support_x and again.offsets == sim.offsets

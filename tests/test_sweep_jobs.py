@@ -76,7 +76,7 @@ def test_every_job_of_a_sweep_lands_in_the_exported_store_and_nothing_in_outputs
     assert parent.data.metrics["summary/success"] == pytest.approx(sum(successes) / 2)
     assert "summary/success_se" in parent.data.metrics and parent.data.params["sweep.swept"] == "seed"
     per_seed = client.load_table(parent.info.experiment_id, "summary/per_seed.json", run_ids=[parent.info.run_id])
-    assert sorted(per_seed["seed"]) == ["0", "1"] and set(per_seed["status"]) == {"FINISHED"}
+    assert sorted(map(str, per_seed["seed"])) == ["0", "1"] and set(per_seed["status"]) == {"FINISHED"}
     assert parent.data.tags["mlflow.note.content"].startswith("**Result** — mean ± standard error over seeds")
 
 

@@ -22,7 +22,7 @@ import torch
 
 from bridge.devices import module_device
 from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, TaskSettings
-from bridge.sim.distribution import TaskDraw
+from bridge.sim.distribution import TaskDraw, draw_episode
 from bridge.sim.observation import observation_planes
 from bridge.sim.stability_cache import new_cache
 from bridge.sim.towers import starts_with_a_tower
@@ -122,7 +122,7 @@ def play_episodes(
     generator = torch.Generator().manual_seed(seed)
     cache = cache if cache is not None else new_cache(settings)
     sims = [BridgeSim(t.gap, settings, cache=cache, right_support_x=t.right_support_x, friction=t.friction)
-            if isinstance(t, TaskDraw) else BridgeSim(int(t), settings, rng=rng, cache=cache) for t in tasks]
+            if isinstance(t, TaskDraw) else draw_episode(int(t), settings, rng, cache) for t in tasks]
     while True:
         active = [i for i, sim in enumerate(sims) if not sim.done]
         if not active:

@@ -41,7 +41,7 @@ from bridge.feedback.parsing import SQLITE_MAX_ID, parse_answer, parse_labeller,
 from bridge.feedback.store import AlreadyAnswered, Query, QueryStore
 from bridge.sim.episode import Episode
 
-__all__ = ["make_app", "serve", "serve_in_background", "access_token", "is_loopback"]
+__all__ = ["make_app", "access_token", "is_loopback"]
 
 PAGE = Path(__file__).with_name("static") / "index.html"
 PAGE_HEADERS = {
@@ -180,13 +180,3 @@ def _describe(query: Query, show_outcome: bool, show_gap: bool) -> dict:
 
     return {"id": query.id, "round": query.round, "top": side("top", query.first),
             "bottom": side("bottom", query.second)}
-
-
-def __getattr__(name: str):
-    # Serving lives in bridge.feedback.server, which imports this module; importing it here lazily keeps
-    # ``from bridge.feedback.app import serve_in_background`` working for existing callers without a cycle.
-    if name in ("serve", "serve_in_background"):
-        from bridge.feedback import server
-
-        return getattr(server, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -181,7 +181,7 @@ class HumanFeedback(FeedbackSource):
         self._stop = None
         self.url = None
         if serve:
-            from bridge.feedback.app import serve_in_background
+            from bridge.feedback.server import serve_in_background
 
             self.url, self._stop = serve_in_background(
                 self.store.path, host=host, port=port, show_outcome=show_outcome, show_gap=show_gap)

@@ -30,8 +30,8 @@ from bridge.rlhf.feedback import FeedbackSource, SyntheticTeacher
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
 from bridge.rlhf.queries import QueryStrategy
 from bridge.rlhf.reward_models import RewardEnsemble
-from bridge.sim import BridgeSim, TaskSettings, play_random_episode
-from bridge.sim.distribution import task_distribution
+from bridge.sim import TaskSettings, play_random_episode
+from bridge.sim.distribution import draw_episode, task_distribution
 from bridge.sim.episode import Episode
 from bridge.sim.stability_cache import new_cache
 
@@ -413,7 +413,7 @@ class RLHFLoop:
                 torch.tensor(labels))
 
     def _random_episode(self, rng: np.random.Generator) -> Episode:
-        sim = BridgeSim(int(rng.choice(self.settings.gaps)), self.settings, rng=rng, cache=self.cache)
+        sim = draw_episode(int(rng.choice(self.settings.gaps)), self.settings, rng, self.cache)
         play_random_episode(sim, rng)
         return Episode.from_sim(sim)
 

@@ -144,6 +144,18 @@ def _uniform_over(bands: Sequence[tuple[float, float]], rng: np.random.Generator
     return float(low) if low == high else float(rng.uniform(low, high))
 
 
+def draw_episode(gap: int, settings: TaskSettings, rng: np.random.Generator, cache=None):
+    """A new episode of ``gap`` whose task is drawn from the training part of the settings' distribution where the
+    settings leave it open (the layout for ``gap_position="random"``, μ for a ``friction_range``); the fixed task
+    otherwise, drawing nothing from ``rng``."""
+    from bridge.sim.simulator import BridgeSim
+
+    if settings.gap_position == "random" or settings.friction_range is not None:
+        draw = task_distribution(settings).draw(rng, gap=gap)
+        return BridgeSim(gap, settings, cache=cache, right_support_x=draw.right_support_x, friction=draw.friction)
+    return BridgeSim(gap, settings, cache=cache)
+
+
 @functools.lru_cache(maxsize=64)
 def task_distribution(settings: TaskSettings) -> TaskDistribution:
     """The distribution of ``settings`` (built once per task in a process: the split and the layouts)."""

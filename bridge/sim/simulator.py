@@ -65,23 +65,21 @@ class BridgeSim:
     Args:
         gap: horizontal distance between the supports' top faces, in edges (1..grid_size−2).
         settings: the task (grid, μ, block cap, gap position, solver path); the report's by default.
-        rng: random generator, used only to draw what the settings leave open and the arguments do not fix:
-            the layout for ``gap_position="random"``, μ for a ``friction_range`` (from the training part of
-            :func:`bridge.sim.distribution.task_distribution`).
         cache: a :class:`StabilityCache` shared by many episodes, or ``None`` to solve every check.
         right_support_x: put the right support at ▼(right_support_x, 0) (gap+1..grid_size−1) instead of
             choosing by ``settings.gap_position``; replays of random-position episodes use it.
         friction: μ of this episode's blocks instead of ``settings.friction`` (drawn tasks, replays).
 
     Raises:
-        ValueError: for a gap or support position that does not fit, or a random position without ``rng``.
+        ValueError: for a gap or support position that does not fit, or a task the settings leave open (a random
+            position, a friction range) without its layout and μ: an episode is given its task
+            (:func:`bridge.sim.distribution.draw_episode` draws one).
     """
 
     def __init__(
         self,
         gap: int,
         settings: TaskSettings | None = None,
-        rng: np.random.Generator | None = None,
         cache: StabilityCache | None = None,
         right_support_x: int | None = None,
         friction: float | None = None,
@@ -95,14 +93,9 @@ class BridgeSim:
                 f"right_support_x must be in {self.gap + 1}..{settings.grid_size - 1} for gap={gap}, got {right_support_x}")
         open_layout = right_support_x is None and settings.gap_position == "random"
         if open_layout or (friction is None and settings.friction_range is not None):
-            if rng is None:
-                raise ValueError(f"gap_position={settings.gap_position!r} with friction_range="
-                                 f"{settings.friction_range} needs a numpy Generator as rng")
-            from bridge.sim.distribution import task_distribution
-
-            draw = task_distribution(settings).draw(rng, gap=self.gap)
-            right_support_x = draw.right_support_x if right_support_x is None else right_support_x
-            friction = draw.friction if friction is None else friction
+            raise ValueError(f"gap_position={settings.gap_position!r} with friction_range={settings.friction_range} "
+                             f"leaves the task open: give right_support_x and friction, or draw the episode with "
+                             f"bridge.sim.distribution.draw_episode(gap, settings, rng)")
         friction = settings.friction if friction is None else friction
         if isinstance(friction, bool) or not isinstance(friction, (int, float)) or not math.isfinite(friction) \
                 or friction < 0:

@@ -88,11 +88,11 @@ def reward_module(ensemble: "RewardEnsemble", observation_shape: tuple[int, ...]
 def example_observations(settings: "TaskSettings") -> np.ndarray:
     """The first observations of the smallest and the largest gap, ``(2, C, H, W)`` float32: the policy's
     input example (two rows, so that the exported model keeps its batch size free)."""
-    from bridge.sim import BridgeSim
+    from bridge.sim.distribution import draw_episode
     from bridge.sim.observation import observation_planes
 
     rng = np.random.default_rng(0)
-    sims = [BridgeSim(gap, settings, rng=rng) for gap in (min(settings.gaps), max(settings.gaps))]
+    sims = [draw_episode(gap, settings, rng) for gap in (min(settings.gaps), max(settings.gaps))]
     return np.stack([observation_planes(sim) for sim in sims]).astype(np.float32)
 
 

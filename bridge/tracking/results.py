@@ -194,9 +194,10 @@ def coefficients_chart(history: Mapping[str, Sequence[tuple[int, float]]], theta
     return _save(figure, path)
 
 
-def log_coefficients(tracker: "MlflowRun", folder: Path) -> None:
+def log_coefficients(tracker: "MlflowRun", folder: Path, step: int | None = None) -> None:
     """Draw and log ``charts/coefficients.png`` from the run's ``reward/w_*`` so far (nothing for a reward
-    model without coefficients)."""
+    model without coefficients); with ``step`` (the round) also as the image ``coefficients`` at that step, which
+    the run's Charts and the compare view show beside the other runs', round by round."""
     from bridge.sim import FEATURE_NAMES, THETA_STAR
 
     history = coefficient_history(tracker, FEATURE_NAMES)
@@ -205,6 +206,12 @@ def log_coefficients(tracker: "MlflowRun", folder: Path) -> None:
     path = coefficients_chart(history, THETA_STAR, Path(folder) / Path(COEFFICIENTS_PICTURE).name,
                               tracker.latest.get("reward/cosine_theta"))
     tracker.log_artifact(path, str(Path(COEFFICIENTS_PICTURE).parent))
+    if step is not None:
+        from PIL import Image
+
+        with Image.open(path) as picture:
+            tracker.client.log_image(tracker.run_id, picture.convert("RGB"), key="coefficients", step=int(step),
+                                     synchronous=True)
 
 
 def log_preference_dataset(tracker: "MlflowRun", comparisons: Sequence["Comparison"], gamma: float) -> None:

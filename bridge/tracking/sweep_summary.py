@@ -112,7 +112,7 @@ def _comparison(intervals: Mapping[str, Mapping[str, tuple[float, float] | None]
     if any(v is None for v in by_configuration.values()):
         return " Success: too few seeds for an interval; no difference shown."
     ranked = sorted(by_configuration.items(), key=lambda item: -(item[1][0] + item[1][1]))
-    (best, (low, _)), (second, (_, high)) = ranked[0], ranked[1]
+    (best, (low, _)), (_, (_, high)) = ranked[0], ranked[1]
     if low > high:
         return f" Success: {best} is above every other configuration beyond the intervals (mean ± 2 SE)."
     return " Success: the intervals (mean ± 2 SE) overlap; no difference shown."
