@@ -162,7 +162,7 @@ RULES: dict[str, Rule] = {
     "reward_model.model.network.conv_layers": whole(0), "reward_model.model.network.channels": CHANNELS,
     "reward_model.model.network.fc_layers": LAYERS, "reward_model.model.network.fc_width": WIDTH,
     "reward_model.model.network.view_radius": COUNT, "reward_model.model.outcome_lr": number(0, 1, low_open=True, optional=True),
-    "reward_model.model.bound": number(0, 1000, low_open=True, optional=True),
+    "reward_model.model.bound": number(0, 1000, low_open=True),  # the CNN's largest reward: bound·tanh
     "query.ensemble_size": whole(1, 100, optional=True), "query.oversampling": number(1, 1000), "query.rare_share": SHARE,
     "feedback.mistake": PROBABILITY, "feedback.beta": number(0, low_open=True, optional=True),
     "feedback.myopic": SHARE, "feedback.equal_threshold": number(0), "feedback.skip_threshold": number(optional=True),
@@ -170,10 +170,12 @@ RULES: dict[str, Rule] = {
     "feedback.wait_seconds": number(0, optional=True), "feedback.port": PORT,
     # episodes_per_gap: the checks draw every protocol's tasks (a million a gap takes minutes).
     "final_eval.*.episodes_per_gap": whole(1, 100_000), "final_eval.*.frictions": list_of(FRICTION),
-    "sim.grid_size": whole(3, 100), "sim.max_blocks": whole(2, 1000), "sim.friction": number(0, 10),
+    # A grid under 5, or sim.max_blocks=2 (one hexagon): every episode is the same, nothing to prefer (the loop
+    # waits forever for a strict preference) or to learn.
+    "sim.grid_size": whole(5, 100), "sim.max_blocks": whole(3, 1000), "sim.friction": number(0, 10),
     "sim.friction_range": either(list_of(FRICTION), NULL),  # the rest of sim: TaskSettings
     "node_budget": COUNT, "gamma": SHARE, "layouts": choice("all", "report"),
-    "block_caps": list_of(COUNT), "frictions": list_of(FRICTION), "gaps": list_of(COUNT),
+    "block_caps": list_of(whole(2, 999)),  # sim.max_blocks = cap + 1 "frictions": list_of(FRICTION), "gaps": list_of(COUNT),
 }
 # Where an entry point reads a key otherwise: launch/evaluate.py's ``seed: null`` is the run's own seed.
 ENTRY_RULES: dict[str, dict[str, Rule]] = {"evaluate": {"seed": whole(0, 2**32 - 1, optional=True)}}
@@ -242,8 +244,9 @@ def check_networks(cfg: DictConfig, grid_size: int) -> None:
             raise ConfigError(f"{group}.view_radius", radius,
                               f"allowed: null or an integer in [1, {grid_size}] on sim.grid_size={grid_size} (a "
                               f"radius of the planes' side less 1 sees all of them from anywhere)")
-    model_grid = OmegaConf.select(cfg, "reward_model.model.grid_size", default=None)
-    if model_grid is not None and not (_whole(model_grid) and model_grid == grid_size):
+    absent = object()  # a null grid_size is refused, an absent one (the linear model's) is not
+    model_grid = OmegaConf.select(cfg, "reward_model.model.grid_size", default=absent)
+    if model_grid is not absent and not (_whole(model_grid) and model_grid == grid_size):
         raise ConfigError("reward_model.model.grid_size", model_grid,
                           f"allowed: the task's grid, sim.grid_size={grid_size} (the default, ${{sim.grid_size}})")
 
@@ -255,6 +258,10 @@ def check_contradictions(cfg: DictConfig, entry_point: str, settings=None) -> No
         raise ConfigError("sim.friction_range", sim.friction_range,
                           "solve.py solves one μ, sim.friction; solve each μ of the range with sim.friction=<μ> "
                           "(or -m sim.friction=0.3,0.4,0.5)")
+    gaps = cfg.get("gaps")  # launch/solve.py's and launch/towers_map.py's own
+    if settings is not None and gaps is not None and any(not 1 <= g <= settings.grid_size - 2 for g in gaps):
+        raise ConfigError("gaps", list(gaps), f"allowed: gaps in 1..{settings.grid_size - 2} on "
+                                              f"sim.grid_size={settings.grid_size} (both supports must fit in the grid)")
     protocols = cfg.get("final_eval") or {}
     if settings is None or not protocols:
         return

@@ -14,7 +14,8 @@ from omegaconf import DictConfig
 from bridge.checks import ConfigError, check_preset
 from bridge.configs import task_settings
 from bridge.sim.observation import NUM_PLANES
-from bridge.tracking import MlflowRun, preemption, resolve_tracking_uri
+from bridge.cluster import preemption
+from bridge.tracking import MlflowRun, resolve_tracking_uri
 from bridge.tracking.sweep import sweep_tags
 from bridge.tracking.sweep_jobs import COSMETIC_KEYS as JOB_COSMETIC_KEYS
 from bridge.tracking.sweep_jobs import job_run_name, sweep_parent, swept_values
@@ -100,7 +101,7 @@ def make_tracker(cfg: DictConfig, run_dir: Path, entry_point: str) -> MlflowRun:
     Besides the config's tags, the run gets MLflow's source tags (the script, the commit and whether the tree
     was dirty, the user), system metrics, and a description: what was run, to which
     :func:`final_evaluation` adds the result. A continued run keeps the description it has until then. From
-    here on a SIGTERM interrupts the job as Ctrl-C does (:func:`bridge.tracking.preemption.interrupt_on_sigterm`,
+    here on a SIGTERM interrupts the job as Ctrl-C does (:func:`bridge.cluster.preemption.interrupt_on_sigterm`,
     outside Slurm), so that a killed job's run is closed as KILLED.
     """
     from omegaconf import OmegaConf

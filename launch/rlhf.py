@@ -36,7 +36,8 @@ from bridge.experiment import (
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.preferences import Comparison
 from bridge.rlhf.schedule import query_schedule
-from bridge.tracking import MlflowRun, flatten_config, preemption
+from bridge.cluster import preemption
+from bridge.tracking import MlflowRun, flatten_config
 from bridge.tracking.models import log_policy, log_reward_model
 from bridge.tracking.results import log_coefficients, log_preference_dataset, log_preferences
 

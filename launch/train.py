@@ -31,7 +31,8 @@ from bridge.experiment import (
     make_tracker,
     summary_line,
 )
-from bridge.tracking import flatten_config, preemption
+from bridge.cluster import preemption
+from bridge.tracking import flatten_config
 from bridge.tracking.models import log_policy
 
 log = logging.getLogger("train")

@@ -1,8 +1,8 @@
 """Slurm: pre-emption that resumes, requests that fit the node, and a real single-node Slurm.
 
 The first half runs everywhere: the training loops' stop hook (``should_stop``: forward RL, RLHF mid-round),
-the pre-emption decisions of ``bridge/tracking/preemption.py``, and the launcher's request check and wait
-(``bridge/tracking/sweep.py``) against canned ``sinfo``/``squeue`` answers.
+the pre-emption decisions of ``bridge/cluster/preemption.py``, and the launcher's request check and wait
+(``bridge/cluster/slurm.py``) against canned ``sinfo``/``squeue`` answers.
 
 The second half starts a Slurm for the module (:class:`LocalSlurm`: Debian's ``slurm-wlm`` and ``munge``,
 slurmctld and slurmd on localhost, partition ``cpu``; ``.ci/run`` installs them) and sweeps through
@@ -224,7 +224,7 @@ class FakeRun:
 @pytest.fixture
 def job_preemption(monkeypatch):
     """A Preemption as ``install`` makes in a Slurm job (restart 0), with ``scontrol`` answers to set."""
-    from bridge.tracking import preemption
+    from bridge.cluster import preemption
 
     answers = {}
     monkeypatch.setattr(preemption, "slurm_job_state", lambda job_id=None: dict(answers))
@@ -241,7 +241,7 @@ def job_preemption(monkeypatch):
     (signal.SIGTERM, {"JobState": "COMPLETING", "Restarts": "0"}, "ended by Slurm", "KILLED"),  # scancel
 ])
 def test_a_stop_signal_is_a_flag_and_the_stop_decides_on_requeueing(job_preemption, signum, job, outcome, status):
-    from bridge.tracking import preemption
+    from bridge.cluster import preemption
 
     current, answers = job_preemption
     answers.update(job)
@@ -265,7 +265,7 @@ def test_a_stop_signal_is_a_flag_and_the_stop_decides_on_requeueing(job_preempti
 
 def test_a_signal_inside_a_sac_update_stops_the_training_at_the_next_safe_point(job_preemption, tmp_path):
     from bridge.agents.training import TrainingStopped
-    from bridge.tracking import preemption
+    from bridge.cluster import preemption
 
     current, _ = job_preemption
     trainer = forward_trainer(tmp_path, should_stop=preemption.stop_requested)
@@ -290,7 +290,7 @@ def test_a_signal_inside_a_sac_update_stops_the_training_at_the_next_safe_point(
 
 
 def test_a_stop_without_a_signal_is_an_error_and_a_job_that_was_not_stopped_finishes(job_preemption):
-    from bridge.tracking import preemption
+    from bridge.cluster import preemption
 
     with pytest.raises(RuntimeError, match="the training stopped on request, but this job received no stop signal"):
         preemption.stopped(FakeRun(), "round 1")
@@ -300,13 +300,13 @@ def test_a_stop_without_a_signal_is_an_error_and_a_job_that_was_not_stopped_fini
 # ---------------------------------------------------------------------------------------------- the launcher
 
 def nodes(*specs, partition="cpu", default=True):
-    from bridge.tracking.sweep import SlurmNode
+    from bridge.cluster.slurm import SlurmNode
 
     return [SlurmNode(name, partition, default, cpus, memory, "idle") for name, cpus, memory in specs]
 
 
 def test_a_request_no_node_can_meet_fails_before_submitting_with_what_would_fit():
-    from bridge.tracking.sweep import SlurmRequestError, check_request
+    from bridge.cluster.slurm import SlurmRequestError, check_request
 
     small = nodes(("node1", 2, 3900), ("node2", 1, 1900))
     check_request({"partition": "cpu", "cpus_per_task": 2, "mem_gb": 3}, small)
@@ -344,14 +344,14 @@ class FakeJob:
 def test_the_wait_names_what_jobs_wait_for_and_gives_up_on_what_never_comes(tmp_path, monkeypatch, caplog):
     from submitit.core.utils import UncompletedJobError
 
-    from bridge.tracking import sweep
+    from bridge.cluster import slurm as sweep
 
     assert sweep.expand_job_ids("7_[0-2,5%4]") == ["7_0", "7_1", "7_2", "7_5"] and sweep.expand_job_ids("8") == ["8"]
     jobs = [FakeJob(tmp_path, "7_0"), FakeJob(tmp_path, "7_1")]
     answers = iter([{"7_0": ("PENDING", "JobArrayTaskLimit"), "7_1": ("RUNNING", "None")},
                     {"7_0": ("PENDING", "PartitionTimeLimit"), "7_1": ("RUNNING", "None")}])
     monkeypatch.setattr(sweep, "squeue_states", lambda ids: next(answers))
-    caplog.set_level("INFO", logger="bridge.tracking.sweep")
+    caplog.set_level("INFO", logger="bridge.cluster.slurm")
     with pytest.raises(sweep.SlurmRequestError, match=r"Slurm job 7_0 can never start: pending \(PartitionTimeLimit\): "
                                                       r"hydra.launcher.timeout_min exceeds the partition's time limit"):
         sweep.wait_for(jobs, poll_s=0, status_every_s=0)
@@ -660,6 +660,13 @@ def freeze(slurm, job_id: str) -> None:
         os.kill(pid, signal.SIGSTOP)
 
 
+
+def job_dir(sweep_dir: Path, name: str) -> Path:
+    """A sweep job's folder, ``<sweep dir>/<name>-<hash of its overrides>`` (one job of that name here)."""
+    found = sorted(sweep_dir.glob(f"{name}-*"))
+    return found[0] if found else sweep_dir / f"{name}-(not yet)"
+
+
 @pytest.mark.slow
 def test_a_job_warned_of_its_time_limit_or_requeued_mid_training_resumes_in_the_same_mlflow_run(
         slurm, slurm_mlflow, tmp_path):
@@ -678,8 +685,9 @@ def test_a_job_warned_of_its_time_limit_or_requeued_mid_training_resumes_in_the_
     launcher = start_sweep(env, "train.py", sweep_dir, *TRAIN_TINY, "seed=0", "name=warned", "train.total_frames=512",
                            "train.eval_every=0", "train.checkpoint_every=64", "train.stop_at_success=null",
                            "hydra.launcher.signal_delay_s=170")
-    checkpoint = sweep_dir / "warned" / "checkpoint" / "checkpoint.pt"
-    wait_until(checkpoint.exists, "a first checkpoint", 300, launcher, sweep_dir)
+    wait_until(lambda: (job_dir(sweep_dir, "warned") / "checkpoint" / "checkpoint.pt").exists(), "a first checkpoint",
+               300, launcher, sweep_dir)
+    checkpoint = job_dir(sweep_dir, "warned") / "checkpoint" / "checkpoint.pt"
     job_id = wait_until(lambda: running_job(slurm), "the running job", 30, launcher, sweep_dir)
     freeze(slurm, job_id)
     hms = re.search(r"\bRunTime=([\d:]+)", slurm.run("scontrol", "show", "job", "-o", job_id).stdout).group(1)
@@ -689,7 +697,7 @@ def test_a_job_warned_of_its_time_limit_or_requeued_mid_training_resumes_in_the_
     wait_until(lambda: restarts(slurm, job_id) >= 1, "the job requeued", 120, launcher, sweep_dir)
     slurm.run("scontrol", "update", f"JobId={job_id}", "TimeLimit=10")
     warned = saved_frames(checkpoint)
-    resuming = f"resuming {(sweep_dir / 'warned').resolve()} at {warned} transitions"
+    resuming = f"resuming {job_dir(sweep_dir, 'warned').resolve()} at {warned} transitions"
     wait_until(lambda: resuming in job_logs(sweep_dir), "the job resume", 300, launcher, sweep_dir)
     freeze(slurm, job_id)  # as it starts training again
     slurm.run("scontrol", "requeue", job_id)
@@ -700,7 +708,7 @@ def test_a_job_warned_of_its_time_limit_or_requeued_mid_training_resumes_in_the_
     assert 0 < warned < 512 and f"Requeued job {job_id}" in logs
     requeued = int(re.search(r"SIGTERM: checkpointed at (\d+) transitions; the job is requeued by Slurm", logs)[1])
     assert warned < requeued < 512
-    assert f"resuming {(sweep_dir / 'warned').resolve()} at {requeued} transitions" in logs
+    assert f"resuming {job_dir(sweep_dir, 'warned').resolve()} at {requeued} transitions" in logs
     parent, children = sweep_runs(client, sweep_dir, "bridge-forward-rl")
     assert parent.info.status == "FINISHED", output[-3000:]
     (run,) = children  # the same MLflow run throughout
@@ -717,10 +725,11 @@ def test_an_rlhf_job_sent_sigterm_mid_round_checkpoints_and_resumes_that_round(s
     # 1000 reward epochs a round (a few seconds) leave time to freeze the job between its asking and its SAC.
     launcher = start_sweep(env, "rlhf.py", sweep_dir, *RLHF_TINY, "rlhf.reward_epochs=1000", "seed=0",
                            "name=terminated")
-    asked = sweep_dir / "terminated" / "preferences.jsonl"
-    # Round 1's comparisons are logged: it has asked and is fitting its reward, its SAC training is next.
-    wait_until(lambda: asked.exists() and '"round": 1,' in asked.read_text(), "round 1's comparisons", 300,
-               launcher, sweep_dir)
+    def asked():  # round 1's comparisons are logged: it has asked and is fitting its reward, its SAC training is next
+        log = job_dir(sweep_dir, "terminated") / "preferences.jsonl"
+        return log.exists() and '"round": 1,' in log.read_text()
+
+    wait_until(asked, "round 1's comparisons", 300, launcher, sweep_dir)
     job_id = wait_until(lambda: running_job(slurm), "the running job", 30, launcher, sweep_dir)
     freeze(slurm, job_id)
     slurm.run("scancel", "--signal=TERM", job_id)
@@ -736,7 +745,8 @@ def test_an_rlhf_job_sent_sigterm_mid_round_checkpoints_and_resumes_that_round(s
     (run,) = children
     assert run.info.status == "FINISHED" and run.data.tags["preempted"] == "SIGTERM at round 1: requeue"
     assert [m.step for m in client.get_metric_history(run.info.run_id, "reward/loss")] == [0, 1, 2]
-    assert len(asked.read_text().splitlines()) == run.data.metrics["final/queries"] == 12  # none asked twice
+    log = (job_dir(sweep_dir, "terminated") / "preferences.jsonl").read_text().splitlines()
+    assert len(log) == run.data.metrics["final/queries"] == 12  # none asked twice
 
 
 def job_processes(slurm, job_id: str) -> list[int]:

@@ -113,7 +113,7 @@ class ForwardTrainer:
         on_evaluation: called with each probe (progress bars).
         should_stop: asked between SAC updates and batches; when it returns True the trainer checkpoints and
             raises :class:`TrainingStopped`. A flag set by a signal handler, so that a signal never interrupts
-            torchrl mid-update (see ``bridge/tracking/preemption.py``).
+            torchrl mid-update (see ``bridge/cluster/preemption.py``).
         save: writes the checkpoint instead of the trainer's own file (given the trainer), for a caller whose
             checkpoint holds more than the agent (the RLHF loop's); with it, checkpoints are written as with a
             ``checkpoint_path``.

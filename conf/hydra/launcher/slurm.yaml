@@ -12,13 +12,13 @@
 # every round). On Slurm's warning signal (signal_delay_s before the time limit), a pre-emption or
 # `scancel --signal=TERM`, a job finishes the SAC update it is in, checkpoints (mid-round for launch/rlhf.py)
 # and is requeued (max_num_timeout times after a time limit); it continues in the same run folder and MLflow
-# run, while the launching process keeps waiting (bridge/tracking/preemption.py).
+# run, while the launching process keeps waiting (bridge/cluster/preemption.py).
 # The jobs must reach the MLflow store: set MLFLOW_TRACKING_URI (or mlflow.tracking_uri=) to a tracking
 # server or a PostgreSQL database (README, "Tracking server"); a sqlite file on NFS is not safe for many writers.
 defaults:
   - submitit_slurm
 
-_target_: hydra_plugins.bridge_rlhf.SlurmLauncher   # bridge.tracking.sweep.SlurmLauncher, registered by the sweep callback
+_target_: hydra_plugins.bridge_rlhf.SlurmLauncher   # bridge.cluster.slurm.SlurmLauncher, registered by the sweep callback
 timeout_min: 1440          # 24 h per allocation; a longer run is requeued and resumes from its checkpoint
 max_num_timeout: 5         # requeues after a time limit (6 days at most in all); pre-emptions do not count
 signal_delay_s: 300        # warn the job 5 min before its limit: time for one SAC update and a checkpoint

@@ -7,7 +7,7 @@ happens to be: usually inside a SAC update, where torchrl's ``to_module`` contex
 ``RuntimeError``, which Hydra records as a failed job and submitit hands back as the job's result, so the sweep
 died while Slurm went on running the requeued job. Here the handler only sets a flag:
 
-1. :func:`install` (called by :class:`bridge.tracking.sweep.SlurmLauncher` in the job, before the task runs)
+1. :func:`install` (called by :class:`bridge.cluster.slurm.SlurmLauncher` in the job, before the task runs)
    replaces submitit's SIGUSR2 and SIGTERM handlers by :meth:`Preemption.request`, keeping submitit's handler
    object for the requeue itself.
 2. The training loops ask :func:`stop_requested` between SAC updates; once it is set they write their
