@@ -1,12 +1,13 @@
 # make run   — set up .venv if missing, then the main job (launch/rlhf.py, the report's headline experiment)
-# make test  — set up .venv if missing, then the test suite
+# make test  — set up .venv if missing, then the whole test suite (what CI runs)
+# make test-fast — the fast tier, before every commit: no end-to-end jobs, servers or clusters (-m "not slow")
 # make bench — the benchmarks under launch/
 # make table2 — the report's Table 2 replicated over seeds, then its tables and figures (launch/report.py)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 ARGS ?=
 
-.PHONY: run test bench setup table2
+.PHONY: run test test-fast bench setup table2
 
 setup: $(VENV)/.installed
 
@@ -23,6 +24,9 @@ run: setup
 
 test: setup
 	$(PY) -m pytest -q $(ARGS)
+
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow" $(ARGS)
 
 bench: setup
 	$(PY) launch/bench_sim.py $(ARGS)

@@ -270,6 +270,7 @@ def test_a_buffer_saved_with_planes_first_loads_as_it_was(tmp_path):
         assert (loaded.buffer.storage._storage[: len(loaded.buffer)] == agent.buffer.storage._storage[: len(agent.buffer)]).all(), folder
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip_continues_the_counts(tmp_path):
     def trainer(agent):
         return ForwardTrainer(
@@ -290,6 +291,7 @@ def test_checkpoint_round_trip_continues_the_counts(tmp_path):
         torch.testing.assert_close(a, b)
 
 
+@pytest.mark.slow
 def test_training_on_gap_one_beats_random_play():
     torch.manual_seed(0)
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=2, channels=16, fc_layers=2, fc_width=64, batch_norm=False),
@@ -333,6 +335,7 @@ def plateau_trainer(patience, checkpoint_path=None, total_frames=640):
         GAP_1, checkpoint_path=checkpoint_path, seed=0)
 
 
+@pytest.mark.slow
 def test_patience_stops_a_training_whose_probe_stopped_rising_and_not_one_still_rising(monkeypatch):
     played = scripted_probes(monkeypatch, [0.2, 0.5, 0.5, 0.4, 0.5, 0.5, 0.9])  # best 0.5 at the second probe
     stuck = plateau_trainer(patience=96).run()
@@ -349,6 +352,7 @@ def test_patience_stops_a_training_whose_probe_stopped_rising_and_not_one_still_
     assert not patient.plateaued and patient.frames == 640 and len(played) == 20
 
 
+@pytest.mark.slow
 def test_a_resumed_training_remembers_its_best_probe(tmp_path, monkeypatch):
     scripted_probes(monkeypatch, [0.5, 0.3])
     first = plateau_trainer(patience=96, checkpoint_path=tmp_path, total_frames=96)

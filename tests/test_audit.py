@@ -112,6 +112,7 @@ def test_each_layout_shows_how_many_labelled_episodes_were_played_on_it(policy):
     assert "labels:" not in format_audit(audit_reward(policy, linear(THETA_STAR), SETTINGS, gamma=0.9))
 
 
+@pytest.mark.slow
 def test_a_new_policy_learns_from_the_audited_reward_alone_on_the_final_trainings_schedule():
     import sys
     from pathlib import Path

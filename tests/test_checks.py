@@ -118,12 +118,14 @@ def run_entry(tmp_path: Path, script: str, *overrides: str):
     ("train", ["reward=modularr"], "error: reward=modularr: allowed: one of linear, modular"),
     ("solve", ["gaps=3"], "error: gaps=3: allowed: a non-empty list of integers ≥ 1, e.g. [1, 2]"),
 ])
+@pytest.mark.slow
 def test_the_entry_points_refuse_in_one_line_with_status_2_and_no_run(tmp_path, script, overrides, line):
     out, store = run_entry(tmp_path, script, *overrides)
     assert out.returncode == 2 and out.stderr.strip().splitlines()[-1] == line and "Traceback" not in out.stderr
     assert not (store / "mlflow.db").exists()  # no MLflow run, not even a store, was created
 
 
+@pytest.mark.slow
 def test_a_sweep_with_a_bad_value_creates_no_job_run(tmp_path):
     out, store = run_entry(tmp_path, "rlhf", "-m", "seed=0,1", "agent.sac.gamma=2",
                            f"hydra.sweep.dir={tmp_path / 'sweep'}")
@@ -162,6 +164,7 @@ def test_a_corrected_rerun_of_a_folder_with_nothing_trained_starts_a_new_run(tmp
     assert not (tmp_path / RUN_ID_FILE).exists()  # other settings: a new run, whose parameters say 0.2
 
 
+@pytest.mark.slow
 def test_a_labelling_port_in_use_is_refused_before_the_run_exists(tmp_path):
     import socket
 

@@ -182,6 +182,7 @@ def test_a_stop_requested_while_waiting_stops_before_the_fit_and_the_resumed_rou
     assert (resumed.labels_used, resumed.labels_missing) == (2, 0) and resumed.state.finished
 
 
+@pytest.mark.slow
 def test_a_launched_run_whose_answers_never_come_says_it_used_no_labels(tmp_path):
     tiny = ["envs=4", "sim.gaps=[1,2]", "progress=false", "schedule.total_queries=4", "schedule.rounds=2",
             "rlhf.policy_episodes=4", "rlhf.reward_epochs=5", "rlhf.reward_batch_size=4", "rlhf.final_episodes=4",

@@ -74,6 +74,7 @@ def random_configurations(count, seed=0):
     return configs
 
 
+@pytest.mark.slow
 def test_fast_path_and_cvxpy_agree_on_a_thousand_random_structures():
     verdicts = {STABLE: 0, UNSTABLE: 0}
     for structure, holding in random_configurations(1000):

@@ -110,6 +110,7 @@ def test_a_key_appended_with_plus_is_refused_when_the_settings_are_built():
         task_settings(cfg.sim)
 
 
+@pytest.mark.slow
 def test_sim_backend_reaches_a_training_runs_environment(tmp_path):
     """``sim.backend=cvxpy`` on the command line is the backend every training episode solves with."""
     code = f"""
