@@ -102,6 +102,12 @@ def boolean() -> Rule:
     return Rule(lambda v: isinstance(v, bool), "true or false")
 
 
+def text(optional: bool = False) -> Rule:
+    """A non-empty string: a folder, a token (``null`` too if ``optional``)."""
+    return Rule(lambda v: (optional and v is None) or (isinstance(v, str) and v.strip() != ""),
+                "a non-empty string" + (" or null" if optional else ""))
+
+
 def either(*rules: Rule) -> Rule:
     """What any of ``rules`` accepts (``a number in [-1000, 1000] or null, or lowest_reward``)."""
     return Rule(lambda v: any(rule.accepts(v) for rule in rules), ", or ".join(rule.allowed for rule in rules))
@@ -117,19 +123,29 @@ def list_of(rule: Rule, non_empty: bool = True) -> Rule:
 PROBABILITY = number(0, 1)
 POSITIVE = number(0, low_open=True)
 SHARE = number(0, 1, low_open=True)  # a fraction that must be above 0: a success threshold, a discount
+# The RLHF loop's discount (${agent.sac.gamma} by default): below 0.01 returns differ by less than the teachers'
+# tie (1e-9), every random pair is a tie, and the loop waits forever for the strict preferences of its held-out pairs.
+DISCOUNT = number(0.01, 1)
 COUNT = whole(1)
 PORT = whole(0, 65535)
-SEED = whole(0, 2**32 - 1)  # numpy's and torch's seeds; the loop's round seeds (seed·1 000 003 + round) stay in 64 bits
+SEED = whole(0, 2**32 - 1)  # numpy's and torch's; the loop's round seeds (seed·1 000 003 + round) stay in 64 bits
 # Sizes that allocate: generous ceilings (the report's networks are 64 wide), below which the objects build.
 CHANNELS, WIDTH, LAYERS, ENSEMBLE = whole(1, 1024), whole(1, 4096), whole(0, 16), whole(1, 100)
 # Learning rates and weight decays above 1 drive float32 parameters to inf (NaN probabilities, "cannot be converted
 # to type float without overflow"); so do μ and rewards of no physical size (μ above about 1 never slides).
 RATE, DECAY, FRICTION = number(0, 1, low_open=True), number(0, 1), number(0, 10, low_open=True)
 NULL = Rule(lambda v: v is None, "null")
+# MLflow's stores: a database or a server (its file store refuses to open: "in maintenance mode").
+TRACKING_URI = Rule(lambda v: v is None or (isinstance(v, str) and re.match(
+    r"(sqlite|postgresql|mysql|mssql)(\+\w+)?://|https?://|databricks", v) is not None),
+    "null ($MLFLOW_TRACKING_URI, else sqlite:///outputs/mlflow.db), or a database or server: sqlite:///<file>, "
+    "postgresql://…, http(s)://…")
 
 # Keys of every entry point's composed config (dotted, ``fnmatch`` patterns); a key absent from a config is skipped.
 RULES: dict[str, Rule] = {
     "seed": SEED, "envs": whole(1, 4096), "threads": whole(1, 1024), "episodes": COUNT, "port": PORT,
+    "mlflow.tracking_uri": TRACKING_URI, "run_dir": text(), "resume": text(optional=True), "out": text(optional=True),
+    "token": text(optional=True),
     "progress": boolean(), "pictures": boolean(),
     "train.total_frames": COUNT, "train.frames_per_batch": COUNT, "train.eval_every": whole(0),  # 0: at the end only
     "train.total_episodes": whole(1, optional=True),
@@ -141,8 +157,9 @@ RULES: dict[str, Rule] = {
     "rlhf.final_episodes": whole(0), "rlhf.final_policy": choice("continue", "fresh"),
     "rlhf.final_stop_at_success": number(0, 1, True, False, True), "rlhf.final_eval_every": whole(0),
     "rlhf.final_probe_episodes": COUNT, "rlhf.final_patience": whole(1, optional=True),
-    "rlhf.checkpoint_every": COUNT, "rlhf.eval_episodes": COUNT, "rlhf.heldout_pairs": whole(0), "rlhf.gamma": SHARE,
-    "agent.sac.gamma": SHARE, "agent.sac.batch_size": whole(1, 65536), "agent.sac.lr": RATE, "agent.sac.weight_decay": DECAY,
+    "rlhf.checkpoint_every": COUNT, "rlhf.eval_episodes": COUNT, "rlhf.heldout_pairs": whole(0), "rlhf.gamma": DISCOUNT,
+    "agent.sac.gamma": SHARE, "agent.sac.batch_size": whole(1, 65536), "agent.sac.lr": RATE,
+    "agent.sac.weight_decay": DECAY,
     "agent.sac.tau": SHARE, "agent.sac.alpha_init": number(0, 100, low_open=True), "agent.sac.alpha_lr": RATE,
     # At most the entropy of a uniform choice of the six directions: a target above it drives α to inf.
     "agent.sac.target_entropy": number(0, math.log(6)),
@@ -155,16 +172,19 @@ RULES: dict[str, Rule] = {
     "agent.network.conv_layers": whole(0), "agent.network.channels": CHANNELS, "agent.network.fc_layers": LAYERS,
     "agent.network.fc_width": WIDTH, "agent.network.view_radius": COUNT,
     "agent.network.batch_norm": boolean(), "agent.network.dueling": boolean(),
-    "schedule.total_queries": whole(0), "schedule.rounds": COUNT, "schedule.initial_fraction": PROBABILITY,
-    "reward_model.ensemble_size": ENSEMBLE,
+    # schedule.rounds: the schedule holds a count per round (a billion rounds do not fit in memory).
+    "schedule.total_queries": whole(0), "schedule.rounds": whole(1, 10_000), "schedule.initial_fraction": PROBABILITY,
+    "reward_model.ensemble_size": ENSEMBLE, "reward_model.bootstrap": either(boolean(), NULL),
     "reward_model.model.normalisation": choice("report", "ball", "none"),
     "reward_model.model.optimizer": choice("adam", "nadam"), "reward_model.model.outcome": choice("joined", "added"), "reward_model.model.lr": RATE, "reward_model.model.weight_decay": DECAY,
     "reward_model.model.network.conv_layers": whole(0), "reward_model.model.network.channels": CHANNELS,
     "reward_model.model.network.fc_layers": LAYERS, "reward_model.model.network.fc_width": WIDTH,
-    "reward_model.model.network.view_radius": COUNT, "reward_model.model.outcome_lr": number(0, 1, low_open=True, optional=True),
+    "reward_model.model.network.view_radius": COUNT,
+    "reward_model.model.outcome_lr": number(0, 1, low_open=True, optional=True),
     "reward_model.model.bound": number(0, 1000, low_open=True),  # the CNN's largest reward: bound·tanh
-    "query.ensemble_size": whole(1, 100, optional=True), "query.oversampling": number(1, 1000), "query.rare_share": SHARE,
-    "feedback.mistake": PROBABILITY, "feedback.beta": number(0, low_open=True, optional=True),
+    "query.ensemble_size": whole(1, 100, optional=True), "query.oversampling": number(1, 1000),
+    "query.rare_share": SHARE,
+    "feedback.gamma": SHARE, "feedback.mistake": PROBABILITY, "feedback.beta": number(0, low_open=True, optional=True),
     "feedback.myopic": SHARE, "feedback.equal_threshold": number(0), "feedback.skip_threshold": number(optional=True),
     "feedback.max_pending": whole(0), "feedback.poll_seconds": number(0, 3600, low_open=True),
     "feedback.wait_seconds": number(0, optional=True), "feedback.port": PORT,
@@ -173,9 +193,9 @@ RULES: dict[str, Rule] = {
     # A grid under 5, or sim.max_blocks=2 (one hexagon): every episode is the same, nothing to prefer (the loop
     # waits forever for a strict preference) or to learn.
     "sim.grid_size": whole(5, 100), "sim.max_blocks": whole(3, 1000), "sim.friction": number(0, 10),
-    "sim.friction_range": either(list_of(FRICTION), NULL),  # the rest of sim: TaskSettings
+    "sim.friction_range": either(list_of(FRICTION), NULL), "sim.split_seed": SEED,  # the rest: TaskSettings
     "node_budget": COUNT, "gamma": SHARE, "layouts": choice("all", "report"),
-    "block_caps": list_of(whole(2, 999)),  # sim.max_blocks = cap + 1 "frictions": list_of(FRICTION), "gaps": list_of(COUNT),
+    "block_caps": list_of(whole(2, 999)), "frictions": list_of(FRICTION), "gaps": list_of(COUNT),  # max_blocks: cap + 1
 }
 # Where an entry point reads a key otherwise: launch/evaluate.py's ``seed: null`` is the run's own seed.
 ENTRY_RULES: dict[str, dict[str, Rule]] = {"evaluate": {"seed": whole(0, 2**32 - 1, optional=True)}}
@@ -260,8 +280,8 @@ def check_contradictions(cfg: DictConfig, entry_point: str, settings=None) -> No
                           "(or -m sim.friction=0.3,0.4,0.5)")
     gaps = cfg.get("gaps")  # launch/solve.py's and launch/towers_map.py's own
     if settings is not None and gaps is not None and any(not 1 <= g <= settings.grid_size - 2 for g in gaps):
-        raise ConfigError("gaps", list(gaps), f"allowed: gaps in 1..{settings.grid_size - 2} on "
-                                              f"sim.grid_size={settings.grid_size} (both supports must fit in the grid)")
+        raise ConfigError("gaps", list(gaps), f"allowed: gaps in 1..{settings.grid_size - 2} on sim.grid_size="
+                                              f"{settings.grid_size} (both supports must fit in the grid)")
     protocols = cfg.get("final_eval") or {}
     if settings is None or not protocols:
         return
