@@ -21,12 +21,15 @@ with status 2, or runs, and leaves no MLflow run RUNNING either way.
 
 from __future__ import annotations
 
+import atexit
 import functools
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -34,12 +37,17 @@ import pytest
 
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from hypothesis.configuration import set_hypothesis_home_dir
 from omegaconf import OmegaConf
 
 from bridge.checks import ConfigError, check_before_work, flat_items
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
+# Hypothesis keeps a cache of the source's constants (with its paths) in .hypothesis/: outside the tree instead.
+_HYPOTHESIS_HOME = tempfile.mkdtemp(prefix="hypothesis-")
+set_hypothesis_home_dir(_HYPOTHESIS_HOME)
+atexit.register(shutil.rmtree, _HYPOTHESIS_HOME, True)
 ENTRY_POINTS = ["rlhf", "train", "simulate", "solve", "label", "towers_map", "evaluate"]
 REQUIRED = {"label": ("run_dir=x",), "evaluate": ("run_dir=x",)}  # keys with no default (???)
 BUILT = ("rlhf", "train")  # the entry points whose objects are built here once the checks pass
@@ -157,7 +165,7 @@ def numeric_keys() -> tuple[tuple[str, tuple[str, ...], str, str], ...]:
         for key, value in leaves(entry_point, overrides).items():
             kind = _kind(value)
             if kind == "null" and not everywhere[key] - {"null"} <= {"int", "float", "list"}:
-                continue  # a string or a flag elsewhere (reward_model.bootstrap, mlflow.tracking_uri)
+                continue  # a string or a flag in another source: not a number
             if kind in ("int", "float", "list", "null"):
                 found.append((entry_point, overrides, key, kind))
     return tuple(found)
@@ -272,6 +280,7 @@ def outcome(entry_point: str, overrides: tuple[str, ...], key: str, text: str) -
 
 
 def test_the_surface_is_read_off_the_configs():
+    """The keys come from the composed configs: every kind, from defaults and from group options."""
     keys = {(key, kind) for _, _, key, kind in numeric_keys()}
     names = {key for key, _ in keys}
     # One of each kind, from the defaults and from group options only (query.ensemble_size is null in the default
@@ -321,8 +330,6 @@ def test_launch_rlhf_refuses_a_bad_value_in_one_line_or_runs_and_leaves_no_run_r
     a last line ``error: <key>=…`` (no traceback), or Hydra refuses the override while composing (status 1, its
     message naming the key, as in-process), or the job runs (status 0; a value that makes it long is stopped by
     SIGTERM after :data:`LIMIT` seconds). Whichever, no MLflow run is left RUNNING."""
-    import tempfile
-
     keys = [key for entry_point, overrides, key, _ in numeric_keys() if (entry_point, overrides) == ("rlhf", ())]
     key = data.draw(st.sampled_from(keys), label="key")
     text = data.draw(BAD_VALUES, label="value")
