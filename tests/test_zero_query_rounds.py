@@ -85,3 +85,15 @@ def test_the_loop_runs_a_round_with_no_query_and_goes_on(tmp_path, recorder):
     assert {c.round for c in loop.preferences.comparisons} == {1}
     final = [m for _, m in recorder.logged if "final/queries" in m]
     assert len(final) == 1 and final[0]["final/queries"] == 3
+
+
+def test_a_task_whose_random_play_theta_never_orders_strictly_is_refused_not_looped_on(tmp_path, recorder, monkeypatch):
+    monkeypatch.setattr(SyntheticTeacher, "preference", lambda self, a, b, rng: 0.5)  # every pair a tie
+    agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
+                     SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
+    cfg = RLHFConfig(policy_episodes=4, reward_epochs=10, reward_batch_size=4, final_episodes=4,
+                     final_stop_at_success=None, final_eval_every=0, eval_episodes=1, heldout_pairs=2)
+    with pytest.raises(ValueError, match=r"^rlhf\.heldout_pairs=2: random play on this task gave 0 pairs .* in 200 "):
+        RLHFLoop(agent, ensemble(), DisagreementQuery(ensemble_size=2), SyntheticTeacher(), [0, 3],
+                 lambda seed, reward: BridgeEnv(batch_size=(4,), settings=GAPS_1_2, reward=reward, seed=seed),
+                 cfg, GAPS_1_2, run_dir=tmp_path, tracker=recorder, seed=7)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import logging
 import time
 from pathlib import Path
@@ -397,13 +398,23 @@ class RLHFLoop:
         return metrics
 
     def _heldout_pairs(self):
-        """Random-play pairs with a strict θ* preference, for measuring preference accuracy."""
+        """Random-play pairs with a strict θ* preference, for measuring preference accuracy.
+
+        Raises:
+            ValueError: when random play on this task gives too few strictly ordered pairs (100 tries a pair).
+        """
         if self.cfg.heldout_pairs <= 0:
             return None
         rng = np.random.default_rng([self.seed, 999_999])
         teacher = SyntheticTeacher(gamma=self.cfg.gamma)
         firsts, seconds, labels = [], [], []
-        while len(labels) < self.cfg.heldout_pairs:
+        for tries in itertools.count():
+            if len(labels) >= self.cfg.heldout_pairs:
+                break
+            if tries >= 100 * self.cfg.heldout_pairs:
+                raise ValueError(f"rlhf.heldout_pairs={self.cfg.heldout_pairs}: random play on this task gave "
+                                 f"{len(labels)} pairs that θ* orders strictly in {tries} tries; allowed: fewer, "
+                                 f"or 0 (no held-out preference accuracy)")
             a, b = (self._random_episode(rng) for _ in range(2))
             mu = teacher.preference(a, b, rng)
             if mu in (0.0, 1.0):
