@@ -14,7 +14,8 @@ import pytest
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
-from bridge.checks import ConfigError, check_before_work, check_values, list_of, number, whole
+from bridge.checks import ConfigError, check_before_work, check_values
+from bridge.rules import list_of, number, whole
 from bridge.tracking.mlflow_run import MlflowRun
 
 ROOT = Path(__file__).resolve().parents[1]

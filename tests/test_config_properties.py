@@ -13,7 +13,7 @@ list with a bad item), one of three things must happen:
   steps once).
 
 Anything else (another exception from the checks, or one from building after they passed) is a value the
-checks let through that breaks later: a rule of :data:`bridge.checks.RULES` is missing or too wide.
+checks let through that breaks later: a rule of :data:`bridge.rules.RULES` is missing or too wide.
 
 The end-to-end property starts the real ``launch/rlhf.py`` (TINY) with one such value: it refuses it in one line
 with status 2, or runs, and leaves no MLflow run RUNNING either way.

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "bridge"
-LAYERS = [{"sim", "devices", "cluster"}, {"configs", "envs", "agents", "feedback"}, {"rlhf"}, {"tracking"},
+LAYERS = [{"sim", "devices", "cluster", "rules"}, {"configs", "envs", "agents", "feedback"}, {"rlhf"}, {"tracking"},
           {"study", "checks"}, {"experiment"}]
 
 
