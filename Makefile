@@ -34,7 +34,7 @@ bench: setup
 # make table2 SEEDS=0,1,2,3,4 LAUNCHER=workstation|slurm ARGS="threads=1 hydra.launcher.n_jobs=2"
 # Two sweeps, forward RL (launch/train.py) and the RLHF rows (launch/rlhf.py), each with an MLflow parent run;
 # ARGS go to both, TRAIN_ARGS / RLHF_ARGS to one (a reduced budget: TRAIN_ARGS=train.total_episodes=4000
-# RLHF_ARGS="rlhf.policy_episodes=100 rlhf.final_episodes=2000"). One folder holds the sweeps and report/.
+# RLHF_ARGS="rlhf.policy_episodes=100 final_train.total_episodes=2000"). One folder holds the sweeps and report/.
 SEEDS ?= 0,1,2
 LAUNCHER ?= workstation
 TABLE2_DIR := $(or $(TABLE2),outputs/table2/$(shell date +%Y-%m-%d_%H-%M-%S))

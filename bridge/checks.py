@@ -186,21 +186,33 @@ def check_before_work(cfg: DictConfig, entry_point: str):
             settings = task_settings(cfg.sim)
         check_networks(cfg, settings.grid_size)
     if cfg.get("schedule") is not None:
-        from bridge.rlhf.schedule import query_schedule
+        from hydra.utils import instantiate
 
-        s = cfg.schedule
-        with building("schedule.kind", s.kind):
-            query_schedule(s.total_queries, s.rounds, s.initial_fraction, s.kind)
+        with building("schedule.kind", cfg.schedule.kind):
+            instantiate(cfg.schedule)
     if cfg.get("query") is not None:
         from hydra.utils import instantiate
 
         with building("query", cfg.query.get("_target_", "").rsplit(".", 1)[-1]):
-            instantiate(cfg.query)
-    if entry_point == "rlhf" and cfg.get("rlhf") is not None:
-        from bridge.rlhf.loop import RLHFConfig
+            query = instantiate(cfg.query)
+        if cfg.get("reward_model") is not None:
+            from bridge.rlhf.queries import ensemble_size
 
+            with building("reward_model.ensemble_size", cfg.reward_model.get("ensemble_size")):
+                ensemble_size(cfg.reward_model.get("ensemble_size"), query)
+    if cfg.get("reward_model") is not None and cfg.reward_model.get("trainer") is not None:
+        from bridge.rlhf.reward_training import RewardTraining
+
+        with building("reward_model.trainer", None):
+            RewardTraining(**cfg.reward_model.trainer)
+    if entry_point == "rlhf" and cfg.get("rlhf") is not None:
+        from bridge.agents.training import TrainConfig
+        from bridge.rlhf.loop_config import RLHFConfig
+
+        with building("final_train", None):
+            final = TrainConfig(**cfg.final_train)
         with building("rlhf", None):
-            RLHFConfig(**cfg.rlhf)
+            RLHFConfig(**cfg.rlhf, final=final)
     if entry_point == "train" and cfg.get("train") is not None:
         from bridge.agents.training import TrainConfig
 

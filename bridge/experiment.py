@@ -13,6 +13,7 @@ from omegaconf import DictConfig
 
 from bridge.checks import ConfigError, check_preset
 from bridge.configs import task_settings
+from bridge.rules import RENAMED_SETTINGS
 from bridge.sim.observation import NUM_PLANES
 from bridge.cluster import preemption
 from bridge.tracking import MlflowRun, resolve_tracking_uri
@@ -23,9 +24,12 @@ from bridge.tracking.sweep_jobs import job_run_name, sweep_parent, swept_values
 if TYPE_CHECKING:
     from bridge.agents.sac import SACAgent
     from bridge.envs import BridgeEnv
+    from bridge.rlhf.queries import QueryStrategy
     from bridge.rlhf.reward_models import RewardEnsemble
+    from bridge.rlhf.reward_training import RewardTrainer
 
-__all__ = ["task_settings", "make_agent", "make_env_factory", "make_ensemble", "make_tracker", "make_protocols",
+__all__ = ["started_config", "task_settings", "make_agent", "make_env_factory", "ensemble_size", "make_ensemble", "make_reward_trainer",
+           "make_loop_config", "make_tracker", "make_protocols",
            "final_evaluation", "summary_line", "log_pictures", "log_run_artifacts", "check_resumed_config", "config_tags"]
 
 
@@ -52,18 +56,38 @@ def make_env_factory(cfg: DictConfig) -> Callable[[int, object], BridgeEnv]:
     return make_env
 
 
+def ensemble_size(cfg: DictConfig, query: QueryStrategy) -> int:
+    """The number of reward models of ``cfg`` for ``query`` (:func:`bridge.rlhf.queries.ensemble_size`)."""
+    from bridge.rlhf.queries import ensemble_size as size_for
+
+    return size_for(cfg.reward_model.get("ensemble_size"), query)
+
+
 def make_ensemble(cfg: DictConfig, size: int) -> RewardEnsemble:
-    """``size`` reward models of the chosen ``reward_model``, each initialised from its own seed and, unless
-    ``reward_model.bootstrap`` is false, fitted on its own bootstrap resample of the comparisons."""
+    """``size`` reward models of the chosen ``reward_model``, each initialised from its own seed, on the config's
+    device."""
     from hydra.utils import instantiate
 
+    from bridge.devices import resolve_device
     from bridge.rlhf.reward_models import RewardEnsemble
 
-    from bridge.devices import resolve_device
-
     members = [instantiate(cfg.reward_model.model, seed=cfg.seed * 100 + i) for i in range(size)]
-    ensemble = RewardEnsemble(members, bootstrap=cfg.reward_model.get("bootstrap"))
-    return ensemble.to(resolve_device(cfg.get("device") or "cpu"))
+    return RewardEnsemble(members).to(resolve_device(cfg.get("device") or "cpu"))
+
+
+def make_reward_trainer(cfg: DictConfig, ensemble: RewardEnsemble) -> RewardTrainer:
+    """The trainer of ``ensemble`` under ``reward_model.trainer`` (the one place reward training is set)."""
+    from bridge.rlhf.reward_training import RewardTrainer, RewardTraining
+
+    return RewardTrainer(ensemble, RewardTraining(**cfg.reward_model.trainer))
+
+
+def make_loop_config(cfg: DictConfig):
+    """The loop's :class:`~bridge.rlhf.loop.RLHFConfig` from ``rlhf`` and the final training's ``final_train``."""
+    from bridge.agents.training import TrainConfig
+    from bridge.rlhf.loop_config import RLHFConfig
+
+    return RLHFConfig(**cfg.rlhf, final=TrainConfig(**cfg.final_train))
 
 
 # Overrides that change where or how visibly a run goes, not what it computes: left out of the ``overrides`` tag.
@@ -220,11 +244,48 @@ def log_run_artifacts(tracker: MlflowRun, run_dir: Path, files: Mapping[str, str
 # (a run started before a preset had one goes on).
 RESUMABLE_CHANGES = ("progress", "threads", "device", "mlflow.", "report_row", "entry_point", "train.total_frames", "train.total_episodes",
                      "train.stop_at_success", "train.patience", "train.eval_every", "train.checkpoint_every",
-                     "rlhf.checkpoint_every", "rlhf.final_probe_episodes", "rlhf.final_patience")
+                     "rlhf.checkpoint_every", "final_train.eval_episodes", "final_train.patience")
 # Settings added after runs were started, with the value those runs had without the key: such a run goes on.
-ADDED_SETTINGS = {"reward_model.model.outcome": "joined", "reward_model.model.outcome_lr": "None",
-                  "rlhf.reward_init": "continue", "rlhf.final_policy": "continue", "feedback.wait_seconds": "None"}
+ADDED_SETTINGS = {"reward_model.model.outcome": "joined", "reward_model.trainer.outcome_lr": "None",
+                  "reward_model.trainer.init": "continue", "rlhf.final_policy": "continue",
+                  "feedback.wait_seconds": "None"}
 RUN_CONFIG = "run_config.yaml"
+
+
+def started_config(run_dir: Path) -> DictConfig:
+    """The composed config a run was started with (``.hydra/config.yaml``), in today's key names.
+
+    Raises:
+        FileNotFoundError: naming what is missing, when ``run_dir`` is not a run folder with a checkpoint.
+    """
+    from omegaconf import OmegaConf
+
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"no run folder {run_dir}")
+    config = run_dir / ".hydra" / "config.yaml"
+    if not config.is_file():
+        raise FileNotFoundError(f"{run_dir} has no .hydra/config.yaml: run_dir must be a folder that "
+                                f"launch/train.py or launch/rlhf.py wrote (e.g. outputs/train/<name>)")
+    if not any((run_dir / name / "checkpoint.pt").is_file() for name in ("checkpoint", "checkpoint.old")):
+        raise FileNotFoundError(f"{run_dir} has no checkpoint (checkpoint/checkpoint.pt) yet: nothing to evaluate")
+    cfg = OmegaConf.load(config)
+    absent = object()
+    for old, new in RENAMED_SETTINGS.items():
+        value = OmegaConf.select(cfg, old, default=absent)
+        if value is absent:
+            continue
+        parent, _, leaf = old.rpartition(".")
+        del OmegaConf.select(cfg, parent)[leaf]
+        if value is not None or OmegaConf.select(cfg, new, default=None) is None:
+            OmegaConf.update(cfg, new, value, force_add=True)
+    model = OmegaConf.select(cfg, "reward_model.model._target_", default="") or ""
+    if model.endswith("CNNRewardModel") and OmegaConf.select(cfg, "reward_model.trainer.optimizer") is None:
+        OmegaConf.update(cfg, "reward_model.trainer.optimizer", "nadam", force_add=True)  # the CNN's, before the key
+    if "final_train" in cfg and "rlhf" in cfg:  # the final training's keys the old names had fixed
+        for key, value in {"total_frames": None, "frames_per_batch": 64, "success_window": 100,
+                           "checkpoint_every": cfg.rlhf.get("checkpoint_every", 10_000)}.items():
+            cfg.final_train.setdefault(key, value)
+    return cfg
 
 
 def check_resumed_config(cfg: DictConfig, run_dir: Path) -> None:

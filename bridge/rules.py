@@ -105,7 +105,7 @@ COUNT = whole(1)
 PORT = whole(0, 65535)
 SEED = whole(0, 2**32 - 1)  # numpy's and torch's; the loop's round seeds (seed·1 000 003 + round) stay in 64 bits
 # Sizes that allocate: generous ceilings (the report's networks are 64 wide), below which the objects build.
-CHANNELS, WIDTH, LAYERS, ENSEMBLE = whole(1, 1024), whole(1, 4096), whole(0, 16), whole(1, 100)
+CHANNELS, WIDTH, LAYERS, ENSEMBLE = whole(1, 1024), whole(1, 4096), whole(0, 16), whole(1, 100, optional=True)  # null: the query strategy's own
 # Learning rates and weight decays above 1 drive float32 parameters to inf (NaN probabilities, "cannot be converted
 # to type float without overflow"); so do μ and rewards of no physical size (μ above about 1 never slides).
 RATE, DECAY, FRICTION = number(0, 1, low_open=True), number(0, 1), number(0, 10, low_open=True)
@@ -122,16 +122,14 @@ RULES: dict[str, Rule] = {
     "mlflow.tracking_uri": TRACKING_URI, "run_dir": text(), "resume": text(optional=True), "out": text(optional=True),
     "token": text(optional=True),
     "progress": boolean(), "pictures": boolean(),
-    "train.total_frames": COUNT, "train.frames_per_batch": COUNT, "train.eval_every": whole(0),  # 0: at the end only
-    "train.total_episodes": whole(1, optional=True),
-    "train.eval_episodes": COUNT, "train.checkpoint_every": COUNT, "train.stop_at_success": number(0, 1, True, False, True),
-    "train.patience": whole(1, optional=True), "train.success_window": COUNT,
+    # train.* (launch/train.py) and final_train.* (launch/rlhf.py's final training) are the same schedule.
+    **{f"{block}.{key}": rule for block in ("train", "final_train") for key, rule in {
+        "total_frames": whole(1, optional=True), "total_episodes": whole(1, optional=True),
+        "frames_per_batch": COUNT, "eval_every": whole(0),  # 0: at the end only
+        "eval_episodes": COUNT, "checkpoint_every": COUNT, "stop_at_success": number(0, 1, True, False, True),
+        "patience": whole(1, optional=True), "success_window": COUNT}.items()},
     "reward": choice("linear", "modular"),
-    "rlhf.policy_episodes": whole(0), "rlhf.reward_epochs": whole(0), "rlhf.reward_batch_size": COUNT,
-    "rlhf.reward_buffer": COUNT, "rlhf.reward_init": choice("continue", "fresh"), "rlhf.relabel": boolean(),
-    "rlhf.final_episodes": whole(0), "rlhf.final_policy": choice("continue", "fresh"),
-    "rlhf.final_stop_at_success": number(0, 1, True, False, True), "rlhf.final_eval_every": whole(0),
-    "rlhf.final_probe_episodes": COUNT, "rlhf.final_patience": whole(1, optional=True),
+    "rlhf.policy_episodes": whole(0), "rlhf.relabel": boolean(), "rlhf.final_policy": choice("continue", "fresh"),
     "rlhf.checkpoint_every": COUNT, "rlhf.eval_episodes": COUNT, "rlhf.heldout_pairs": whole(0), "rlhf.gamma": DISCOUNT,
     "agent.sac.gamma": SHARE, "agent.sac.batch_size": whole(1, 65536), "agent.sac.lr": RATE,
     "agent.sac.weight_decay": DECAY,
@@ -145,19 +143,24 @@ RULES: dict[str, Rule] = {
     "agent.sac.loss_function": choice("smooth_l1", "l2"),
     # conv_layers and view_radius: also against sim.grid_size (check_networks).
     "agent.network.conv_layers": whole(0), "agent.network.channels": CHANNELS, "agent.network.fc_layers": LAYERS,
-    "agent.network.fc_width": WIDTH, "agent.network.view_radius": COUNT,
+    "agent.network.fc_width": WIDTH, "agent.network.view_radius": whole(1, optional=True),
     "agent.network.batch_norm": boolean(), "agent.network.dueling": boolean(),
     # schedule.rounds: the schedule holds a count per round (a billion rounds do not fit in memory).
     "schedule.total_queries": whole(0), "schedule.rounds": whole(1, 10_000), "schedule.initial_fraction": PROBABILITY,
-    "reward_model.ensemble_size": ENSEMBLE, "reward_model.bootstrap": either(boolean(), NULL),
+    "reward_model.ensemble_size": ENSEMBLE,
+    "reward_model.trainer.epochs": whole(0), "reward_model.trainer.batch_size": COUNT,
+    "reward_model.trainer.buffer": COUNT, "reward_model.trainer.init": choice("continue", "fresh"),
+    "reward_model.trainer.optimizer": choice("adam", "nadam"), "reward_model.trainer.lr": RATE,
+    "reward_model.trainer.weight_decay": DECAY,
+    "reward_model.trainer.outcome_lr": number(0, 1, low_open=True, optional=True),
+    "reward_model.trainer.bootstrap": either(boolean(), NULL),
     "reward_model.model.normalisation": choice("report", "ball", "none"),
-    "reward_model.model.optimizer": choice("adam", "nadam"), "reward_model.model.outcome": choice("joined", "added"), "reward_model.model.lr": RATE, "reward_model.model.weight_decay": DECAY,
+    "reward_model.model.outcome": choice("joined", "added"),
     "reward_model.model.network.conv_layers": whole(0), "reward_model.model.network.channels": CHANNELS,
     "reward_model.model.network.fc_layers": LAYERS, "reward_model.model.network.fc_width": WIDTH,
-    "reward_model.model.network.view_radius": COUNT,
-    "reward_model.model.outcome_lr": number(0, 1, low_open=True, optional=True),
+    "reward_model.model.network.view_radius": whole(1, optional=True),
     "reward_model.model.bound": number(0, 1000, low_open=True),  # the CNN's largest reward: bound·tanh
-    "query.ensemble_size": whole(1, 100, optional=True), "query.oversampling": number(1, 1000),
+    "query.oversampling": number(1, 1000),
     "query.rare_share": SHARE,
     "feedback.gamma": SHARE, "feedback.mistake": PROBABILITY, "feedback.beta": number(0, low_open=True, optional=True),
     "feedback.myopic": SHARE, "feedback.equal_threshold": number(0), "feedback.skip_threshold": number(optional=True),
@@ -174,3 +177,16 @@ RULES: dict[str, Rule] = {
 }
 # Where an entry point reads a key otherwise: launch/evaluate.py's ``seed: null`` is the run's own seed.
 ENTRY_RULES: dict[str, dict[str, Rule]] = {"evaluate": {"seed": whole(0, 2**32 - 1, optional=True)}}
+# Settings renamed since runs were started: the old key → the new one (a started run's config and its logged
+# parameters are read in the new names: bridge.experiment.started_config, the report's comparison).
+RENAMED_SETTINGS = {
+    "rlhf.reward_epochs": "reward_model.trainer.epochs", "rlhf.reward_batch_size": "reward_model.trainer.batch_size",
+    "rlhf.reward_buffer": "reward_model.trainer.buffer", "rlhf.reward_init": "reward_model.trainer.init",
+    "reward_model.bootstrap": "reward_model.trainer.bootstrap", "reward_model.model.lr": "reward_model.trainer.lr",
+    "reward_model.model.optimizer": "reward_model.trainer.optimizer",
+    "reward_model.model.weight_decay": "reward_model.trainer.weight_decay",
+    "reward_model.model.outcome_lr": "reward_model.trainer.outcome_lr",
+    "rlhf.final_episodes": "final_train.total_episodes", "rlhf.final_stop_at_success": "final_train.stop_at_success",
+    "rlhf.final_eval_every": "final_train.eval_every", "rlhf.final_probe_episodes": "final_train.eval_episodes",
+    "rlhf.final_patience": "final_train.patience", "query.ensemble_size": "reward_model.ensemble_size",
+}

@@ -1,7 +1,8 @@
 # The report's headline experiment: python launch/rlhf.py
-# Compose: reward_model=linear|linear_report|cnn|cnn_small|cnn_report query=random|disagreement|entropy|info_gain
-#          feedback=synthetic|person|human schedule=hyperbolic|constant|inverse_quadratic sim=default|towers
-#          presets: +experiment=quick|general|general_friction|rlhf_linear|...|report (conf/experiment/)
+# Compose: reward_model=linear|linear_report|cnn|cnn_small|cnn_report|cnn_egocentric
+#          query=random|disagreement|entropy|info_gain|outcomes  feedback=synthetic|person|human
+#          schedule=hyperbolic|constant|inverse_quadratic  sim=default|towers  agent=fast|small|paper|egocentric
+#          presets: +experiment=<name> (conf/experiment/; +experiment=debug shrinks any run for tests)
 defaults:
   - sim: default
   - agent: fast
@@ -11,6 +12,9 @@ defaults:
   - schedule: hyperbolic
   - eval@final_eval.report: report          # the evaluation protocols run on the finished policy (conf/eval/):
   - eval@final_eval.sampled: sampled        #   add one with +eval@final_eval.heldout=heldout, drop one with ~eval@final_eval.sampled
+  - rlhf_schema@rlhf                        # the blocks below are checked against bridge/configs.py's schemas
+  - train_schema@final_train
+  - mlflow_schema@mlflow
   - override hydra/callbacks: mlflow_sweep   # a parent MLflow run per -m sweep
   - _self_
 
@@ -21,21 +25,23 @@ device: auto             # where the networks run: cpu | cuda | cuda:<index> | a
 
 rlhf:
   policy_episodes: 1000       # SAC episodes per round
-  reward_epochs: 1000         # passes over the reward buffer per round
-  reward_batch_size: 32
-  reward_buffer: 100          # fit on the last N comparisons (FIFO)
-  reward_init: continue       # each round's fit starts from the last round's reward; fresh: from the initial one
   relabel: true               # keep the replay buffer, relabel it after each fit (false: empty it, the original)
-  final_episodes: 20000       # SAC on the final reward after the last round ...
-  final_policy: continue      # ... from the rounds' policy; fresh: from a new agent, empty buffer
-  final_stop_at_success: 0.95 # ... stopping once a greedy probe reaches this on every gap (null: never)
-  final_eval_every: 10000     # transitions between probes (the reported figures come from final_eval afterwards)
-  final_probe_episodes: 1     # greedy probe episodes per gap, training tasks (the report's task is one episode a gap)
-  final_patience: 30000       # ... or once no probe has beaten its best mean success for this many transitions (null: never)
-  checkpoint_every: 10000     # transitions between checkpoints inside a round's or the final SAC training
+  final_policy: continue      # the final training starts from the rounds' policy; fresh: a new agent, empty buffer
+  checkpoint_every: 10000     # transitions between checkpoints inside a round's SAC training
   eval_episodes: 20           # sampled episodes per gap in each round's evaluation
   heldout_pairs: 200          # random-play pairs labelled by θ*, for preference accuracy
   gamma: ${agent.sac.gamma}
+
+final_train:                  # SAC on the final reward after the last round: the keys of train.* (conf/train.yaml)
+  total_frames: null          # no transition budget: total_episodes ends it
+  total_episodes: 20000
+  frames_per_batch: 64
+  eval_every: 10000           # transitions between greedy probes on training tasks (final_eval gives the figures)
+  eval_episodes: 1            # probe episodes per gap (the report's task is one episode a gap)
+  checkpoint_every: 10000
+  stop_at_success: 0.95       # stop once a probe reaches this on every gap (null: never)
+  patience: null              # or once no probe has beaten its best mean success for this many transitions
+  success_window: 100
 
 mlflow:
   experiment: bridge-rlhf

@@ -4,6 +4,8 @@ defaults:
   - agent: fast          # fast (default, measured) | small | paper (the report's annex A.2)
   - eval@final_eval.report: report          # the evaluation protocols run on the finished policy (conf/eval/):
   - eval@final_eval.sampled: sampled        #   add one with +eval@final_eval.heldout=heldout, drop one with ~eval@final_eval.sampled
+  - train_schema@train                      # checked against bridge/configs.py's schemas
+  - mlflow_schema@mlflow
   - override hydra/callbacks: mlflow_sweep   # a parent MLflow run per -m sweep
   - _self_
 
@@ -14,7 +16,8 @@ threads: 2               # torch threads
 device: auto             # where the networks run: cpu | cuda | cuda:<index> | auto (the GPU if torch sees one)
 
 train:
-  total_frames: 300000   # environment transitions (both robots' actions)
+  total_frames: 300000   # environment transitions (both robots' actions); null: total_episodes ends it
+  total_episodes: null   # also stop after this many episodes
   frames_per_batch: 64
   eval_every: 10000      # a greedy probe of every gap (it decides when to stop; final_eval gives the figures)
   eval_episodes: 100     # probe episodes per gap, on training tasks

@@ -17,13 +17,12 @@ as high as the bridge.
 
 ``--refit LABELS`` asks what another fit would have learned from the same labels: instead of the run's
 ``reward_model.pt``, a fresh reward of the run's reward model (with the ``key=value`` overrides that follow,
-e.g. ``reward_model.model.outcome=added rlhf.reward_epochs=333``) is fitted on those of the run's
-``preferences.jsonl`` (``first:N``, ``last:N`` or ``all``), ``rlhf.reward_epochs`` epochs in batches of
-``rlhf.reward_batch_size``, and audited against the run's policy; the labels it did not see measure its accuracy.
+e.g. ``reward_model.model.outcome=added reward_model.trainer.epochs=333``) is fitted on those of the run's
+``preferences.jsonl`` (``first:N``, ``last:N`` or ``all``) as ``reward_model.trainer`` says, and audited against the run's policy; the labels it did not see measure its accuracy.
 
 ``--new-policy`` asks what the reward (the run's, or the refit) teaches on its own: a new agent of the run's
 ``agent`` settings, seeded by ``--seed``, is trained on it with the schedule of the run's final training
-(``rlhf.final_episodes``, its probe and stop; overrides such as ``rlhf.final_episodes=2000`` change it), and that
+(``final_train.*``; overrides such as ``final_train.total_episodes=2000`` change it), and that
 policy is audited instead of the run's. A failure the run's policy shares with the new one is the reward's; one
 the new policy does not repeat came from the policy's training.
 """
@@ -38,8 +37,8 @@ import time
 from pathlib import Path
 
 import torch
+from hydra.utils import instantiate
 
-from evaluate import run_config  # launch/evaluate.py: the config a run folder was started with
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -98,7 +97,7 @@ def refit(cfg, comparisons: list, selection: tuple[str, int | None], seed: int):
     """A fresh reward fitted on the selected comparisons, and the accuracy on the others (ties left out)."""
     import numpy as np
 
-    from bridge.experiment import make_ensemble
+    from bridge.experiment import ensemble_size, make_ensemble, make_reward_trainer
     from bridge.rlhf.preferences import EpisodeBatch
 
     which, n = selection
@@ -110,8 +109,8 @@ def refit(cfg, comparisons: list, selection: tuple[str, int | None], seed: int):
         seen, unseen = comparisons[:n], comparisons[n:]
     else:
         seen, unseen = comparisons[-n:], comparisons[:-n]
-    ensemble = make_ensemble(cfg, cfg.reward_model.ensemble_size)
-    ensemble.fit(seen, cfg.rlhf.gamma, cfg.rlhf.reward_epochs, cfg.rlhf.reward_batch_size, np.random.default_rng(seed))
+    ensemble = make_ensemble(cfg, ensemble_size(cfg, instantiate(cfg.query)))
+    make_reward_trainer(cfg, ensemble).fit(seen, cfg.rlhf.gamma, np.random.default_rng(seed))
     decided = [c for c in unseen if c.label != 0.5]
     if not decided:
         return ensemble, seen, None
@@ -123,11 +122,11 @@ def refit(cfg, comparisons: list, selection: tuple[str, int | None], seed: int):
 
 def train_new_policy(cfg, reward, seed: int, report=print):
     """A new agent of ``cfg.agent`` trained on ``reward`` alone, as the run's final training would train it
-    (:func:`bridge.rlhf.loop.final_training`); returns it and its training's progress. ``report`` gets a line
+    (``final_train``); returns it and its training's progress. ``report`` gets a line
     per probe."""
     from bridge.agents.training import ForwardTrainer
-    from bridge.experiment import make_agent, make_env_factory, task_settings
-    from bridge.rlhf.loop import RLHFConfig, final_training, round_seed
+    from bridge.experiment import make_agent, make_env_factory, make_loop_config, task_settings
+    from bridge.rlhf.loop_config import round_seed
 
     reward.eval()
     for parameter in reward.parameters():
@@ -140,7 +139,7 @@ def train_new_policy(cfg, reward, seed: int, report=print):
         report(f"  new policy, probe at {progress.frames} transitions ({(time.perf_counter() - start) / 60:.1f} min): "
                + " ".join(f"gap {g} {r.success_rate:.2f}" for g, r in results.items()))
 
-    trainer = ForwardTrainer(agent, lambda s: make_env(s, reward), final_training(RLHFConfig(**cfg.rlhf)),
+    trainer = ForwardTrainer(agent, lambda s: make_env(s, reward), make_loop_config(cfg).final,
                              task_settings(cfg.sim), seed=round_seed(seed, cfg.schedule.rounds), on_evaluation=probe)
     return agent, trainer.run()
 
@@ -163,7 +162,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     from bridge.agents.checkpoint import load_checkpoint
     from bridge.agents.evaluate import policy_logits
-    from bridge.experiment import make_agent, make_ensemble, task_settings
+    from bridge.experiment import ensemble_size, make_agent, make_ensemble, started_config, task_settings
     from bridge.rlhf.audit import audit_reward, format_audit, labelled_layouts
     from bridge.rlhf.preferences import PreferenceLog
     from bridge.sim.distribution import PARTS
@@ -172,7 +171,7 @@ def main(argv: list[str] | None = None) -> None:
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # its buffer's INFO lines would interleave with the table
     run_dir = args.run_dir.resolve()
     try:
-        cfg = run_config(run_dir)
+        cfg = started_config(run_dir)
     except FileNotFoundError as err:
         sys.exit(f"error: {err}")
     agent = make_agent(cfg, device="cpu")
@@ -183,7 +182,7 @@ def main(argv: list[str] | None = None) -> None:
     log = run_dir / "preferences.jsonl"
     comparisons = PreferenceLog(log).comparisons if log.is_file() else None
     if args.refit is None:
-        ensemble = make_ensemble(cfg, cfg.reward_model.ensemble_size)
+        ensemble = make_ensemble(cfg, ensemble_size(cfg, instantiate(cfg.query)))
         if finished:
             ensemble.load_state_dict(torch.load(run_dir / "reward_model.pt", map_location="cpu"))
             title = f"{run_dir.name}, its learned reward"
@@ -197,7 +196,7 @@ def main(argv: list[str] | None = None) -> None:
         refit_cfg = with_overrides(cfg, args.overrides)
         ensemble, seen, accuracy = refit(refit_cfg, comparisons, args.refit, args.seed)
         title = (f"{run_dir.name}, a reward refitted on {len(seen)} of its labels ({':'.join(map(str, filter(None, args.refit)))}"
-                 f"{', ' + ' '.join(args.overrides) if args.overrides else ''}), {refit_cfg.rlhf.reward_epochs} epochs"
+                 f"{', ' + ' '.join(args.overrides) if args.overrides else ''}), {refit_cfg.reward_model.trainer.epochs} epochs"
                  + (f"; accuracy on the {accuracy[1]} other decided labels {accuracy[0]:.2f}" if accuracy else ""))
     if args.new_policy:
         training_cfg = with_overrides(cfg, args.overrides)

@@ -24,12 +24,15 @@ import torch
 
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACAgent, SACConfig
+from bridge.agents.training import TrainConfig
 from bridge.envs import BridgeEnv
 from bridge.feedback.store import QueryStore
-from bridge.rlhf.feedback import HumanFeedback, SyntheticTeacher
-from bridge.rlhf.loop import RLHFConfig, RLHFLoop
+from bridge.rlhf.teachers import HumanFeedback, SyntheticTeacher
+from bridge.rlhf.loop import RLHFLoop
+from bridge.rlhf.loop_config import RLHFConfig
 from bridge.rlhf.queries import RandomQuery
 from bridge.rlhf.reward_models import LinearRewardModel, RewardEnsemble
+from bridge.rlhf.reward_training import RewardTrainer, RewardTraining
 from bridge.rlhf.schedule import query_schedule
 from bridge.sim import TaskSettings
 from bridge.sim.observation import NUM_PLANES
@@ -40,9 +43,11 @@ def make_loop(run_dir: Path, feedback, rounds: int, queries: int) -> RLHFLoop:
     torch.manual_seed(0)
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=32, batch_norm=False),
                      SACConfig(batch_size=128, lr=3e-4, weight_decay=0.0, tau=5e-3, updates_per_step=0.25, warmup=500))
-    cfg = RLHFConfig(policy_episodes=100, reward_epochs=100, final_episodes=0, final_stop_at_success=None,
+    cfg = RLHFConfig(policy_episodes=100, final=TrainConfig(total_frames=None, total_episodes=0, stop_at_success=None,
+                                                          checkpoint_every=10_000),
                      eval_episodes=2, heldout_pairs=20)
-    return RLHFLoop(agent, RewardEnsemble([LinearRewardModel(seed=0, lr=1e-2)]), RandomQuery(), feedback,
+    reward = RewardTrainer(RewardEnsemble([LinearRewardModel(seed=0)]), RewardTraining(epochs=100, lr=1e-2))
+    return RLHFLoop(agent, reward, RandomQuery(), feedback,
                     query_schedule(queries, rounds), lambda seed, reward: BridgeEnv(batch_size=(16,), reward=reward,
                                                                                     seed=seed),
                     cfg, TaskSettings(), run_dir=run_dir, seed=0)

@@ -5,10 +5,10 @@
     python launch/bench_reward_fit.py --reward-model cnn_report --epochs 50         # the report's network (batch norm)
     python launch/bench_reward_fit.py --noise    # and a third fit: the per-subset path, each batch's pairs sorted
 
-Both fits are ``RewardEnsemble.fit`` as a round calls it (``rlhf.reward_epochs`` epochs over the last
-``rlhf.reward_buffer`` comparisons in batches of ``rlhf.reward_batch_size``), from the same initialisation and
+Both fits are ``RewardTrainer.fit`` as a round calls it (``reward_model.trainer.epochs`` epochs over the last
+``reward_model.trainer.buffer`` comparisons in batches of ``reward_model.trainer.batch_size``), from the same initialisation and
 the same generator, once with ``dedupe=False`` (every mini-batch as two ``returns`` of its episodes) and once
-with the default path (:class:`bridge.rlhf.reward_models.StepTable`). It prints how many of the steps are
+with the default path (:class:`bridge.rlhf.reward_training.StepTable`). It prints how many of the steps are
 distinct, over the whole fit and per mini-batch, the seconds of each fit and their ratio, and how far apart
 the two fits' parameters, losses and preference probabilities on the comparisons end up. The two paths add
 the same terms in another order; over thousands of Adam steps such rounding differences grow (a ReLU crossed
@@ -28,10 +28,11 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from bridge.configs import task_settings
-from bridge.experiment import make_ensemble
-from bridge.rlhf.feedback import SyntheticTeacher
+from bridge.experiment import make_ensemble, make_reward_trainer
+from bridge.rlhf.teachers import SyntheticTeacher
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
-from bridge.rlhf.reward_models import CNNRewardModel, RewardEnsemble, StepTable
+from bridge.rlhf.reward_models import CNNRewardModel
+from bridge.rlhf.reward_training import RewardTrainer, StepTable
 from bridge.sim import StabilityCache, play_random_episode
 from bridge.sim.distribution import draw_episode
 from bridge.sim.episode import Episode
@@ -44,7 +45,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--reward-model", default="cnn", help="conf/reward_model/<name>.yaml (default cnn)")
     parser.add_argument("--log", type=Path, default=None,
                         help="a run's preferences.jsonl: fit on its last comparisons (default: random-play pairs)")
-    parser.add_argument("--epochs", type=int, default=None, help="default: rlhf.reward_epochs (1000)")
+    parser.add_argument("--epochs", type=int, default=None, help="default: reward_model.trainer.epochs (1000)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--noise", action="store_true",
@@ -71,16 +72,16 @@ def random_comparisons(cfg, n: int, seed: int) -> list[Comparison]:
     return out
 
 
-def duplication(ensemble: RewardEnsemble, comparisons: list[Comparison], gamma: float, epochs: int,
+def duplication(trainer: RewardTrainer, comparisons: list[Comparison], gamma: float, epochs: int,
                 batch_size: int, seed: int) -> tuple[int, int, float]:
     """Real steps of both sides, distinct ones, and the mean share of distinct steps in a mini-batch (of the
     first member's order, drawn as the fit draws it)."""
-    member = ensemble.members[0]
+    member = trainer.ensemble.members[0]
     first, second = (EpisodeBatch.of([getattr(c, side) for c in comparisons], gamma, True)
                      for side in ("first", "second"))
     table = StepTable.of(first, second, member.step_index)
     n, rng = len(comparisons), np.random.default_rng(seed)
-    sample = rng.integers(0, n, size=n) if ensemble.bootstrap else np.arange(n)
+    sample = rng.integers(0, n, size=n) if trainer.bootstrap else np.arange(n)
     shares = []
     for _ in range(epochs):
         for index in np.array_split(sample[rng.permutation(n)], max(1, -(-n // batch_size))):
@@ -96,33 +97,36 @@ def main(argv: list[str] | None = None) -> None:
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
         cfg = compose("rlhf", overrides=[f"reward_model={args.reward_model}", f"seed={args.seed}", "device=cpu",
                                          *args.overrides])
-    rl = cfg.rlhf
-    epochs = args.epochs if args.epochs is not None else rl.reward_epochs
+    rl, fit = cfg.rlhf, cfg.reward_model.trainer
+    if args.epochs is not None:
+        fit.epochs = args.epochs
+    epochs, size = fit.epochs, cfg.reward_model.ensemble_size or 1
     if args.log is not None:
-        comparisons, source = PreferenceLog(args.log).latest(rl.reward_buffer), str(args.log)
+        comparisons, source = PreferenceLog(args.log).latest(fit.buffer), str(args.log)
     else:
-        comparisons, source = random_comparisons(cfg, rl.reward_buffer, args.seed), "random play"
-    ensemble = make_ensemble(cfg, cfg.reward_model.ensemble_size)
+        comparisons, source = random_comparisons(cfg, fit.buffer, args.seed), "random play"
+    ensemble = make_ensemble(cfg, size)
     if not isinstance(ensemble.members[0], CNNRewardModel):
         raise SystemExit(f"reward_model={args.reward_model} is not a CNN reward")
-    steps, distinct, share = duplication(ensemble, comparisons, rl.gamma, epochs, rl.reward_batch_size, args.seed)
+    steps, distinct, share = duplication(make_reward_trainer(cfg, ensemble), comparisons, rl.gamma, epochs,
+                                         fit.batch_size, args.seed)
     print(f"{len(comparisons)} comparisons ({source}), reward_model={args.reward_model}, "
           f"{len(ensemble.members)} member(s), rows independent: {ensemble.members[0].rows_are_independent}")
     print(f"steps: {steps} real, {distinct} distinct ({1 - distinct / steps:.1%} duplicates); "
-          f"per mini-batch of {rl.reward_batch_size} pairs: {share:.1%} distinct on average")
+          f"per mini-batch of {fit.batch_size} pairs: {share:.1%} distinct on average")
     first, second = (EpisodeBatch.of([getattr(c, side) for c in comparisons], rl.gamma, True)
                      for side in ("first", "second"))
-    batches = max(1, -(-len(comparisons) // rl.reward_batch_size))
+    batches = max(1, -(-len(comparisons) // fit.batch_size))
     runs = [("per-subset (dedupe=False)", False, False), ("deduplicated (default)", True, False)]
     if args.noise:
         runs.append(("per-subset, pairs sorted", False, True))
     fits = []
     for name, dedupe, sort in runs:
-        fitted = make_ensemble(cfg, cfg.reward_model.ensemble_size)  # the same seeds: the same start
+        fitted = make_ensemble(cfg, size)  # the same seeds: the same start
         rng = np.random.default_rng(args.seed)
         start = time.perf_counter()
-        loss = fitted.fit(comparisons, rl.gamma, epochs, rl.reward_batch_size,
-                          SortedBatches(rng, batches) if sort else rng, dedupe=dedupe)
+        loss = make_reward_trainer(cfg, fitted).fit(comparisons, rl.gamma, SortedBatches(rng, batches) if sort else rng,
+                                                    dedupe=dedupe)
         seconds = time.perf_counter() - start
         fits.append((seconds, loss, fitted, fitted.preference_probabilities(first, second)))
         print(f"  {name:<27} {seconds:7.2f} s per fit ({epochs} epochs), loss {loss:.6f}", flush=True)

@@ -43,7 +43,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="the commit to compare with (default HEAD: this tree's uncommitted changes)")
     parser.add_argument("--runs", default="linear", help=f"comma-separated, of {', '.join(RUNS)}")
     parser.add_argument("--scale", type=float, default=1.0,
-                        help="multiply the policy budget (rlhf.policy_episodes, rlhf.final_episodes) by this")
+                        help="multiply the policy budget (rlhf.policy_episodes, final_train.total_episodes) by this")
     parser.add_argument("--threads", type=int, default=2, help="torch threads of each run")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--order", choices=("baseline-first", "tree-first", "alternate"), default="alternate")
@@ -63,12 +63,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def overrides(run: str, args: argparse.Namespace) -> list[str]:
-    """The command line of one run: the default loop, the run's choices, the scaled budget."""
+def overrides(run: str, args: argparse.Namespace, tree: Path = ROOT) -> list[str]:
+    """The command line of one run in the checkout ``tree``: the default loop, the run's choices, the scaled budget
+    (in the key a checkout from before ``final_train`` called ``rlhf.final_episodes``)."""
     out = [*RUNS[run], f"seed={args.seed}", f"threads={args.threads}", "progress=false"]
     if args.scale != 1:
+        final = ("final_train.total_episodes" if "final_train:" in (tree / "conf" / "rlhf.yaml").read_text()
+                 else "rlhf.final_episodes")
         out += [f"rlhf.policy_episodes={max(1, round(1000 * args.scale))}",
-                f"rlhf.final_episodes={max(1, round(20000 * args.scale))}"]
+                f"{final}={max(1, round(20000 * args.scale))}"]
     return out
 
 
@@ -83,7 +86,7 @@ def run_once(tree: Path, run: str, args: argparse.Namespace, work: Path, label: 
     """Start ``tree``'s ``launch/rlhf.py`` as a user would; its minutes and final figures."""
     # A store of its own per run: phases() reads the one run in it.
     folder, store = work / f"{label}-{run}", f"sqlite:///{work / f'{label}-{run}.db'}"
-    command = [sys.executable, str(tree / "launch" / "rlhf.py"), *overrides(run, args),
+    command = [sys.executable, str(tree / "launch" / "rlhf.py"), *overrides(run, args, tree),
                f"hydra.run.dir={folder}", f"mlflow.tracking_uri={store}"]
     env = {**os.environ, "PYTHONPATH": str(tree)}  # this tree's bridge package, before the installed one
     print(f"  {label:<8} {run:<7} started {time.strftime('%H:%M:%S')} …", flush=True)

@@ -5,7 +5,7 @@
     python launch/plateaus.py --parent outputs/rlhf-sweeps/2026-01-31_10-00-00 --tracking-uri sqlite:///other.db
 
 For every run with at least two probes (``probe/success_mean``, logged by the training that a probe stops), one
-line per patience: the transitions it trained, where the patience (``rlhf.final_patience``, ``train.patience``)
+line per patience: the transitions it trained, where the patience (``final_train.patience``, ``train.patience``)
 would have stopped it, the probe there, and the best probe after that point: a best above the probe at the stop
 is an improvement the stop would have cut. The rule replayed is the trainer's own
 (``bridge.agents.plateau.plateau``); a probe that passed ``--solved-at`` on every gap ends the replay as
@@ -26,7 +26,7 @@ DEFAULT_EXPERIMENTS = ("bridge-rlhf",)
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--patience", action="append", type=int, default=[], metavar="TRANSITIONS",
-                        help="a patience to replay (repeatable; default 30000, rlhf.final_patience's default)")
+                        help="a patience to replay (repeatable; default 30000, final_train.patience's default)")
     add_selection_arguments(parser, DEFAULT_EXPERIMENTS)
     parser.add_argument("--solved-at", type=float, default=0.95,
                         help="the runs' stop_at_success: a probe at or above it on every gap ends the replay (0.95)")

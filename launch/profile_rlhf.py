@@ -28,7 +28,7 @@ STAGES = {
     "storing transitions": [("bridge/agents/sac.py", "store")],
     "reward fitting": [("bridge/rlhf/reward_models.py", "fit")],
     "relabelling the replay buffer": [("bridge/agents/sac.py", "relabel")],
-    "episodes to query, labels": [("bridge/rlhf/loop.py", "generate"), ("bridge/rlhf/feedback.py", "label")],
+    "episodes to query, labels": [("bridge/rlhf/loop.py", "generate"), ("bridge/rlhf/teachers.py", "label")],
     "per-round evaluation": [("bridge/rlhf/loop.py", "round_metrics")],
     "probes of the final training": [("bridge/agents/training.py", "evaluate_now")],
     "checkpoints": [("bridge/rlhf/loop.py", "save_checkpoint")],
@@ -42,7 +42,7 @@ STAGES = {
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", type=float, default=0.25,
-                        help="multiply the policy budget (rlhf.policy_episodes, rlhf.final_episodes) by this")
+                        help="multiply the policy budget (rlhf.policy_episodes, final_train.total_episodes) by this")
     parser.add_argument("--out", type=Path, default=None, help="keep the profile (a pstats file) here")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for launch/rlhf.py (after --)")
     return parser.parse_args(argv)
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> None:
     work = Path(tempfile.mkdtemp(prefix="profile-rlhf-"))
     profile = args.out or work / "rlhf.prof"
     budget = [] if args.scale == 1 else [f"rlhf.policy_episodes={max(1, round(1000 * args.scale))}",
-                                         f"rlhf.final_episodes={max(1, round(20000 * args.scale))}"]
+                                         f"final_train.total_episodes={max(1, round(20000 * args.scale))}"]
     command = [sys.executable, "-m", "cProfile", "-o", str(profile), str(ROOT / "launch" / "rlhf.py"), *budget,
                *args.overrides, "progress=false", f"hydra.run.dir={work / 'run'}",
                f"mlflow.tracking_uri=sqlite:///{work / 'mlflow.db'}"]

@@ -4,7 +4,7 @@ label-efficiency figure where the runs hold such a study.
     python launch/report.py                                         # every finished run of both experiments
     python launch/report.py --parent outputs/rlhf-sweeps/2026-01-31_10-00-00 --parent <run id>
     python launch/report.py --experiment bridge-rlhf --out docs/replication
-    python launch/report.py --parent <sweep of 50 labels> --points docs/label-efficiency/label_efficiency.csv
+    python launch/report.py --parent <sweep of 50 labels> --points docs/results/label-efficiency/label_efficiency.csv
 
 Writes ``report.md``, ``figure8.png`` and ``figure9.png`` into ``--out`` and, for each ``--parent`` (a sweep
 folder or a parent run id), as artifacts of that parent run (``report/``). Runs that differ only in their
@@ -12,7 +12,7 @@ seed are one configuration (``bridge.tracking.runs``), named after the report's 
 (``bridge.study.rows``). Runs that differ only in their query strategy, number of labels and seed, with one
 strategy at several numbers of labels (``+experiment=label_efficiency``), are a label-efficiency study instead:
 ``label_efficiency.png``, its table and ``label_efficiency.csv`` (``bridge.study.label_efficiency``,
-docs/label-efficiency.md); ``--points`` draws an earlier study's CSV beside them.
+docs/results/label-efficiency.md); ``--points`` draws an earlier study's CSV beside them.
 Argparse, not Hydra: the report reads runs and has no configuration of its own to compose or sweep.
 """
 

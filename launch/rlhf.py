@@ -27,15 +27,19 @@ from bridge.experiment import (
     final_evaluation,
     log_run_artifacts,
     make_agent,
+    ensemble_size,
     make_ensemble,
+    make_loop_config,
+    make_reward_trainer,
     make_env_factory,
     make_protocols,
     make_tracker,
     summary_line,
 )
-from bridge.rlhf.loop import RLHFConfig, RLHFLoop
+from bridge.rlhf.loop import RLHFLoop
+from bridge.rlhf.loop_config import RLHFConfig
 from bridge.rlhf.preferences import Comparison
-from bridge.rlhf.schedule import query_schedule
+from bridge.rlhf.reward_training import RewardTrainer
 from bridge.cluster import preemption
 from bridge.tracking import MlflowRun, flatten_config
 from bridge.tracking.models import log_policy, log_reward_model
@@ -72,19 +76,20 @@ def main(cfg: DictConfig) -> None:
     check_resumed_config(cfg, run_dir)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    counts = query_schedule(cfg.schedule.total_queries, cfg.schedule.rounds, cfg.schedule.initial_fraction,
-                            cfg.schedule.kind)
+    counts = instantiate(cfg.schedule)
     query = instantiate(cfg.query)
     with building("reward_model"):
-        ensemble = make_ensemble(cfg, query.ensemble_size or cfg.reward_model.ensemble_size)
+        size = ensemble_size(cfg, query)
+        reward = make_reward_trainer(cfg, make_ensemble(cfg, size))
+    cfg.reward_model.ensemble_size = size  # what null resolved to, in the run's parameters
     with building("agent"):
         agent = make_agent(cfg)
-    loop_cfg = RLHFConfig(**cfg.rlhf)
+    loop_cfg = make_loop_config(cfg)
     feedback = open_feedback(cfg)  # a labelling page's port in use is refused here, before the run exists
     try:
         tracker = make_tracker(cfg, run_dir, entry_point="rlhf")
         with tracker.marking_failures():
-            run(cfg, settings, run_dir, counts, query, ensemble, agent, loop_cfg, feedback, tracker)
+            run(cfg, settings, run_dir, counts, query, reward, agent, loop_cfg, feedback, tracker)
     finally:
         feedback.close()
 
@@ -103,7 +108,7 @@ def open_feedback(cfg: DictConfig):
                           f"allowed: a free port, or 0 (any free one)") from error
 
 
-def run(cfg, settings, run_dir: Path, counts, query, ensemble, agent, loop_cfg: RLHFConfig, feedback,
+def run(cfg, settings, run_dir: Path, counts, query, reward: RewardTrainer, agent, loop_cfg: RLHFConfig, feedback,
         tracker: MlflowRun) -> None:
     """The loop, its final evaluation and its artifacts, in the run ``tracker`` (which the caller marks FAILED
     or KILLED should anything here raise)."""
@@ -129,7 +134,8 @@ def run(cfg, settings, run_dir: Path, counts, query, ensemble, agent, loop_cfg: 
             bar.set_postfix_str(summary.split(": ", 1)[1])
         log.info(summary)
 
-    loop = RLHFLoop(agent, ensemble, query, feedback, counts, make_env_factory(cfg), loop_cfg, settings, run_dir,
+    ensemble = reward.ensemble
+    loop = RLHFLoop(agent, reward, query, feedback, counts, make_env_factory(cfg), loop_cfg, settings, run_dir,
                     tracker=tracker, seed=cfg.seed, on_round=on_round, should_stop=preemption.stop_requested)
     if loop.load_checkpoint():
         log.info("resuming %s at round %d", run_dir, loop.state.next_round)

@@ -1,8 +1,8 @@
 """The map of low friction: which gaps can be bridged at each μ, with how few blocks, and where a tower is needed.
 
     python launch/towers_map.py                                   # μ 0.7 … 0.3, caps 14 and 20, gaps 1–7
-    python launch/towers_map.py frictions=[0.4] block_caps=[14] out=docs/towers
-    python launch/towers_map.py layouts=all block_caps=[14] out=docs/towers   # every layout of each gap
+    python launch/towers_map.py frictions=[0.4] block_caps=[14] out=docs/results/towers
+    python launch/towers_map.py layouts=all block_caps=[14] out=docs/results/towers   # every layout of each gap
 
 For every friction, block cap and gap, on the report's layout (``layouts=report``, the default) or on every
 layout of the gap (``layouts=all``: each column the right support fits in, as :func:`bridge.sim.search.layouts_of`

@@ -67,7 +67,7 @@ def run(cfg, settings, run_dir: Path, train_cfg: TrainConfig, agent, make_env, p
     )
     if trainer.load_checkpoint():
         log.info("resuming %s at %d transitions", run_dir, trainer.progress.frames)
-    trained = trainer.progress.solved or trainer.progress.frames >= train_cfg.total_frames
+    trained = trainer.progress.solved or trainer.progress.frames >= train_cfg.frame_budget
     if trained and tracker.previous_status == "FINISHED":
         why = "every gap reached train.stop_at_success" if trainer.progress.solved else "its budget is spent"
         print(f"{run_dir} is complete ({trainer.progress.frames} transitions, {why}); nothing to do.")

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "bridge"
-LAYERS = [{"sim", "devices", "cluster", "rules"}, {"configs", "envs", "agents", "feedback"}, {"rlhf"}, {"tracking"},
-          {"study", "checks"}, {"experiment"}]
+LAYERS = [{"sim", "devices", "cluster", "rules"}, {"envs", "agents", "feedback"}, {"rlhf"}, {"tracking"},
+          {"study", "checks", "configs"}, {"experiment"}]
 
 
 def module_name(path: Path) -> str:

@@ -1,4 +1,4 @@
-"""When a training stops on its plateau (``train.patience``, ``rlhf.final_patience``), and what that rule would
+"""When a training stops on its plateau (``train.patience``, ``final_train.patience``), and what that rule would
 have done to finished runs.
 
 The rule (:func:`plateau`): after each probe, the best mean greedy success over gaps so far and the transition

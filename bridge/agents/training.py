@@ -26,7 +26,7 @@ class TrainConfig:
     """The schedule of one forward-RL run.
 
     Attributes:
-        total_frames: environment transitions to collect (the budget).
+        total_frames: environment transitions to collect (the budget; ``None``: none, ``total_episodes`` ends it).
         total_episodes: also stop after this many finished episodes (``None``: no limit).
         frames_per_batch: transitions per collector batch (a multiple of the number of environments).
         eval_every: probe greedily every this many transitions (0: only at the end).
@@ -39,7 +39,7 @@ class TrainConfig:
         success_window: episodes in the moving average of the training success per gap.
     """
 
-    total_frames: int = 200_000
+    total_frames: int | None = 200_000
     total_episodes: int | None = None
     frames_per_batch: int = 64
     eval_every: int = 10_000
@@ -51,6 +51,13 @@ class TrainConfig:
 
     def __post_init__(self):
         check_patience("patience", self.patience)
+        if self.total_frames is None and self.total_episodes is None:
+            raise ValueError("total_frames=None: allowed only with a total_episodes (the run would never end)")
+
+    @property
+    def frame_budget(self) -> int:
+        """The transitions the run may collect: ``total_frames``, or without one a billion (never reached)."""
+        return self.total_frames if self.total_frames is not None else 10**9
 
 
 class Tracker(Protocol):
@@ -156,7 +163,7 @@ class ForwardTrainer:
             "policy_device": self.agent.device, "env_device": env.device, "storing_device": "cpu"}
         collector = Collector(
             env, self.agent.actor, frames_per_batch=cfg.frames_per_batch, auto_register_policy_transforms=False,
-            total_frames=max(cfg.total_frames - p.frames, cfg.frames_per_batch), **devices,
+            total_frames=max(cfg.frame_budget - p.frames, cfg.frames_per_batch), **devices,
         )
         start = time.perf_counter() - p.seconds
         try:
@@ -180,7 +187,7 @@ class ForwardTrainer:
                 self.tracker.log_metrics(metrics, step=p.frames)
                 if progress_bar is not None:
                     progress_bar.update(data.numel())
-                spent = p.frames >= cfg.total_frames or (
+                spent = p.frames >= cfg.frame_budget or (
                     cfg.total_episodes is not None and p.episodes >= cfg.total_episodes
                 )
                 if stop and not spent:  # a spent budget finishes instead; the probe waits for the resumed run

@@ -125,7 +125,7 @@ def check_request(params: Mapping[str, Any], nodes: Sequence[SlurmNode]) -> None
         f"(hydra.launcher.cpus_per_task × tasks_per_node, mem_gb) and the largest node, {largest.name}, has "
         f"{largest.cpus} CPUs and {largest.memory_mb / 1024:.1f} GB. Ask for what fits, e.g. "
         f"hydra.launcher.cpus_per_task={min(cpus, largest.cpus)} threads={min(cpus, largest.cpus)} "
-        f"hydra.launcher.mem_gb={max(int(largest.memory_mb / 1024), 1)} (README, \"Launchers\")"
+        f"hydra.launcher.mem_gb={max(int(largest.memory_mb / 1024), 1)} (docs/cluster.md, Slurm)"
     )
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import itertools
 import logging
 import time
 from pathlib import Path
@@ -25,98 +24,18 @@ import torch
 from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
 from bridge.agents.evaluate import evaluate, gap_metrics, play_episodes, policy_logits
 from bridge.agents.sac import SACAgent
-from bridge.agents.plateau import check_patience
 from bridge.agents.training import ForwardTrainer, NullTracker, Progress, TrainConfig, Tracker, TrainingStopped
-from bridge.rlhf.feedback import FeedbackSource, SyntheticTeacher
-from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
+from bridge.rlhf.loop_config import RLHFConfig, policy_schedule, round_seed
+from bridge.rlhf.teachers import FeedbackSource, heldout_pairs
+from bridge.rlhf.preferences import Comparison, PreferenceLog
 from bridge.rlhf.queries import QueryStrategy
-from bridge.rlhf.reward_models import RewardEnsemble
-from bridge.sim import TaskSettings, play_random_episode
-from bridge.sim.distribution import draw_episode, task_distribution
+from bridge.rlhf.reward_training import RewardTrainer
+from bridge.sim import TaskSettings
+from bridge.sim.distribution import task_distribution
 from bridge.sim.episode import Episode
 from bridge.sim.stability_cache import new_cache
 
 log = logging.getLogger(__name__)
-# What a round's reward fit (RLHFConfig.reward_init) and the final training's policy (final_policy) start from.
-STARTS = ("continue", "fresh")
-
-
-def round_seed(seed: int, round: int) -> int:
-    """The seed of everything random in round ``round`` of the run seeded ``seed`` (distinct across both)."""
-    return seed * 1_000_003 + round
-
-
-@dataclasses.dataclass(frozen=True)
-class RLHFConfig:
-    """The loop's schedule (defaults: the report's annex A.2, Table 6).
-
-    Attributes:
-        policy_episodes: SAC episodes per round (the report: 1000).
-        reward_epochs: passes over the reward buffer per round (1000).
-        reward_batch_size: pairs per reward-model step (32).
-        reward_buffer: the last N comparisons the reward is fitted on (100).
-        reward_init: where each round's fit starts: ``"continue"`` from the previous round's reward (the
-            report's loop), or ``"fresh"`` from the members' initial parameters with new optimisers, so that every
-            round's reward, the final one included, is a fit from scratch on its comparisons.
-        relabel: keep the replay buffer and relabel it with the current reward after each fit; ``False``
-            restores the original's empty buffer every round.
-        final_episodes: SAC episodes on the final reward after the last round (20 000).
-        final_policy: the policy that final training starts from: ``"continue"``, the rounds' (the report's), or
-            ``"fresh"``, a new agent with an empty replay buffer, which learns from the final reward alone.
-        final_stop_at_success: stop that training once greedy success reaches this on every gap.
-        final_eval_every: transitions between greedy evaluations in the final training.
-        final_probe_episodes: greedy episodes per gap in each of those evaluations, on training tasks. The report's
-            task is one deterministic episode a gap, so one is all of it; on random layouts one episode sees one
-            layout a gap, and the probe can pass while other layouts fail.
-        final_patience: also stop that training once no probe's mean success over gaps has risen above its best
-            for this many transitions (``None``: never; the report trained on to the end of its budget).
-        checkpoint_every: transitions between checkpoints inside a policy improvement, so that a run killed
-            in the final training (hours at low friction) loses no more than this.
-        eval_episodes: sampled episodes per gap in each round's evaluation.
-        heldout_pairs: random-play pairs labelled by θ* on which preference accuracy is measured.
-        gamma: discount of returns in preferences (the agent's γ).
-    """
-
-    policy_episodes: int = 1000
-    reward_epochs: int = 1000
-    reward_batch_size: int = 32
-    reward_buffer: int = 100
-    reward_init: str = "continue"
-    relabel: bool = True
-    final_episodes: int = 20_000
-    final_policy: str = "continue"
-    final_stop_at_success: float | None = 0.95
-    final_eval_every: int = 10_000
-    final_probe_episodes: int = 1
-    final_patience: int | None = None
-    checkpoint_every: int = 10_000
-    eval_episodes: int = 20
-    heldout_pairs: int = 200
-    gamma: float = 0.9
-
-    def __post_init__(self):
-        for key in ("reward_init", "final_policy"):
-            if getattr(self, key) not in STARTS:
-                raise ValueError(f"rlhf.{key}={getattr(self, key)!r}: allowed are {', '.join(map(repr, STARTS))}")
-        check_patience("rlhf.final_patience", self.final_patience)
-
-
-def final_training(cfg: RLHFConfig) -> TrainConfig:
-    """The schedule of the final training: up to ``final_episodes`` episodes, probed every ``final_eval_every``
-    transitions with ``final_probe_episodes`` a gap, stopped at ``final_stop_at_success`` or, without a new best
-    probe for ``final_patience`` transitions, on its plateau."""
-    return policy_schedule(cfg.final_episodes, cfg.checkpoint_every, cfg.final_stop_at_success, cfg.final_eval_every,
-                           cfg.final_probe_episodes, cfg.final_patience)
-
-
-def policy_schedule(episodes: int, checkpoint_every: int, stop_at_success: float | None = None, eval_every: int = 0,
-                    eval_episodes: int = 1, patience: int | None = None) -> TrainConfig:
-    """A policy improvement of the loop: ``episodes`` SAC episodes (no transition budget), 64 transitions a batch."""
-    return TrainConfig(total_frames=10**9, total_episodes=episodes, frames_per_batch=64, eval_every=eval_every,
-                       eval_episodes=eval_episodes, checkpoint_every=checkpoint_every, stop_at_success=stop_at_success,
-                       patience=patience)
-
-
 class OffsetTracker:
     """Logs a per-round trainer's metrics at global transition and episode counts."""
 
@@ -149,7 +68,7 @@ class RLHFLoop:
 
     Args:
         agent: the SAC learner, continued across rounds.
-        ensemble: the reward model(s); their mean rewards the policy.
+        reward: the reward model(s) with their trainer (``reward.ensemble``: their mean rewards the policy).
         query: pairs episodes. feedback: labels pairs. counts: queries per round (the schedule).
         make_env: ``(seed, reward) -> BridgeEnv`` for policy training.
         cfg: the loop's settings. settings: the task (its gaps are drawn from and evaluated).
@@ -159,12 +78,13 @@ class RLHFLoop:
             after a checkpoint (mid-round if a round is in progress).
     """
 
-    def __init__(self, agent: SACAgent, ensemble: RewardEnsemble, query: QueryStrategy, feedback: FeedbackSource,
+    def __init__(self, agent: SACAgent, reward: RewardTrainer, query: QueryStrategy, feedback: FeedbackSource,
                  counts: Sequence[int], make_env: Callable, cfg: RLHFConfig, settings: TaskSettings,
                  run_dir: Path, tracker: Tracker | None = None, seed: int = 0,
                  on_round: Callable[[int, dict, list[Comparison]], None] | None = None,
                  should_stop: Callable[[], bool] | None = None):
-        self.agent, self.ensemble, self.query, self.feedback = agent, ensemble, query, feedback
+        self.agent, self.reward, self.query, self.feedback = agent, reward, query, feedback
+        self.ensemble = reward.ensemble
         self.counts, self.make_env, self.cfg = list(counts), make_env, cfg
         self.settings, self.seed = settings, seed
         self.run_dir = Path(run_dir)
@@ -174,7 +94,8 @@ class RLHFLoop:
         self.preferences = PreferenceLog(self.run_dir / "preferences.jsonl")
         self.state = LoopState()
         self.cache = new_cache(settings)
-        self.heldout = self._heldout_pairs()
+        self.heldout = heldout_pairs(settings, cfg.heldout_pairs, cfg.gamma, [seed, 999_999], self.cache,
+                                     self.ensemble.needs_observations)
         self.seconds: dict[str, float] = {}  # the current round's wall-clock per stage (``time/<stage>_s``)
 
     @contextlib.contextmanager
@@ -264,10 +185,7 @@ class RLHFLoop:
         if last:  # what the final reward's fit goes without
             self.state.missing = self.feedback.pending()
         with self._timed("reward_fit"):
-            if self.cfg.reward_init == "fresh":
-                self.ensemble.reset()
-            loss = self.ensemble.fit(self.preferences.latest(self.cfg.reward_buffer), self.cfg.gamma,
-                                     self.cfg.reward_epochs, self.cfg.reward_batch_size, rng)
+            loss = self.reward.fit_round(self.preferences.comparisons, self.cfg.gamma, rng)
         with self._timed("relabel"):
             if self.cfg.relabel:
                 self.agent.relabel(self.ensemble)
@@ -339,7 +257,7 @@ class RLHFLoop:
     def finish(self) -> None:
         """Train on the final reward (stopped by its own probe); log the final reward, the counts, that
         training's wall-clock (``time/final_policy_s``) and whether it stopped on a plateau (``final/plateaued``:
-        1 when ``final_patience`` stopped it, 0 when it was solved or spent its budget).
+        1 when ``final_train.patience`` stopped it, 0 when it was solved or spent its budget).
 
         Also logs ``labels/used`` (:attr:`labels_used`) and ``labels/missing`` (:attr:`labels_missing`), with a
         warning when queries went unanswered, and a louder one when no label was used at all (the final reward
@@ -359,7 +277,7 @@ class RLHFLoop:
                 torch.manual_seed(round_seed(self.seed, stage))  # a resumed run draws the same agent
                 self.agent.reinitialise()
                 log.info("the final training starts from a new policy (rlhf.final_policy=fresh)")
-            trainer = self.improve_policy(final_training(self.cfg), seed=round_seed(self.seed, stage), stage=stage)
+            trainer = self.improve_policy(self.cfg.final, seed=round_seed(self.seed, stage), stage=stage)
             metrics["time/final_policy_s"] = time.perf_counter() - start  # this process's share, if resumed
             metrics["final/plateaued"] = float(trainer.progress.plateaued)
             self.state.finished = True
@@ -397,43 +315,12 @@ class RLHFLoop:
             metrics.update(gap_metrics(results, f"policy/{mode}_", mean_suffix=""))
         return metrics
 
-    def _heldout_pairs(self):
-        """Random-play pairs with a strict θ* preference, for measuring preference accuracy.
-
-        Raises:
-            ValueError: when random play on this task gives too few strictly ordered pairs (100 tries a pair).
-        """
-        if self.cfg.heldout_pairs <= 0:
-            return None
-        rng = np.random.default_rng([self.seed, 999_999])
-        teacher = SyntheticTeacher(gamma=self.cfg.gamma)
-        firsts, seconds, labels = [], [], []
-        for tries in itertools.count():
-            if len(labels) >= self.cfg.heldout_pairs:
-                break
-            if tries >= 100 * self.cfg.heldout_pairs:
-                raise ValueError(f"rlhf.heldout_pairs={self.cfg.heldout_pairs}: random play on this task gave "
-                                 f"{len(labels)} pairs that θ* orders strictly in {tries} tries; allowed: fewer, "
-                                 f"or 0 (no held-out preference accuracy)")
-            a, b = (self._random_episode(rng) for _ in range(2))
-            mu = teacher.preference(a, b, rng)
-            if mu in (0.0, 1.0):
-                firsts.append(a), seconds.append(b), labels.append(mu)
-        obs = self.ensemble.needs_observations
-        return (EpisodeBatch.of(firsts, self.cfg.gamma, obs), EpisodeBatch.of(seconds, self.cfg.gamma, obs),
-                torch.tensor(labels))
-
-    def _random_episode(self, rng: np.random.Generator) -> Episode:
-        sim = draw_episode(int(rng.choice(self.settings.gaps)), self.settings, rng, self.cache)
-        play_random_episode(sim, rng)
-        return Episode.from_sim(sim)
-
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self) -> None:
         """Agent, optimisers, replay buffer, reward models and loop position (written atomically)."""
         self.tracker.flush()
         save_checkpoint(self.run_dir / "checkpoint", self.agent, {
-            "ensemble": self.ensemble.state_dict(), "ensemble_optimizers": self.ensemble.optimizer_state(),
+            "ensemble": self.ensemble.state_dict(), "ensemble_optimizers": self.reward.optimizer_state(),
             "loop": dataclasses.asdict(self.state),
         })
 
@@ -443,6 +330,6 @@ class RLHFLoop:
         if state is None:
             return False
         self.ensemble.load_state_dict(state["ensemble"])
-        self.ensemble.load_optimizer_state(state["ensemble_optimizers"])
+        self.reward.load_optimizer_state(state["ensemble_optimizers"])
         self.state = LoopState(**state["loop"])
         return True

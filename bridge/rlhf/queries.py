@@ -20,9 +20,22 @@ from bridge.sim.episode import Episode
 
 
 def _ensemble_error(got) -> str:
-    return (f"query.ensemble_size must be ≥ 2 for a query strategy that scores the ensemble's disagreement "
-            f"(disagreement, entropy, info_gain), got {got}; it sets the number of reward models and overrides "
-            f"reward_model.ensemble_size (for one reward model, use query=random)")
+    return (f"reward_model.ensemble_size={got}: allowed: ≥ 2 for a query strategy that scores the ensemble's "
+            f"disagreement (disagreement, entropy, info_gain; null: 3), or query=random for one reward model")
+
+
+def ensemble_size(requested: int | None, query: "QueryStrategy") -> int:
+    """The number of reward models: ``requested`` (``reward_model.ensemble_size``, the one key that sets it), or
+    the strategy's own default when it is ``None`` (three for the strategies that score disagreement, one
+    otherwise).
+
+    Raises:
+        ValueError: for fewer members than the strategy can score, naming the key.
+    """
+    size = query.default_ensemble if requested is None else int(requested)
+    if size < query.min_ensemble:
+        raise ValueError(_ensemble_error(size))
+    return size
 
 
 def _check_oversampling(oversampling: float) -> None:
@@ -30,23 +43,19 @@ def _check_oversampling(oversampling: float) -> None:
         raise ValueError(f"query.oversampling must be ≥ 1, got {oversampling}")
 
 
-def _check_ensemble_size(ensemble_size: int | None) -> None:
-    """For the strategies that need no ensemble: any size from 1, or ``None``."""
-    if ensemble_size is not None and ensemble_size < 1:
-        raise ValueError(f"query.ensemble_size must be ≥ 1 (or null: reward_model.ensemble_size), got {ensemble_size}")
-
-
 class QueryStrategy:
     """Base class: pairs drawn uniformly without replacement (each episode in at most one pair).
 
     Attributes:
-        ensemble_size: reward models the strategy needs (``None``: whatever the reward model asks).
+        default_ensemble: the reward models fitted when ``reward_model.ensemble_size`` is null (the one key that
+            sets their number). min_ensemble: the fewest the strategy can score.
         statistics: what the last ``select`` measured: ``candidate_p_variance`` (the mean over the candidate
             pairs of the members' variance of ``P(σ¹ ≻ σ²)``) and ``chosen_p_variance`` (the same over the
             pairs chosen), for an ensemble of two or more members; empty otherwise.
     """
 
-    ensemble_size: int | None = None
+    default_ensemble: int = 1
+    min_ensemble: int = 1
     oversampling: float = 1.0
     statistics: dict[str, float] = {}  # replaced by each select, never changed in place
 
@@ -81,19 +90,7 @@ class QueryStrategy:
 
 
 class RandomQuery(QueryStrategy):
-    """Uniform pairs without replacement (the original drew pairs independently, reusing episodes).
-
-    Args:
-        ensemble_size: reward models to fit (``None``: ``reward_model.ensemble_size``); the pairs do not depend
-            on it, but a sweep can then set ``query.ensemble_size`` for every strategy alike.
-
-    Raises:
-        ValueError: for an ensemble size below 1.
-    """
-
-    def __init__(self, ensemble_size: int | None = None):
-        _check_ensemble_size(ensemble_size)
-        self.ensemble_size = ensemble_size
+    """Uniform pairs without replacement (the original drew pairs independently, reusing episodes)."""
 
     def select(self, episodes, n, ensemble, gamma, rng):
         pairs = self.candidates(len(episodes), rng)[:n]
@@ -125,7 +122,6 @@ class OutcomeQuery(QueryStrategy):
         oversampling: candidate pairs per query (the round generates ``2·oversampling·n`` episodes; they only
             feed the choice of pairs, never the policy's replay buffer).
         rare_share: the largest share of its gap's episodes an outcome may have to be rare, in (0, 1].
-        ensemble_size: reward models to fit (``None``: ``reward_model.ensemble_size``), as for ``RandomQuery``.
 
     Attributes:
         statistics: besides the members' spread (for an ensemble), ``candidate_bridged`` and ``chosen_bridged``
@@ -134,15 +130,14 @@ class OutcomeQuery(QueryStrategy):
             ``chosen_bridges_gap<g>`` (how many of its candidate and chosen episodes bridged).
 
     Raises:
-        ValueError: for ``oversampling < 1``, ``rare_share`` outside (0, 1] or an ensemble size below 1.
+        ValueError: for ``oversampling < 1`` or ``rare_share`` outside (0, 1].
     """
 
-    def __init__(self, oversampling: float = 10.0, rare_share: float = 0.1, ensemble_size: int | None = None):
+    def __init__(self, oversampling: float = 10.0, rare_share: float = 0.1):
         _check_oversampling(oversampling)
         if not 0 < rare_share <= 1:
             raise ValueError(f"query.rare_share must be in (0, 1], got {rare_share}")
-        _check_ensemble_size(ensemble_size)
-        self.oversampling, self.rare_share, self.ensemble_size = float(oversampling), float(rare_share), ensemble_size
+        self.oversampling, self.rare_share = float(oversampling), float(rare_share)
 
     @staticmethod
     def shares(episodes: Sequence[Episode]) -> np.ndarray:
@@ -176,17 +171,19 @@ class OutcomeQuery(QueryStrategy):
 
 
 class _ScoredQuery(QueryStrategy):
-    """Draw ``oversampling·n`` candidate pairs, keep the ``n`` with the highest score.
+    """Draw ``oversampling·n`` candidate pairs, keep the ``n`` with the highest score (of an ensemble: three
+    members unless ``reward_model.ensemble_size`` says otherwise; the report: 3, its outlook suggests 10).
 
     Raises:
-        ValueError: for ``oversampling < 1`` or an ensemble of fewer than two members.
+        ValueError: for ``oversampling < 1``; in ``select``, for an ensemble of fewer than two members.
     """
 
-    def __init__(self, oversampling: float = 2.0, ensemble_size: int = 3):
+    default_ensemble = 3
+    min_ensemble = 2
+
+    def __init__(self, oversampling: float = 2.0):
         _check_oversampling(oversampling)
-        if ensemble_size is None or ensemble_size < 2:
-            raise ValueError(_ensemble_error(ensemble_size))
-        self.oversampling, self.ensemble_size = float(oversampling), int(ensemble_size)
+        self.oversampling = float(oversampling)
 
     def score(self, probabilities: torch.Tensor) -> torch.Tensor:
         """One score per candidate from the members' ``P_i(first ≻ second)``, shape ``(L, P)``."""
@@ -194,7 +191,7 @@ class _ScoredQuery(QueryStrategy):
 
     def select(self, episodes, n, ensemble, gamma, rng):
         if len(ensemble.members) < 2:
-            raise ValueError(_ensemble_error(f"an ensemble of {len(ensemble.members)}"))
+            raise ValueError(_ensemble_error(len(ensemble.members)))
         pairs = self.candidates(len(episodes), rng)
         if n <= 0 or not pairs:  # a round that asks nothing (its schedule gave it no query): nothing to score
             self.statistics = {}

@@ -1,5 +1,5 @@
 """Label efficiency: what a run reaches against the number of labels it had, per query strategy, mean ± SE over
-seeds (``conf/experiment/label_efficiency.yaml``, docs/label-efficiency.md).
+seeds (``conf/experiment/label_efficiency.yaml``, docs/results/label-efficiency.md).
 
 A *study* is a set of RLHF runs that differ only in their query strategy, their number of labels
 (``schedule.total_queries``) and their seed, with at least one strategy run at two or more numbers of labels.

@@ -159,7 +159,7 @@ def _label_efficiency_sections(lines: list[Line], out_dir: Path, files: list[Pat
             f"Per query strategy and number of labels ({LABELS_KEY}), mean ± SE over seeds of the final evaluation: "
             "the held-out protocol's greedy success and return under θ* (as a share of the exact optimum of the "
             "same tasks), each the mean over gaps, and the cosine of the learned coefficients with θ* "
-            "(docs/label-efficiency.md).",
+            "(docs/results/label-efficiency.md).",
             f"![Label efficiency]({LABEL_EFFICIENCY_FIGURE})", markdown_label_efficiency(lines),
             f"The points, with their runs' ids, are in [{POINTS_FILE}]({POINTS_FILE}): "
             "`launch/report.py --points` draws them beside a later sweep's."]

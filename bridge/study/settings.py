@@ -14,6 +14,8 @@ import dataclasses
 import math
 from typing import Any, Mapping, Sequence
 
+from bridge.rules import RENAMED_SETTINGS
+
 # Table 4: the task.
 TASK = {
     "sim.grid_size": 15, "sim.friction": 0.7, "sim.friction_range": None, "sim.max_blocks": 15,
@@ -31,28 +33,28 @@ AGENT = {
 # Table 6: the loop and reward learning (one optimiser step per pair: conf/experiment/report.yaml says why).
 LOOP = {
     "schedule.kind": "hyperbolic", "schedule.total_queries": 400, "schedule.rounds": 21,
-    "schedule.initial_fraction": 0.1, "rlhf.policy_episodes": 1000, "rlhf.reward_epochs": 1000,
-    "rlhf.reward_batch_size": 1, "rlhf.reward_buffer": 100, "rlhf.final_episodes": 20000,
-    "rlhf.final_stop_at_success": None, "rlhf.final_patience": None, "rlhf.gamma": 0.9,
+    "schedule.initial_fraction": 0.1, "rlhf.policy_episodes": 1000, "reward_model.trainer.epochs": 1000,
+    "reward_model.trainer.batch_size": 1, "reward_model.trainer.buffer": 100, "final_train.total_episodes": 20000,
+    "final_train.stop_at_success": None, "final_train.patience": None, "rlhf.gamma": 0.9,
 }
 SYNTHETIC_TEACHER = {
-    "feedback._target_": "bridge.rlhf.feedback.SyntheticTeacher", "feedback.beta": None, "feedback.myopic": 1.0,
+    "feedback._target_": "bridge.rlhf.teachers.SyntheticTeacher", "feedback.beta": None, "feedback.myopic": 1.0,
     "feedback.mistake": 0.0, "feedback.skip_threshold": None, "feedback.equal_threshold": 0.0,
 }
 LINEAR_REWARD = {
     "reward_model.model._target_": "bridge.rlhf.reward_models.LinearRewardModel",
-    "reward_model.model.normalisation": "report", "reward_model.model.optimizer": "nadam",
-    "reward_model.model.lr": 1e-4,
+    "reward_model.model.normalisation": "report", "reward_model.trainer.optimizer": "nadam",
+    "reward_model.trainer.lr": 1e-4,
 }
 CNN_REWARD = {
     "reward_model.model._target_": "bridge.rlhf.reward_models.CNNRewardModel",
     "reward_model.model.network.conv_layers": 5, "reward_model.model.network.channels": 64,
     "reward_model.model.network.fc_layers": 3, "reward_model.model.network.fc_width": 64,
-    "reward_model.model.network.batch_norm": True, "reward_model.model.lr": 3e-5,
-    "reward_model.model.weight_decay": 1e-4, "reward_model.model.bound": 5.404,
+    "reward_model.model.network.batch_norm": True, "reward_model.trainer.optimizer": "nadam",
+    "reward_model.trainer.lr": 3e-5, "reward_model.trainer.weight_decay": 1e-4, "reward_model.model.bound": 5.404,
 }
 RANDOM_QUERIES = {"query._target_": "bridge.rlhf.queries.RandomQuery", "reward_model.ensemble_size": 1}
-DISAGREEMENT_QUERIES = {"query._target_": "bridge.rlhf.queries.DisagreementQuery", "query.ensemble_size": 3}
+DISAGREEMENT_QUERIES = {"query._target_": "bridge.rlhf.queries.DisagreementQuery", "reward_model.ensemble_size": 3}
 
 # The report's settings of each row of its Table 2, as flattened configuration keys.
 REPORT_SETTINGS: Mapping[str, Mapping[str, Any]] = {
@@ -110,6 +112,7 @@ def differences(row: str, params: Sequence[Mapping[str, str]]) -> tuple[list[Dif
     Raises:
         KeyError: for a row the report has no settings for.
     """
+    params = [{RENAMED_SETTINGS.get(k, k): v for k, v in p.items()} for p in params]  # a run of older key names
     found, unlogged = [], []
     for key, expected in REPORT_SETTINGS[row].items():
         logged = [p[key] for p in params if key in p]

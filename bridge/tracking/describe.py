@@ -8,7 +8,7 @@ of one configuration stay one configuration when they ran at different commits.
 
 The machine tags (``machine.cpu``, ``machine.cpu_capability``, ``machine.torch``, ``machine.gpu``) say what computed
 the run: on these small networks the kernels torch picks for a CPU's instruction set sum floats in their own order,
-and a run parts from the same run elsewhere at its first differently rounded action (docs/performance.md). The
+and a run parts from the same run elsewhere at its first differently rounded action (docs/mlflow.md). The
 reports leave them out of a configuration too. A resumed run's machine tags are those of its latest process.
 
 The description (``mlflow.note.content``) is a configuration sentence set when the run starts and a result
@@ -177,6 +177,6 @@ def result_summary(results: Mapping, metrics: Mapping[str, float]) -> str:
                  + (f" (cosine with θ* {cosine:.3f})" if cosine is not None else "")
                  + (f", from {int(queries)} comparisons." if queries is not None else "."))
     if metrics.get("final/plateaued") == 1:
-        text += (" The final training stopped on a plateau: its probe had not improved for `rlhf.final_patience`"
+        text += (" The final training stopped on a plateau: its probe had not improved for `final_train.patience`"
                  " transitions.")
     return text + " Per-gap table: artifact `results/`."

@@ -1,4 +1,8 @@
-# The default: the cheapest agent found by measurement that still learns gaps 1–7 (see README, benchmarks).
+# The default agent: one 3×3 convolution, one hidden layer; the cheapest found that still learns gaps 1–7.
+defaults:
+  - agent_schema
+  - _self_
+
 name: fast
 network:                # one 3×3 convolution of 8 channels, one hidden layer of 32 units
   conv_layers: 1
@@ -17,7 +21,7 @@ sac:
   alpha_lr: 1.0e-3
   target_entropy: 0.5
   target_lower_bound: -2.0
-  updates_per_step: 0.15  # 0.25 until 2026-12-24: the same Table 2 in distribution over seeds, 0.7 of the time (docs/performance.md)
+  updates_per_step: 0.15  # SAC updates per environment transition (docs/results/updates-per-step.md)
   warmup: 1000
   buffer_capacity: 300000
   loss_function: smooth_l1

@@ -1,4 +1,8 @@
 # The report's agent exactly (annex A.2, Table 5): about 1.5 s per update at batch 512 on a 2-core CPU.
+defaults:
+  - agent_schema
+  - _self_
+
 name: paper
 network:
   conv_layers: 5        # 1 + 4 convolutions, 3×3, stride 1, no padding: 16 → 14 → 12 → 10 → 8 → 6

@@ -1,10 +1,8 @@
 # @package _global_
 # Builders, not memorised trajectories: train on three quarters of every gap's bridgeable layouts (the right
-# support anywhere it fits, where the exact search finds a bridge) and judge the policy on the quarter it never
-# saw, beside the report's protocol. For either entry point:
+# support anywhere the exact search finds a bridge) and judge the policy on the quarter it never saw, beside the
+# report's protocol, with the agent looking from the block it builds on (docs/algorithm.md, held-out protocols):
 #   python launch/train.py +experiment=general        python launch/rlhf.py +experiment=general
-# The agent looks from the block it builds on (agent=egocentric, conf/agent/egocentric.yaml): with the default
-# agent's grid-coordinate view, gap 3's held-out layouts failed in two seeds of five (agent=fast for that).
 defaults:
   - /eval@final_eval.layouts: layouts
   - /eval@final_eval.heldout: heldout

@@ -5,11 +5,11 @@ schedule:
   rounds: 5
 rlhf:
   policy_episodes: 200
-  reward_epochs: 1000
-  final_episodes: 3000
-  final_eval_every: 2500
   eval_episodes: 3
   heldout_pairs: 100
+final_train:
+  total_episodes: 3000
+  eval_every: 2500
 final_eval:
   report:
     episodes_per_gap: 10

@@ -1,23 +1,14 @@
 # @package _global_
-# Table 2, row "RLHF linear", at the report's annex A.2 exactly, for a GPU or a long CPU run (README: how long):
-#   python launch/rlhf.py +experiment=report [seed=0]        # rows: report (linear), report_disagreement,
-#   python launch/rlhf.py -m +experiment=report_table2       # report_cnn; forward RL: report_forward_rl
-# Every setting the annex gives is spelled out here, so that a change of a default elsewhere does not change
-# this preset; bridge/study/settings.py holds the same values, against which the report marks a run † and
-# lists what differs. The other report_* presets start from this one.
-#   Table 4, the task: conf/sim/default.yaml (grid 15, μ 0.7, 15 blocks, gaps 1–7 at the right).
-#   Table 5, SAC: agent=paper (1 + 4 convolutions of 64, 3 × 64 fully connected, batch norm, dueling; batch 512,
-#     NAdam 1e-4 with weight decay 1e-4, τ 5e-4, one update per action, a buffer of 10⁶).
-#   Table 6, reward learning: linear_report (NAdam, lr 1e-4); the last 100 comparisons; 1000 epochs per round;
-#     400 queries over 21 rounds (round 0 + 20) on the hyperbolic schedule; 1000 policy episodes per round;
-#     then 20 000 episodes on the final reward, with no early stop.
-# Per-pair steps (reward_batch_size: 1): the annex's table says batch 32, but the report's code stepped its
-# optimiser once per comparison (2.1 M steps a run for one model), and lr 1e-4 is a step size for that many
-# steps: in batches of 32 a round's fit moved w by 0.5, one step per pair by 4.4 (‖w‖ = 5.4; measured on 100
-# random-play comparisons). So "exactly" here is what the runs did: one step per pair, 0.5 ms a step on one
-# core. rlhf.reward_batch_size=32 gives the table's reading.
-# Kept from this project, as in every preset: the fixes of the original's defects (docs/algorithm.md,
-# Differences), among them relabelling the replay buffer (rlhf.relabel=false restores the original's emptying).
+# The report's annex A.2 exactly (Tables 4–6), frozen: every setting it gives is spelled out here, so that no
+# change of a default elsewhere changes this study; bridge/study/report_settings.py holds the same values, against
+# which launch/report.py marks a run † and lists what differs. Its Table 2 rows, for a GPU or a long CPU run:
+#   python launch/rlhf.py +experiment=report [seed=0]                             # RLHF linear
+#   python launch/rlhf.py +experiment=report query=disagreement [seed=0]          # RLHF disagreement
+#   python launch/rlhf.py +experiment=report reward_model=cnn_report [seed=0]     # RLHF CNN
+#   python launch/train.py +experiment=report_forward_rl [seed=0]                 # forward RL (θ*)
+# One step per pair (trainer.batch_size 1): the annex's table says batch 32, but the report's code stepped its
+# optimiser once per comparison, and lr 1e-4 is a step size for that many steps (docs/algorithm.md).
+# Kept from this project, as in every preset: the fixes of the original's defects (docs/algorithm.md, Differences).
 defaults:
   - override /agent: paper
   - override /reward_model: linear_report
@@ -27,17 +18,55 @@ defaults:
   - override /hydra/callbacks: mlflow_sweep
 
 entry_point: rlhf
-report_row: "RLHF linear"
+sim:                          # Table 4
+  grid_size: 15
+  friction: 0.7
+  max_blocks: 15
+  gaps: [1, 2, 3, 4, 5, 6, 7]
+  gap_position: right
+agent:                        # Table 5
+  name: paper
+  network:
+    conv_layers: 5
+    channels: 64
+    fc_layers: 3
+    fc_width: 64
+    batch_norm: true
+    dueling: true
+    view_radius: null
+  sac:
+    gamma: 0.9
+    batch_size: 512
+    lr: 1.0e-4
+    weight_decay: 1.0e-4
+    tau: 5.0e-4
+    alpha_init: 1.0
+    alpha_lr: 1.0e-3
+    target_entropy: 0.5
+    target_lower_bound: -2.0
+    updates_per_step: 1.0
+    warmup: 512
+    buffer_capacity: 1000000
+    loss_function: smooth_l1
+reward_model:                 # Table 6
+  trainer:
+    epochs: 1000
+    batch_size: 1
+    buffer: 100
+    init: continue
+    optimizer: nadam
+    lr: 1.0e-4
 schedule:
+  kind: hyperbolic
   total_queries: 400
   rounds: 21
   initial_fraction: 0.1
 rlhf:
   policy_episodes: 1000
-  reward_epochs: 1000
-  reward_batch_size: 1        # one optimiser step per pair (above)
-  reward_buffer: 100
-  final_episodes: 20000
-  final_stop_at_success: null # the report always trained the 20 000 episodes
-  final_patience: null
+  final_policy: continue
+  gamma: 0.9
+final_train:
+  total_episodes: 20000
+  stop_at_success: null       # the report trained all 20 000 episodes
+  patience: null
 name: report-${hydra:runtime.choices.reward_model}-${hydra:runtime.choices.query}-seed${seed}

@@ -1,10 +1,7 @@
 # @package _global_
-# The RLHF rows of the report's Table 2 over seeds, one MLflow parent run with a child run per job:
+# The RLHF rows of the report's Table 2 over seeds, one MLflow parent run with a child run per job; the forward-RL
+# row is launch/train.py's (+experiment=forward_rl). `make table2 SEEDS=0,1,2,3,4` runs both sweeps and the report:
 #   python launch/rlhf.py -m +experiment=table2 [seed=0,1,2,3,4] [hydra/launcher=workstation|slurm]
-# (-m goes before the overrides: Hydra's command line takes no flag between them.)
-# Each job runs one row preset (rlhf_linear, rlhf_disagreement, rlhf_cnn) with one seed; the forward-RL row is
-# launch/train.py's (+experiment=forward_rl). `make table2 SEEDS=0,1,2,3,4` runs both sweeps and then
-# launch/report.py on their parent runs.
 defaults:
   - override /hydra/callbacks: mlflow_sweep
 

@@ -1,5 +1,9 @@
 # A person answers on a web page (phone or desktop); the loop trains on while answers arrive.
-_target_: bridge.rlhf.feedback.HumanFeedback
+defaults:
+  - human_schema
+  - _self_
+
+_target_: bridge.rlhf.teachers.HumanFeedback
 store_path: ${hydra:runtime.output_dir}/feedback/queries.sqlite
 max_pending: 20           # unanswered queries tolerated before the loop waits (0: wait for all, the original);
                           # the last round waits for every answer (its fit is the final reward)

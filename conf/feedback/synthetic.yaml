@@ -1,5 +1,9 @@
 # Labels from θ*'s discounted return. Defaults: the report's perfectly rational teacher (0.5 on ties).
-_target_: bridge.rlhf.feedback.SyntheticTeacher
+defaults:
+  - synthetic_schema
+  - _self_
+
+_target_: bridge.rlhf.teachers.SyntheticTeacher
 gamma: ${rlhf.gamma}
 beta: null                # Boltzmann rationality (null: hard labels)
 myopic: 1.0               # weight myopic^(T−1−t) on step t (1: not myopic)

@@ -1,4 +1,8 @@
-# The pairs whose ensemble-mean preference probability is most uncertain (highest entropy).
+# The pairs whose ensemble-mean preference probability is most uncertain (highest entropy); three reward models
+# unless reward_model.ensemble_size says otherwise.
+defaults:
+  - entropy_schema
+  - _self_
+
 _target_: bridge.rlhf.queries.EntropyQuery
-oversampling: 2
-ensemble_size: 3          # ≥ 2; sets the number of reward models (overrides reward_model.ensemble_size)
+oversampling: 2           # candidate pairs per query

@@ -1,3 +1,7 @@
-# Pairs drawn uniformly without replacement from the round's episodes.
+# Pairs drawn uniformly without replacement from the round's episodes (one reward model unless
+# reward_model.ensemble_size says otherwise).
+defaults:
+  - random_schema
+  - _self_
+
 _target_: bridge.rlhf.queries.RandomQuery
-ensemble_size: null       # null: reward_model.ensemble_size; a number here sets it, as the ensemble strategies' does

@@ -1,4 +1,5 @@
-"""Feedback sources: who labels a pair (docs/algorithm.md#feedback-sources).
+"""Feedback sources, the teachers: who labels a pair, synthetic (θ*, a person-like judge) or a person on the
+labelling page (docs/algorithm.md#feedback-sources).
 
 Contract: ``label(round, pairs, rng, last=False, should_stop=None) -> list[Comparison]``: the answers
 available now (a skipped or "not sure" pair gets none; a human source may return answers to earlier rounds'
@@ -9,15 +10,18 @@ source = one class here + one YAML in ``conf/feedback/``.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+import torch
 
-from bridge.rlhf.preferences import Comparison, now
-from bridge.sim import THETA_STAR
+from bridge.rlhf.preferences import Comparison, EpisodeBatch, now
+from bridge.sim import THETA_STAR, TaskSettings, play_random_episode
+from bridge.sim.distribution import draw_episode
 from bridge.sim.episode import Episode
 
 log = logging.getLogger(__name__)
@@ -258,3 +262,44 @@ class HumanFeedback(FeedbackSource):
         if self._stop is not None:
             self._stop()
         self.store.close()
+
+
+def heldout_pairs(settings: TaskSettings, count: int, gamma: float, seed, cache=None,
+                  observations: bool = False) -> tuple[EpisodeBatch, EpisodeBatch, torch.Tensor] | None:
+    """``count`` random-play pairs of the task that θ* orders strictly, with θ*'s labels, on which a reward's
+    preference accuracy is measured (a measurement only: nothing the loop trains or chooses reads them).
+
+    Args:
+        seed: of the episodes (a ``numpy`` seed sequence). cache: the stability verdicts to share.
+        observations: also batch the episodes' observations (a CNN reward reads them).
+
+    Returns:
+        the first episodes, the second ones and the labels; ``None`` for ``count`` 0.
+
+    Raises:
+        ValueError: when random play on this task gives too few strictly ordered pairs (100 tries a pair).
+    """
+    if count <= 0:
+        return None
+    rng = np.random.default_rng(seed)
+    teacher = SyntheticTeacher(gamma=gamma)
+    firsts, seconds, labels = [], [], []
+
+    def random_episode() -> Episode:
+        sim = draw_episode(int(rng.choice(settings.gaps)), settings, rng, cache)
+        play_random_episode(sim, rng)
+        return Episode.from_sim(sim)
+
+    for tries in itertools.count():
+        if len(labels) >= count:
+            break
+        if tries >= 100 * count:
+            raise ValueError(f"rlhf.heldout_pairs={count}: random play on this task gave {len(labels)} pairs that "
+                             f"θ* orders strictly in {tries} tries; allowed: fewer, or 0 (no held-out preference "
+                             f"accuracy)")
+        a, b = random_episode(), random_episode()
+        mu = teacher.preference(a, b, rng)
+        if mu in (0.0, 1.0):
+            firsts.append(a), seconds.append(b), labels.append(mu)
+    return (EpisodeBatch.of(firsts, gamma, observations), EpisodeBatch.of(seconds, gamma, observations),
+            torch.tensor(labels))

@@ -1,0 +1,64 @@
+"""The RLHF loop's settings: what a round trains, the final training, and the seed of each round.
+
+:class:`RLHFConfig` is the ``rlhf`` block with the final training's ``final_train`` (the keys of ``train``); the
+reward's fit is :class:`bridge.rlhf.reward_training.RewardTraining`'s and the queries per round the schedule's
+(:func:`bridge.rlhf.schedule.query_schedule`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from bridge.agents.training import TrainConfig
+
+# What the final training's policy starts from (RLHFConfig.final_policy).
+STARTS = ("continue", "fresh")
+
+
+def round_seed(seed: int, round: int) -> int:
+    """The seed of everything random in round ``round`` of the run seeded ``seed`` (distinct across both)."""
+    return seed * 1_000_003 + round
+
+
+@dataclasses.dataclass(frozen=True)
+class RLHFConfig:
+    """The loop's schedule (defaults: the report's annex A.2, Table 6); the reward's fit is
+    :class:`bridge.rlhf.reward_training.RewardTraining`'s.
+
+    Attributes:
+        policy_episodes: SAC episodes per round (the report: 1000).
+        relabel: keep the replay buffer and relabel it with the current reward after each fit; ``False``
+            restores the original's empty buffer every round.
+        final: the final training after the last round, SAC on the final reward: a forward-RL schedule
+            (``final_train``, the keys of ``train``). By default up to 20 000 episodes, probed greedily every
+            10 000 transitions with one episode a gap on training tasks (the report's task is one deterministic
+            episode a gap; on random layouts one episode sees one layout a gap, and the probe can pass while
+            others fail), stopped at 0.95 on every gap.
+        final_policy: the policy that final training starts from: ``"continue"``, the rounds' (the report's), or
+            ``"fresh"``, a new agent with an empty replay buffer, which learns from the final reward alone.
+        checkpoint_every: transitions between checkpoints inside a round's policy improvement.
+        eval_episodes: sampled episodes per gap in each round's evaluation.
+        heldout_pairs: random-play pairs labelled by θ* on which preference accuracy is measured.
+        gamma: discount of returns in preferences (the agent's γ).
+    """
+
+    policy_episodes: int = 1000
+    relabel: bool = True
+    final: TrainConfig = TrainConfig(total_frames=None, total_episodes=20_000, eval_every=10_000, eval_episodes=1,
+                                     checkpoint_every=10_000)
+    final_policy: str = "continue"
+    checkpoint_every: int = 10_000
+    eval_episodes: int = 20
+    heldout_pairs: int = 200
+    gamma: float = 0.9
+
+    def __post_init__(self):
+        if self.final_policy not in STARTS:
+            raise ValueError(f"rlhf.final_policy={self.final_policy!r}: allowed are {', '.join(map(repr, STARTS))}")
+
+
+def policy_schedule(episodes: int, checkpoint_every: int) -> TrainConfig:
+    """A round's policy improvement: ``episodes`` SAC episodes (no transition budget), 64 transitions a batch,
+    no probe."""
+    return TrainConfig(total_frames=None, total_episodes=episodes, frames_per_batch=64, eval_every=0,
+                       eval_episodes=1, checkpoint_every=checkpoint_every, stop_at_success=None)

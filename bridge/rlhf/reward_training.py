@@ -1,0 +1,323 @@
+"""Fitting reward models to comparisons: the optimisers, the bootstrap and the Bradley–Terry fit.
+
+:class:`RewardTraining` is the ``reward_model.trainer`` settings, the one place where reward training is set
+(``conf/reward_model/*.yaml``); :class:`RewardTrainer` holds an ensemble's optimisers and fits it round after
+round. Linear members under plain Adam are fitted in one vectorised pass (:meth:`RewardTrainer._fit_linear`,
+checked step for step against the general path); CNN members read their mini-batches from a
+:class:`StepTable` of the fit's distinct steps.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import warnings
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from bridge.rlhf.preferences import Comparison, EpisodeBatch, bradley_terry_loss
+from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble, RewardModel, discounted_returns
+
+OPTIMIZERS = {"adam": torch.optim.Adam, "nadam": torch.optim.NAdam}
+# Where a round's fit starts (RewardTraining.init).
+STARTS = ("continue", "fresh")
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardTraining:
+    """How the reward models are fitted (``reward_model.trainer``; defaults: the linear reward's).
+
+    Attributes:
+        epochs: passes over the reward buffer per round (the report: 1000).
+        batch_size: pairs per optimiser step (the report: 1, a step per pair; 32 here, with a larger ``lr``).
+        buffer: the fit uses the last N comparisons (FIFO; the report: 100).
+        init: where each round's fit starts: ``"continue"`` from the previous round's reward (the report's loop),
+            or ``"fresh"`` from the members' initial parameters with new optimisers, so that every round's reward,
+            the final one included, is a fit from scratch on its comparisons.
+        optimizer: ``"adam"`` (the original code) or ``"nadam"`` (the report's annex A.2, Table 6).
+        lr: learning rate. weight_decay: the optimiser's weight decay.
+        outcome_lr: the learning rate of a CNN's added outcome weights (``None``: ``lr``).
+        bootstrap: fit each member on its own resample, with replacement, of the comparisons (drawn anew at every
+            fit); ``None``: on for an ensemble of two or more members, off for one model. On a single model it
+            would only throw comparisons away, so ``True`` there is ignored with a warning.
+    """
+
+    epochs: int = 1000
+    batch_size: int = 32
+    buffer: int = 100
+    init: str = "continue"
+    optimizer: str = "adam"
+    lr: float = 1e-2
+    weight_decay: float = 0.0
+    outcome_lr: float | None = None
+    bootstrap: bool | None = None
+
+    def __post_init__(self):
+        for key, allowed in (("init", STARTS), ("optimizer", tuple(OPTIMIZERS))):
+            if getattr(self, key) not in allowed:
+                raise ValueError(f"reward_model.trainer.{key}={getattr(self, key)!r}: allowed are "
+                                 f"{', '.join(map(repr, allowed))}")
+
+
+def make_optimizer(model: RewardModel, settings: RewardTraining) -> torch.optim.Optimizer:
+    """The optimiser of one member under ``settings``."""
+    return OPTIMIZERS[settings.optimizer](model.parameter_groups(settings.outcome_lr), lr=settings.lr,
+                                          weight_decay=settings.weight_decay)
+
+
+class RewardTrainer:
+    """Fits an ensemble to comparisons round after round, with an optimiser per member.
+
+    Args:
+        ensemble: the reward models (fitted in place).
+        settings: how (:class:`RewardTraining`).
+    """
+
+    def __init__(self, ensemble: RewardEnsemble, settings: RewardTraining | None = None):
+        self.ensemble, self.settings = ensemble, settings or RewardTraining()
+        members = ensemble.members
+        if self.settings.bootstrap and len(members) == 1:
+            warnings.warn("reward_model.trainer.bootstrap=true is ignored for a single reward model (ensemble size "
+                          "1): it would fit the one model on a resample and lose about a third of the comparisons",
+                          UserWarning, stacklevel=2)
+        self.bootstrap = len(members) > 1 and self.settings.bootstrap is not False
+        self.optimizers = [make_optimizer(m, self.settings) for m in members]
+        self._initial = copy.deepcopy(ensemble.state_dict())  # what reset() goes back to
+
+    def reset(self) -> None:
+        """Every member back at the parameters it was built with, and fresh optimisers: the next fit starts from
+        scratch, as a new ensemble of the same seeds would (``reward_model.trainer.init=fresh``)."""
+        self.ensemble.load_state_dict(self._initial)
+        self.optimizers = [make_optimizer(m, self.settings) for m in self.ensemble.members]
+
+    def fit_round(self, comparisons: Sequence[Comparison], gamma: float, rng: np.random.Generator) -> float:
+        """A round's fit: from scratch if ``init`` is ``"fresh"``, on the last ``buffer`` of ``comparisons``."""
+        if self.settings.init == "fresh":
+            self.reset()
+        return self.fit(list(comparisons)[-self.settings.buffer:], gamma, rng)
+
+    def fit(self, comparisons: Sequence[Comparison], gamma: float, rng: np.random.Generator,
+            dedupe: bool = True) -> float:
+        """Train every member on ``comparisons`` (Bradley–Terry, ``settings.epochs`` passes in mini-batches of
+        ``settings.batch_size``); returns the last epoch's mean loss.
+
+        Each member draws its bootstrap resample (if :attr:`bootstrap`) and sees it in its own shuffled order.
+
+        Args:
+            dedupe: CNN members read their mini-batches from a :class:`StepTable` built once per fit. Without
+                batch norm (:attr:`CNNRewardModel.rows_are_independent`), each distinct step of a mini-batch
+                goes through the network once, both sides of the pairs in one pass: the same loss and gradients
+                up to the order of float sums. With batch norm, two passes over every real step as before, only
+                gathered from the table: the same numbers. ``False``: every mini-batch as two
+                :meth:`bridge.rlhf.reward_models.RewardModel.returns` of its episodes (the straightforward path, which
+                ``bench_reward_fit.py`` and the tests compare with).
+        """
+        epochs, batch_size, ensemble = self.settings.epochs, self.settings.batch_size, self.ensemble
+        if not comparisons:
+            return float("nan")
+        device = ensemble.device
+        first = EpisodeBatch.of([c.first for c in comparisons], gamma, ensemble.needs_observations).to(device).precomputed()
+        second = EpisodeBatch.of([c.second for c in comparisons], gamma, ensemble.needs_observations).to(device).precomputed()
+        labels = torch.tensor([c.label for c in comparisons], dtype=torch.float32, device=device)
+        n = len(comparisons)
+        batches = max(1, math.ceil(n / batch_size))
+        if self._fits_linear_in_closed_form():
+            orders = []  # the generator is drawn in the order of the general path below: the same batches
+            for _ in ensemble.members:
+                sample = rng.integers(0, n, size=n) if self.bootstrap else np.arange(n)
+                orders.append(np.stack([sample[rng.permutation(n)] for _ in range(epochs)]))
+            return self._fit_linear(first.discounted_features - second.discounted_features, labels,
+                                    np.stack(orders, axis=1), batches)
+        last, tables = [], {}
+        for member, optimizer in zip(ensemble.members, self.optimizers):
+            sample = rng.integers(0, n, size=n) if self.bootstrap else np.arange(n)
+            batch_loss = _batch_loss(member, first, second, labels, tables if dedupe else None)
+            member.train()
+            for _ in range(epochs):
+                losses = []
+                for index in np.array_split(sample[rng.permutation(n)], batches):
+                    loss = batch_loss(torch.from_numpy(index))
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    optimizer.step()
+                    member.after_step()
+                    losses.append(loss.detach())  # read once the epoch is over: no device sync per step
+            last.append(sum(float(loss) for loss in losses) / len(losses))
+            member.eval()
+        return float(np.mean(last))
+
+    def _fits_linear_in_closed_form(self) -> bool:
+        """True for linear members under plain Adam: :meth:`_fit_linear` then does their whole fit at once."""
+        return all(isinstance(m, LinearRewardModel) and type(o) is torch.optim.Adam for m, o in
+                   zip(self.ensemble.members, self.optimizers)) and all(_plain_adam(o) for o in self.optimizers)
+
+    @torch.no_grad()
+    def _fit_linear(self, difference: torch.Tensor, labels: torch.Tensor, orders: np.ndarray, batches: int) -> float:
+        """Every linear member's Bradley–Terry fit by Adam in one vectorised pass over the members.
+
+        The same steps as the general path (the loss's gradient ``Δφᵀ(σ(Δφ·w) − μ)/b`` written out, torch's Adam
+        update, the normalisation after each step), without autograd and optimiser calls on a 6-vector: a
+        round's fit takes milliseconds instead of seconds. The members' Adam state is read from and written
+        back to their optimisers, so checkpoints and later fits continue it.
+
+        Args:
+            difference: ``Σγ^tφ`` of the first episodes minus the second's, ``(n, 6)``. labels: μ, ``(n,)``.
+            orders: the comparisons each step of each member uses, ``(epochs, L, n)``, split into ``batches``.
+        """
+        params = [m.w for m in self.ensemble.members]
+        states = [o.state[p] for o, p in zip(self.optimizers, params)]
+        w = torch.stack([p.detach() for p in params])
+        zeros = torch.zeros_like(w)
+        m = torch.stack([s["exp_avg"] for s in states]) if states[0] else zeros.clone()
+        v = torch.stack([s["exp_avg_sq"] for s in states]) if states[0] else zeros.clone()
+        step = float(states[0]["step"]) if states[0] else 0.0
+        group = self.optimizers[0].param_groups[0]
+        lr, (beta1, beta2), eps = group["lr"], group["betas"], group["eps"]
+        model = self.ensemble.members[0]
+        losses = torch.zeros(len(params), device=w.device)
+        splits = np.array_split(np.arange(orders.shape[-1]), batches)
+        for epoch, order in enumerate(torch.from_numpy(orders).to(w.device)):
+            for part in splits:
+                index = order[:, part]                                      # (L, b)
+                d, mu = difference[index], labels[index]                     # (L, b, 6), (L, b)
+                z = torch.einsum("lbk,lk->lb", d, w)
+                gradient = torch.einsum("lbk,lb->lk", d, torch.sigmoid(z) - mu) / index.shape[1]
+                step += 1
+                m.lerp_(gradient, 1 - beta1)
+                v.mul_(beta2).addcmul_(gradient, gradient, value=1 - beta2)
+                denominator = (v.sqrt() / math.sqrt(1 - beta2**step)).add_(eps)
+                w.addcdiv_(m, denominator, value=-lr / (1 - beta1**step))
+                w = _normalised(w, model.normalisation, model.norm)
+                if epoch == len(orders) - 1:
+                    losses += torch.nn.functional.binary_cross_entropy_with_logits(z, mu, reduction="none").mean(1)
+        for p, o, wi, mi, vi in zip(params, self.optimizers, w, m, v):
+            p.copy_(wi)
+            o.state[p] = {"step": torch.tensor(step), "exp_avg": mi.clone(), "exp_avg_sq": vi.clone()}
+        return float((losses / len(splits)).mean())
+
+    def optimizer_state(self) -> list[dict]:
+        """The members' optimiser states (for a checkpoint)."""
+        return [o.state_dict() for o in self.optimizers]
+
+    def load_optimizer_state(self, states: list[dict]) -> None:
+        """Continue from :meth:`optimizer_state`."""
+        for o, s in zip(self.optimizers, states):
+            o.load_state_dict(s)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepTable:
+    """The real transitions of a fit's comparisons as rows of one table, and the row of every step.
+
+    A fit passes over the same comparisons a thousand times, and many of their steps are the same transition:
+    the episodes of one task begin with the same first placements, and a policy late in training repeats
+    itself. Built once per fit, the table lets each mini-batch encode only the distinct rows it needs.
+
+    Attributes:
+        features: ``(U, 6)``. observations: ``(U, C, H, W)``: the rows, channels-last in memory. An encoder's
+            first convolution runs on that layout (``bridge.agents.networks.ChannelsLastConv2d``); laid out so
+            once per fit, a mini-batch's rows are read as whole rows (``index_select``) already in it (the plain
+            layout would be gathered and then copied to it at every step).
+        rows: per side (the first episodes, the second), the row of every step, ``(E, T)`` (0 at padding).
+        masks, discounts: per side, the batch's (``EpisodeBatch.mask``, ``discounts``).
+        steps: the real steps of both sides (``U`` of them are distinct).
+    """
+
+    features: torch.Tensor
+    observations: torch.Tensor
+    rows: tuple[torch.Tensor, torch.Tensor]
+    masks: tuple[torch.Tensor, torch.Tensor]
+    discounts: tuple[torch.Tensor, torch.Tensor]
+    steps: int
+
+    @classmethod
+    def of(cls, first: EpisodeBatch, second: EpisodeBatch, columns: Sequence[int] | None) -> "StepTable":
+        """The table of both sides' real steps (with their next observations).
+
+        Args:
+            columns: the features that, beside the planes, make a row distinct (the model's step features);
+                ``None``: no deduplication, every real step its own row, in the order of ``batch[mask]``.
+        """
+        observations = torch.cat([first.observations[first.mask], second.observations[second.mask]])
+        features = torch.cat([first.features[first.mask], second.features[second.mask]])
+        steps = len(features)
+        if columns is None:
+            row = torch.arange(steps, device=features.device)
+        else:
+            key = torch.cat([observations.flatten(1), features[:, list(columns)].to(observations.dtype)], dim=1)
+            _, row = torch.unique(key, dim=0, return_inverse=True)
+            # Each distinct row taken from its first occurrence: the columns a model does not read may differ.
+            where = torch.full((int(row.max()) + 1,), steps, device=row.device)
+            where = where.scatter_reduce(0, row, torch.arange(steps, device=row.device), "amin")
+            observations, features = observations[where], features[where]
+        masks = (first.mask, second.mask)
+        rows = tuple(torch.zeros(mask.shape, dtype=torch.long, device=row.device).index_put((mask,), part)
+                     for mask, part in zip(masks, row.split([int(mask.sum()) for mask in masks])))
+        observations = observations.contiguous(memory_format=torch.channels_last)
+        return cls(features, observations, rows, masks, (first.discounts, second.discounts), steps)
+
+    def planes(self, rows: torch.Tensor) -> torch.Tensor:
+        """The observations of ``rows``, ``(n, C, H, W)``, channels-last: a copy of whole rows."""
+        return self.observations.permute(0, 2, 3, 1).index_select(0, rows).permute(0, 3, 1, 2)
+
+    def returns(self, model: "CNNRewardModel", index: torch.Tensor,
+                together: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both sides' discounted returns of the pairs at ``index`` (``CNNRewardModel.returns`` of their subsets).
+
+        Args:
+            together: one pass over the distinct rows of both sides (only for rows that are independent,
+                :attr:`CNNRewardModel.rows_are_independent`); ``False``: a pass per side over every real step,
+                in the order of ``returns(batch.subset(index))``, so that batch norm sees what it saw there.
+        """
+        masks = [mask[index] for mask in self.masks]
+        rows = [row[index][mask] for row, mask in zip(self.rows, masks)]
+        if together:
+            needed, inverse = torch.unique(torch.cat(rows), return_inverse=True)
+            rewards = model(self.features[needed], self.planes(needed))[inverse].split([len(r) for r in rows])
+        else:
+            rewards = [model(self.features[r], self.planes(r)) for r in rows]
+        first, second = (discounted_returns(*args) for args in zip(rewards, masks, self.discounts))
+        return first, second
+
+
+def _batch_loss(member: RewardModel, first: EpisodeBatch, second: EpisodeBatch, labels: torch.Tensor,
+                tables: dict | None) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The Bradley–Terry loss of the pairs at an index, for one member's fit.
+
+    Args:
+        tables: the fit's :class:`StepTable` by their columns (filled here, shared by the members), for CNN
+            members; ``None``: the straightforward path, two ``returns`` of the subsets.
+    """
+    if tables is None or not isinstance(member, CNNRewardModel):
+        return lambda index: bradley_terry_loss(member.returns(first.subset(index)),
+                                                member.returns(second.subset(index)), labels[index])
+    # Batch norm's statistics are those of each pass: one pass over the distinct rows of both sides would
+    # normalise by other means and variances (and update the running ones otherwise) than the two passes over
+    # every real step of the straightforward path. Such members (cnn_report) keep those two passes, only read
+    # from a table without deduplication: the same inputs in the same order, the same numbers.
+    together = member.rows_are_independent
+    columns = tuple(member.step_index) if together else None
+    if columns not in tables:
+        tables[columns] = StepTable.of(first, second, columns)
+    table = tables[columns]
+    return lambda index: bradley_terry_loss(*table.returns(member, index, together), labels[index])
+
+
+def _plain_adam(optimizer: torch.optim.Optimizer) -> bool:
+    """Adam as :meth:`RewardTrainer._fit_linear` writes it out: one group, no weight decay, amsgrad or
+    maximisation (what :func:`make_optimizer` builds for ``adam``)."""
+    groups = optimizer.param_groups
+    return len(groups) == 1 and not groups[0]["weight_decay"] and not groups[0]["amsgrad"] and not groups[0]["maximize"]
+
+
+def _normalised(w: torch.Tensor, normalisation: str, norm: float) -> torch.Tensor:
+    """``LinearRewardModel.after_step`` on every row of ``w`` (the members' coefficients)."""
+    if normalisation == "report":
+        w = w - w.mean(-1, keepdim=True)
+        return w * (norm / w.norm(dim=-1, keepdim=True).clamp_min(1e-12))
+    if normalisation == "ball":
+        return w * (norm / w.norm(dim=-1, keepdim=True)).clamp_max(1.0)
+    return w
