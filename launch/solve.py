@@ -25,15 +25,9 @@ from tqdm import tqdm
 from bridge.checks import check_before_work, refusing_bad_settings
 import bridge.configs  # noqa: F401  (first: registers the sim schema that conf/sim checks against)
 from bridge.sim import THETA_STAR
-from bridge.sim.search import (
-    NONE,
-    UNDECIDED,
-    LayoutSolution,
-    construction_picture,
-    layout_tasks,
-    report_layout,
-    solve_layout,
-)
+from bridge.sim.layout_solution import NONE, UNDECIDED, LayoutSolution, construction_picture
+from bridge.sim.layouts import layout_tasks, report_layout
+from bridge.sim.search import solve_layout
 
 log = logging.getLogger("solve")
 

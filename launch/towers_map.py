@@ -5,7 +5,7 @@
     python launch/towers_map.py layouts=all block_caps=[14] out=docs/towers   # every layout of each gap
 
 For every friction, block cap and gap, on the report's layout (``layouts=report``, the default) or on every
-layout of the gap (``layouts=all``: each column the right support fits in, as :func:`bridge.sim.search.layouts_of`
+layout of the gap (``layouts=all``: each column the right support fits in, as :func:`bridge.sim.layouts.layouts_of`
 enumerates them), the exact search gives: whether a bridge exists, its fewest blocks, the best return under
 θ*, and whether every fewest-block construction starts with a tower (a second search that forbids one needs
 more blocks, or finds none).
@@ -38,7 +38,8 @@ from tqdm import tqdm
 
 from bridge.checks import check_before_work, refusing_bad_settings
 import bridge.configs  # noqa: F401  (first: registers the sim schema that conf/sim checks against)
-from bridge.sim.search import ALL_LAYOUTS, REPORT_LAYOUT, layouts_of, report_layout, solve_layout
+from bridge.sim.layouts import ALL_LAYOUTS, REPORT_LAYOUT, layouts_of, report_layout
+from bridge.sim.search import solve_layout
 from bridge.sim.towers import no_starting_tower, starts_with_a_tower
 
 NO_BRIDGE = "#bdbdbd"

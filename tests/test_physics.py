@@ -5,19 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bridge.sim import BridgeSim, StabilityCache, TaskSettings, physics
-from bridge.sim.physics import (
-    STABLE,
-    TROUBLE,
-    UNSTABLE,
-    build_linear_program,
-    classify_clarabel,
-    constraint_violation,
-    solve_clarabel,
-    solve_cvxpy,
-    solve_highs,
-    solve_stability,
-)
+from bridge.sim import BridgeSim, StabilityCache, TaskSettings, physics, stability_solvers
+from bridge.sim.physics import STABLE, TROUBLE, UNSTABLE, build_linear_program, constraint_violation
+from bridge.sim.stability_solvers import classify_clarabel, solve_clarabel, solve_cvxpy, solve_highs, solve_stability
 
 ARCH_OPTIMUM = 30.0194708774847
 
@@ -124,7 +114,7 @@ def test_solution_satisfies_every_constraint():
             n = lp.c.size
             cones = [clarabel.ZeroConeT(lp.n_eq), clarabel.NonnegativeConeT(lp.n_ub)]
             sol = clarabel.DefaultSolver(
-                physics.sp.csc_matrix((n, n)), lp.c, lp.a, lp.b, cones, physics._clarabel_settings()
+                physics.sp.csc_matrix((n, n)), lp.c, lp.a, lp.b, cones, stability_solvers._clarabel_settings()
             ).solve()
             assert constraint_violation(lp, np.asarray(sol.x)) < 1e-6
 

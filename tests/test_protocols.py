@@ -178,9 +178,9 @@ def test_certified_layouts_are_kept_on_disk_between_processes(monkeypatch, tmp_p
         calls.append(settings.gaps)
         return {g: (5, 6) for g in settings.gaps}
 
-    import bridge.sim.search
+    import bridge.sim.solvable_layouts
 
-    monkeypatch.setattr(bridge.sim.search, "solvable_layouts", fake_search)
+    monkeypatch.setattr(bridge.sim.solvable_layouts, "solvable_layouts", fake_search)
     distribution._solvable_layouts.cache_clear()
     try:
         assert distribution._solvable_layouts(9, 0.33, 15, 2) == (5, 6)
@@ -210,7 +210,7 @@ def shipped(friction, gap):
 
 
 def test_the_shipped_layouts_agree_with_the_search():
-    from bridge.sim.search import solvable_layouts
+    from bridge.sim.solvable_layouts import solvable_layouts
 
     assert solvable_layouts(TaskSettings(gaps=(2,)))[2] == shipped(0.7, 2) == tuple(range(4, 15))
 
@@ -218,7 +218,7 @@ def test_the_shipped_layouts_agree_with_the_search():
 @pytest.mark.slow
 @pytest.mark.parametrize("friction", [0.7, 0.5])
 def test_every_shipped_layout_agrees_with_the_search(friction):
-    from bridge.sim.search import solvable_layouts
+    from bridge.sim.solvable_layouts import solvable_layouts
 
     found = solvable_layouts(TaskSettings(friction=friction))
     assert all(found[g] == shipped(friction, g) for g in found)

@@ -12,16 +12,10 @@ import pytest
 
 from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, TaskSettings, play_random_episode, replay
 from bridge.sim.episode import Episode
-from bridge.sim.search import (
-    NONE,
-    SOLVED,
-    UNDECIDED,
-    construction_picture,
-    layouts_of,
-    solvable_layouts,
-    solve_layout,
-    solve_layouts,
-)
+from bridge.sim.layout_solution import NONE, SOLVED, UNDECIDED, construction_picture
+from bridge.sim.layouts import layouts_of
+from bridge.sim.search import solve_layout, solve_layouts
+from bridge.sim.solvable_layouts import solvable_layouts
 
 ROOT = Path(__file__).resolve().parents[1]
 # The optimum under θ* on the report's layout, gaps 1–7 (mean 6.157).
@@ -134,7 +128,7 @@ def test_the_search_agrees_with_brute_force_on_a_small_task(gamma):
 
 
 def test_solvable_layouts_are_those_the_search_solves_and_are_computed_once():
-    from bridge.sim.search import _solvable_layouts_of_gap
+    from bridge.sim.solvable_layouts import _solvable_layouts_of_gap
 
     solutions = solve_layouts(SMALL, theta=None)
     expected = {g: tuple(s.right_support_x for s in solutions if s.gap == g and s.status == SOLVED)

@@ -92,7 +92,7 @@ def test_the_map_on_every_layout_has_a_row_per_layout_and_agrees_on_the_report_l
     import json
 
     from bridge.sim import TaskSettings
-    from bridge.sim.search import layouts_of
+    from bridge.sim.layouts import layouts_of
 
     tiny = ["frictions=[0.4]", "block_caps=[7]", "gaps=[3]"]
     every, report = run_map(tmp_path / "all", *tiny, "layouts=all"), run_map(tmp_path / "report", *tiny)

@@ -4,8 +4,8 @@ An episode's task is its gap, its layout (the column of the right support) and i
 (:class:`TaskDraw`). :class:`TaskDistribution` derives from :class:`~bridge.sim.TaskSettings`:
 
 - layouts: the report's single layout (``gap_position="right"``), or every layout of the gap that can be
-  bridged at the lowest μ the settings allow (``"random"``; the exact search of :mod:`bridge.sim.search`
-  decides, so no episode is drawn on a layout that has no bridge at all);
+  bridged at the lowest μ the settings allow (``"random"``; the exact search decides, in
+  :mod:`bridge.sim.solvable_layouts`, so no episode is drawn on a layout that has no bridge at all);
 - friction: ``settings.friction``, or uniform over ``settings.friction_range``, cut into
   :data:`FRICTION_BANDS` equal bands;
 - the split: with ``settings.heldout_fraction`` = f > 0, a seeded share f of each gap's layouts (at least one
@@ -203,7 +203,7 @@ def _solvable_layouts(grid_size: int, friction: float, max_blocks: int, gap: int
             continue
         if key in known:
             return tuple(int(x) for x in known[key])
-    from bridge.sim.search import solvable_layouts  # the search imports the simulator: only when needed
+    from bridge.sim.solvable_layouts import solvable_layouts  # the search imports the simulator: only when needed
 
     task = TaskSettings(grid_size=grid_size, friction=friction, max_blocks=max_blocks, gaps=(gap,))
     layouts = tuple(solvable_layouts(task)[gap])

@@ -28,7 +28,8 @@ import functools
 import numpy as np
 
 from bridge.sim import lattice as L
-from bridge.sim.simulator import EMPTY, FIRST_BLOCK, LEFT_SUPPORT, RIGHT_SUPPORT, BridgeSim
+from bridge.sim.construction import EMPTY, FIRST_BLOCK, LEFT_SUPPORT, RIGHT_SUPPORT
+from bridge.sim.simulator import BridgeSim
 
 NUM_PLANES = 16
 PLANE_NAMES = (

@@ -1,20 +1,11 @@
-"""Stability of a structure: the contact-force feasibility problem (docs/task-and-physics.md#stability).
+"""The stability problem of a structure: what it is built from, its verdict, and its assembly as a linear program.
 
-One formulation, two solver paths:
-
-- :func:`solve_cvxpy` states the problem block by block in cvxpy (the readable reference; any installed
-  cvxpy solver, default CLARABEL);
-- :func:`solve_clarabel` assembles the same problem as sparse matrices with numpy and calls Clarabel
-  directly (about 5× faster; the simulator's default).
-
-Both return a :class:`StabilityResult`. A structure is *stable* exactly when the problem is feasible.
-Solver trouble (neither a solution nor a proof of infeasibility) is its own verdict, ``TROUBLE``.
-
-``AlmostSolved`` (Clarabel's "solved to reduced tolerances", cvxpy's ``optimal_inaccurate``) counts as
-stable only when the returned forces satisfy every constraint of the problem to
-:data:`FEASIBILITY_TOLERANCE` by our own check; otherwise it is ``TROUBLE``. Likewise
-``AlmostPrimalInfeasible`` is ``TROUBLE``: a reduced-accuracy infeasibility certificate is not a verdict we
-want to train on.
+A structure is *stable* exactly when a set of contact forces balances every block
+(docs/task-and-physics.md#stability). This module states that problem: :class:`Structure` (the blocks and
+their contact points, as the problem sees them), :class:`StabilityResult` (the verdict and the forces), and
+:func:`build_linear_program`, the problem as sparse matrices in Clarabel's standard form, with
+:func:`constraint_violation` to check a solution against it. The solvers that decide it are in
+:mod:`bridge.sim.stability_solvers`.
 """
 
 from __future__ import annotations
@@ -27,7 +18,6 @@ import scipy.sparse as sp
 
 ROBOT_MAX_FORCE = 1000.0
 ROBOT_MAX_TORQUE = 0.0  # a robot is a pin at the block's centroid: force, no torque
-FEASIBILITY_TOLERANCE = 1e-6
 
 STABLE, UNSTABLE, TROUBLE = "stable", "unstable", "trouble"
 VERDICTS = (STABLE, UNSTABLE, TROUBLE)
@@ -107,7 +97,12 @@ def _cross(p: np.ndarray, f: np.ndarray) -> np.ndarray:
     return p[..., 0] * f[..., 1] - p[..., 1] * f[..., 0]
 
 
-def _check_holding(structure: Structure, holding: Sequence[int | None]) -> tuple[int | None, ...]:
+def check_holding(structure: Structure, holding: Sequence[int | None]) -> tuple[int | None, ...]:
+    """``holding`` as a tuple, one block index (or ``None``) per robot.
+
+    Raises:
+        ValueError: unless it names two robots, each holding nothing or a block of ``structure``.
+    """
     holding = tuple(holding)
     if len(holding) != 2:
         raise ValueError(f"holding must name one block (or None) per robot, two in all; got {holding!r}")
@@ -118,7 +113,7 @@ def _check_holding(structure: Structure, holding: Sequence[int | None]) -> tuple
 
 
 # --------------------------------------------------------------------------------------------------
-# The fast path: sparse matrices assembled with numpy, Clarabel called directly.
+# The problem as sparse matrices, assembled with numpy (what the direct Clarabel path and HiGHS solve).
 # --------------------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class LinearProgram:
@@ -149,7 +144,7 @@ def build_linear_program(structure: Structure, holding: Sequence[int | None]) ->
     The matrix is written column by column straight into CSC arrays (no COO conversion, no stacking):
     this assembly is most of the cost of a stability check that is not spent in the solver.
     """
-    holding = _check_holding(structure, holding)
+    holding = check_holding(structure, holding)
     k, nb = structure.num_points, structure.num_blocks
     holders = tuple(r for r, h in enumerate(holding) if h is not None)
     n_rob = 4 * len(holders)
@@ -208,7 +203,8 @@ def constraint_violation(lp: LinearProgram, x: np.ndarray) -> float:
     return max(eq, float(np.max(residual[lp.n_eq :], initial=0.0)))
 
 
-def _result_from_solution(lp: LinearProgram, k: int, x: np.ndarray, status: str, solver: str) -> StabilityResult:
+def result_from_solution(lp: LinearProgram, k: int, x: np.ndarray, status: str, solver: str) -> StabilityResult:
+    """The stable verdict with the forces read from ``x``, a solution of ``lp`` for ``k`` contact points."""
     forces = x[: 3 * k].reshape(k, 3)
     robot = np.zeros((2, 3))
     for i, r in enumerate(lp.holders):
@@ -217,148 +213,3 @@ def _result_from_solution(lp: LinearProgram, k: int, x: np.ndarray, status: str,
     return StabilityResult(
         STABLE, status, float(lp.c @ x), forces[:, 0].copy(), forces[:, 1] - forces[:, 2], robot, solver
     )
-
-
-def classify_clarabel(lp: LinearProgram, k: int, status: str, x: np.ndarray | None) -> StabilityResult:
-    """Turn a Clarabel status (and its primal point) into a verdict; see the module docstring."""
-    if status == "Solved" or (
-        status == "AlmostSolved" and x is not None and constraint_violation(lp, x) <= FEASIBILITY_TOLERANCE
-    ):
-        return _result_from_solution(lp, k, np.asarray(x), status, "clarabel")
-    if status == "PrimalInfeasible":
-        return StabilityResult(UNSTABLE, status, None, solver="clarabel")
-    return StabilityResult(TROUBLE, status, None, solver="clarabel")
-
-
-def solve_clarabel(structure: Structure, holding: Sequence[int | None] = (None, None)) -> StabilityResult:
-    """Solve the stability problem by calling Clarabel on the assembled sparse matrices."""
-    import clarabel
-
-    lp = build_linear_program(structure, holding)
-    n = lp.c.shape[0]
-    cones = [clarabel.ZeroConeT(lp.n_eq), clarabel.NonnegativeConeT(lp.n_ub)]
-    solver = clarabel.DefaultSolver(sp.csc_matrix((n, n)), lp.c, lp.a, lp.b, cones, _clarabel_settings())
-    solution = solver.solve()
-    return classify_clarabel(lp, structure.num_points, str(solution.status), np.asarray(solution.x))
-
-
-_SETTINGS = None
-
-
-def _clarabel_settings():
-    global _SETTINGS
-    if _SETTINGS is None:
-        import clarabel
-
-        _SETTINGS = clarabel.DefaultSettings()
-        _SETTINGS.verbose = False
-    return _SETTINGS
-
-
-def solve_highs(structure: Structure, holding: Sequence[int | None] = (None, None)) -> StabilityResult:
-    """Solve the same matrices with HiGHS (scipy's ``linprog``): the fallback when Clarabel is in trouble."""
-    from scipy.optimize import linprog
-
-    lp = build_linear_program(structure, holding)
-    a, b, m = lp.a.tocsr(), lp.b, lp.n_eq
-    res = linprog(lp.c, A_ub=a[m:], b_ub=b[m:], A_eq=a[:m], b_eq=b[:m], bounds=(None, None), method="highs")
-    if res.status == 0:
-        return _result_from_solution(lp, structure.num_points, res.x, "optimal", "highs")
-    if res.status == 2:
-        return StabilityResult(UNSTABLE, "infeasible", None, solver="highs")
-    return StabilityResult(TROUBLE, f"status {res.status}: {res.message}", None, solver="highs")
-
-
-# --------------------------------------------------------------------------------------------------
-# The reference: the same problem stated in cvxpy, block by block.
-# --------------------------------------------------------------------------------------------------
-def solve_cvxpy(
-    structure: Structure, holding: Sequence[int | None] = (None, None), solver: str = "CLARABEL"
-) -> StabilityResult:
-    """State the contact-force problem in cvxpy, as in docs/task-and-physics.md#stability, and solve it with ``solver``."""
-    import cvxpy as cp
-
-    holding = _check_holding(structure, holding)
-    k, nb = structure.num_points, structure.num_blocks
-    n, f_plus, f_minus = (cp.Variable(k, nonneg=True, name=v) for v in ("n", "f_plus", "f_minus"))
-    # Per robot r: X+, X-, Y+, Y-, M+, M- (columns), robots as rows.
-    robot = cp.Variable((2, 6), nonneg=True, name="robot")
-    held = np.array([h is not None for h in holding])
-    constraints = [f_plus + f_minus <= cp.multiply(structure.friction, n)]  # friction cones
-    if held.any():
-        constraints += [robot[held, :4] <= ROBOT_MAX_FORCE, robot[held, 4:] <= ROBOT_MAX_TORQUE]
-    if (~held).any():
-        constraints.append(robot[~held, :] == 0)  # a robot that holds nothing exerts nothing
-
-    # Force on the owner of each point: F = n ν + (f+ − f−) τ; its moment about the origin p × F.
-    friction = f_plus - f_minus
-    fx = cp.multiply(structure.normals[:, 0], n) + cp.multiply(structure.tangents[:, 0], friction)
-    fy = cp.multiply(structure.normals[:, 1], n) + cp.multiply(structure.tangents[:, 1], friction)
-    moment = cp.multiply(structure.points[:, 0], fy) - cp.multiply(structure.points[:, 1], fx)
-    # sign[b, j] = +1 if point j is b's own (C(b)), −1 if a later block rests on b there (C′(b)).
-    sign = np.zeros((nb, k))
-    sign[structure.owner, np.arange(k)] = 1.0
-    rests = structure.support >= 0
-    sign[structure.support[rests], np.flatnonzero(rests)] = -1.0
-    # hold[b, r] = 1 if robot r holds block b; it pins b at its centroid c_b.
-    hold = np.zeros((nb, 2))
-    pin = np.zeros((2, 2))
-    for r, h in enumerate(holding):
-        if h is not None:
-            hold[h, r] = 1.0
-            pin[r] = structure.centroids[h]
-    x, y, m = robot[:, 0] - robot[:, 1], robot[:, 2] - robot[:, 3], robot[:, 4] - robot[:, 5]
-    robot_moment = cp.multiply(pin[:, 0], y) - cp.multiply(pin[:, 1], x) + m
-    mass, cx = structure.masses, structure.centroids[:, 0]
-    constraints += [
-        sign @ fx + hold @ x == 0,
-        sign @ fy + hold @ y == mass,
-        sign @ moment + hold @ robot_moment == mass * cx,
-    ]
-
-    objective = cp.sum(n) + cp.sum(f_plus) + cp.sum(f_minus) + cp.sum(robot)
-    problem = cp.Problem(cp.Minimize(objective), constraints)
-    name = f"cvxpy:{solver}"
-    try:
-        problem.solve(solver=solver)
-    except cp.error.SolverError as exc:
-        return StabilityResult(TROUBLE, f"solver error: {exc}", None, solver=name)
-    status = problem.status
-    if status == cp.INFEASIBLE:
-        return StabilityResult(UNSTABLE, status, None, solver=name)
-    if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-        values = np.concatenate([n.value, f_plus.value, f_minus.value, robot.value.ravel()])
-        accepted = status == cp.OPTIMAL or (
-            all(np.max(c.violation(), initial=0.0) <= FEASIBILITY_TOLERANCE for c in constraints)
-            and values.min(initial=0.0) >= -FEASIBILITY_TOLERANCE
-        )
-        if accepted:
-            forces = robot.value
-            robot_forces = np.stack(
-                [forces[:, 0] - forces[:, 1], forces[:, 2] - forces[:, 3], forces[:, 4] - forces[:, 5]], axis=1
-            )
-            return StabilityResult(
-                STABLE, status, float(problem.value), n.value.copy(), f_plus.value - f_minus.value, robot_forces, name
-            )
-    return StabilityResult(TROUBLE, status, None, solver=name)
-
-
-BACKENDS = ("clarabel", "cvxpy")
-
-
-def solve_stability(
-    structure: Structure,
-    holding: Sequence[int | None] = (None, None),
-    backend: str = "clarabel",
-    solver: str = "CLARABEL",
-) -> StabilityResult:
-    """Solve the stability problem with ``backend`` (``"clarabel"``: fast path; ``"cvxpy"``: reference).
-
-    Raises:
-        ValueError: for an unknown backend or a bad holding configuration.
-    """
-    if backend == "clarabel":
-        return solve_clarabel(structure, holding)
-    if backend == "cvxpy":
-        return solve_cvxpy(structure, holding, solver=solver)
-    raise ValueError(f"unknown stability backend {backend!r}; allowed: {', '.join(BACKENDS)}")

@@ -1,4 +1,4 @@
-"""An upper bound on the return of any continuation of a state: what lets the exact search prune (search.py)."""
+"""An upper bound on the return of any continuation of a state: what lets the exact search prune (tree_walk.py)."""
 
 from __future__ import annotations
 

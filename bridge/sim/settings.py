@@ -13,7 +13,7 @@ import math
 import numbers
 from typing import Any, Mapping, Optional, Tuple
 
-from bridge.sim.physics import BACKENDS
+from bridge.sim.stability_solvers import BACKENDS
 
 GAP_POSITIONS = ("right", "random")
 ALL_GAPS = (1, 2, 3, 4, 5, 6, 7)  # the report's gaps

@@ -1,4 +1,9 @@
-"""One episode of the bridge task: release, place, hold; regions, distance, features (docs/task-and-physics.md)."""
+"""One episode of the bridge task: robots release, place and hold; the rules that end it (docs/task-and-physics.md).
+
+:class:`BridgeSim` plays the episode on a :class:`~bridge.sim.construction.Construction` (the supports, the
+hexagons, their contacts, regions and distance): the robots' turns and holding, the stability checks of a
+release and of the finished bridge, the action mask, success and the three failures.
+"""
 
 from __future__ import annotations
 
@@ -11,25 +16,14 @@ from typing import Sequence
 import numpy as np
 
 from bridge.sim import lattice as L
+from bridge.sim.construction import NUM_DIRECTIONS, Construction
 from bridge.sim.features import Feature, failed_action_features, placement_features
-from bridge.sim.physics import (
-    SolverTroubleError,
-    StabilityResult,
-    Structure,
-    TROUBLE,
-    solve_highs,
-    solve_stability,
-)
+from bridge.sim.physics import SolverTroubleError, StabilityResult, TROUBLE
 from bridge.sim.settings import TaskSettings
 from bridge.sim.stability_cache import StabilityCache
+from bridge.sim.stability_solvers import solve_highs, solve_stability
 
 log = logging.getLogger(__name__)
-
-NUM_DIRECTIONS = 6
-DISTANCE_TOLERANCE = 1e-5
-
-# Body ids in the occupancy grid: the two supports, then block k is body k + 2.
-EMPTY, LEFT_SUPPORT, RIGHT_SUPPORT, FIRST_BLOCK = -1, 0, 1, 2
 
 # Failure reasons, for statistics ("99 % of failures are unstable releases").
 UNSTABLE_RELEASE, BOXED_IN, BLOCK_CAP = "unstable release", "boxed in", "block cap"
@@ -56,7 +50,7 @@ class StepResult:
     reason: str | None = None
 
 
-class BridgeSim:
+class BridgeSim(Construction):
     """One episode of two robots building a bridge of hexagons across a gap.
 
     Robots alternate, robot 0 first. Each action releases the acting robot's block, places a new hexagon
@@ -101,42 +95,11 @@ class BridgeSim:
                 or friction < 0:
             raise ValueError(f"friction must be a finite number ≥ 0, got {friction!r}")
         self.settings, self.cache = settings, cache
-        self.grid_size, self.friction, self.max_blocks = settings.grid_size, float(friction), settings.max_blocks
-        n = self.grid_size
-        # The right support is ▼(p, 0); the left support is ▼(i, 0) for i = 0 .. p − 1 − gap.
-        if right_support_x is not None:
-            self.right_support_x = int(right_support_x)
-        else:
-            self.right_support_x = n - 1
-        self.left_support_cells = [(i, 0, L.DOWN) for i in range(self.right_support_x - self.gap)]
-        self.right_support_cells = [(self.right_support_x, 0, L.DOWN)]
-
-        self._owner = np.full((n + 1, n + 1, 2), EMPTY, dtype=np.int16)
-        for x, y, t in self.left_support_cells:
-            self._owner[x, y, t] = LEFT_SUPPORT
-        for x, y, t in self.right_support_cells:
-            self._owner[x, y, t] = RIGHT_SUPPORT
-        self._body_region = [0, 1]
-        self._region_vertices = [
-            L.support_vertices(0, self.right_support_x - self.gap),
-            L.support_vertices(self.right_support_x, self.right_support_x + 1),
-        ]
-        self.offsets: list[tuple[int, int]] = []  # lattice offset of each hexagon, in placement order
-        self._centres = np.zeros((self.max_blocks, 2))
-        cap = 12 * self.max_blocks  # six faces, two points each
-        self._c_owner = np.zeros(cap, dtype=np.int64)
-        self._c_support = np.zeros(cap, dtype=np.int64)
-        self._c_points = np.zeros((cap, 2))
-        self._c_normals = np.zeros((cap, 2))
-        self._c_tangents = np.zeros((cap, 2))
-        self._c_orientation = np.zeros(cap, dtype=np.int64)
-        self._num_points = 0
-        # A virtual "last block" under the right support, so that direction 1 places the first block.
-        dx, dy = L.DIRECTION_OFFSETS[L.FIRST_DIRECTION]
-        self._last_offset = (self.right_support_x - 1 - dx, -dy)
+        # The right support is ▼(p, 0): p as asked, or the last column.
+        super().__init__(settings.grid_size, self.gap, settings.grid_size - 1 if right_support_x is None
+                         else int(right_support_x), settings.max_blocks, float(friction))
         self.holding: list[int | None] = [None, None]
         self.num_actions = 0
-        self.min_dist = float(self.gap)
         self.done = self.success = self.failure = False
         self.failure_reason: str | None = None
         self.directions: list[int] = []  # the action of every step, so that an episode can be replayed
@@ -149,64 +112,13 @@ class BridgeSim:
 
     # ------------------------------------------------------------------ queries
     @property
-    def num_blocks(self) -> int:
-        """Hexagons placed so far."""
-        return len(self.offsets)
-
-    @property
     def robot_to_act(self) -> int:
         """The robot whose move the next action is (they alternate, robot 0 first)."""
         return self.num_actions % 2
 
-    @property
-    def connected(self) -> bool:
-        """True once the two regions touch (a vertex touch counts)."""
-        return self.min_dist < DISTANCE_TOLERANCE
-
-    def centres(self) -> np.ndarray:
-        """World centres of the hexagons in placement order, shape ``(B, 2)``."""
-        return self._centres[: self.num_blocks].copy()
-
-    def regions(self) -> list[int]:
-        """Region of each hexagon (0: joined to the left support, 1: to the right)."""
-        return self._body_region[FIRST_BLOCK:]
-
-    @property
-    def body_grid(self) -> np.ndarray:
-        """Body id of every cell, shape ``(N+1, N+1, 2)`` indexed ``[x, y, t]`` (a read-only view).
-
-        −1 empty, 0 / 1 the left / right support, ``k + 2`` hexagon ``k``.
-        """
-        view = self._owner.view()
-        view.flags.writeable = False
-        return view
-
-    @property
-    def body_regions(self) -> list[int]:
-        """Region of every body id (the two supports first, then the hexagons)."""
-        return list(self._body_region)
-
-    def body_at(self, x: int, y: int, t: int) -> int:
-        """Body id occupying cell ``(x, y, t)``: -1 empty, 0/1 a support, ``k + 2`` hexagon ``k``."""
-        return int(self._owner[x, y, t])
-
     def valid_directions(self) -> np.ndarray:
         """Six bools: direction ``d`` places a hexagon inside the grid, overlapping nothing."""
         return self._mask.copy()
-
-    def structure(self) -> Structure:
-        """The current structure, as the stability problem sees it."""
-        k, b = self._num_points, self.num_blocks
-        return Structure(
-            masses=np.full(b, L.HEXAGON_MASS),
-            centroids=self._centres[:b].copy(),
-            owner=self._c_owner[:k].copy(),
-            support=self._c_support[:k].copy(),
-            points=self._c_points[:k].copy(),
-            normals=self._c_normals[:k].copy(),
-            tangents=self._c_tangents[:k].copy(),
-            friction=np.full(k, self.friction),
-        )
 
     def check_stability(self, holding: Sequence[int | None] | None = None) -> StabilityResult:
         """Solve the stability problem for any holding configuration (default: the current one).
@@ -272,7 +184,7 @@ class BridgeSim:
         if released is not None and not self.check_stability().stable:
             return self._fail(UNSTABLE_RELEASE)
         # 2. Place and hold (a block pinned at its centroid is in equilibrium if step 1 was).
-        features = self._place(d)
+        features = placement_features(*self._place(d))
         self.holding[robot] = self.num_blocks - 1
         # 3. Connected: does it stand with no robot at all?
         if self.connected and self.check_stability((None, None)).stable:
@@ -285,65 +197,10 @@ class BridgeSim:
             return self._end(features, success=False, reason=BOXED_IN)
         return self._record(StepResult(features, False, False, False, tuple(self._centres[self.num_blocks - 1])))
 
-    def _place(self, d: int) -> np.ndarray:
-        """Add the hexagon, its contacts, region and distance; return the transition's features."""
-        dx, dy = L.DIRECTION_OFFSETS[d]
-        a, b = self._last_offset[0] + dx, self._last_offset[1] + dy
-        block = self.num_blocks
-        body = FIRST_BLOCK + block
-        shift = np.array(L.lattice_point(a, b))
-        touched, faces_per_orientation = set(), np.zeros(6, dtype=np.int64)
-        for side in L.HEXAGON_CONTACT_FACES:
-            tx, ty, tt = side.twin_cell[0] + a, side.twin_cell[1] + b, side.twin_cell[2]
-            if not (0 <= tx <= self.grid_size and 0 <= ty <= self.grid_size):
-                continue
-            other = int(self._owner[tx, ty, tt])
-            if other == EMPTY:
-                continue
-            touched.add(other)
-            faces_per_orientation[side.orientation] += 1
-            k = self._num_points
-            self._c_owner[k : k + 2] = block
-            self._c_support[k : k + 2] = other - FIRST_BLOCK if other >= FIRST_BLOCK else -1
-            self._c_points[k : k + 2] = side.points + shift
-            self._c_normals[k : k + 2] = side.normal
-            self._c_tangents[k : k + 2] = side.tangent
-            self._c_orientation[k : k + 2] = side.orientation
-            self._num_points += 2
-        for x, y, t in L.hexagon_cells(a, b):
-            self._owner[x, y, t] = body
-        self.offsets.append((a, b))
-        self._centres[block] = L.hexagon_centre(a, b)
-        self._last_offset = (a, b)
-
-        region = min(self._body_region[o] for o in touched)
-        self._body_region.append(region)
-        vertices = L.hexagon_vertices(a, b)
-        other_vertices = self._region_vertices[1 - region]
-        dist = float(np.sqrt(((vertices[:, None, :] - other_vertices[None, :, :]) ** 2).sum(-1).min()))
-        self._region_vertices[region] = np.concatenate([self._region_vertices[region], vertices])
-        if dist < self.min_dist - DISTANCE_TOLERANCE:
-            closer, self.min_dist = 1.0, dist
-        elif abs(dist - self.min_dist) <= DISTANCE_TOLERANCE:
-            closer = 0.0
-        else:
-            closer = -1.0
-        return placement_features(closer, faces_per_orientation)
-
     def _compute_mask(self) -> np.ndarray:
-        mask = np.zeros(NUM_DIRECTIONS, dtype=bool)
         if self.done:
-            return mask
-        if self.num_blocks == 0:
-            mask[L.FIRST_DIRECTION] = True
-            return mask
-        n, (la, lb) = self.grid_size, self._last_offset
-        for d, (dx, dy) in enumerate(L.DIRECTION_OFFSETS):
-            a, b = la + dx, lb + dy
-            mask[d] = all(
-                0 <= x < n and 0 <= y < n and self._owner[x, y, t] == EMPTY for x, y, t in L.hexagon_cells(a, b)
-            )
-        return mask
+            return np.zeros(NUM_DIRECTIONS, dtype=bool)
+        return self._free_directions()
 
     def _fail(self, reason: str) -> StepResult:
         return self._end(failed_action_features(), success=False, reason=reason, placed=False)
