@@ -28,9 +28,9 @@ if TYPE_CHECKING:
     from bridge.rlhf.reward_models import RewardEnsemble
     from bridge.rlhf.reward_training import RewardTrainer
 
-__all__ = ["started_config", "task_settings", "make_agent", "make_env_factory", "ensemble_size", "make_ensemble", "make_reward_trainer",
-           "make_loop_config", "make_tracker", "make_protocols",
-           "final_evaluation", "summary_line", "log_pictures", "log_run_artifacts", "check_resumed_config", "config_tags"]
+__all__ = ["started_config", "task_settings", "make_agent", "make_env_factory", "ensemble_size", "make_ensemble",
+           "make_reward_trainer", "make_loop_config", "make_tracker", "make_protocols", "final_evaluation",
+           "summary_line", "log_pictures", "log_run_artifacts", "check_resumed_config", "config_tags"]
 
 
 def make_agent(cfg: DictConfig, device: str | None = None) -> SACAgent:

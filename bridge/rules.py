@@ -105,7 +105,8 @@ COUNT = whole(1)
 PORT = whole(0, 65535)
 SEED = whole(0, 2**32 - 1)  # numpy's and torch's; the loop's round seeds (seed·1 000 003 + round) stay in 64 bits
 # Sizes that allocate: generous ceilings (the report's networks are 64 wide), below which the objects build.
-CHANNELS, WIDTH, LAYERS, ENSEMBLE = whole(1, 1024), whole(1, 4096), whole(0, 16), whole(1, 100, optional=True)  # null: the query strategy's own
+# ENSEMBLE: null is the query strategy's own number of reward models.
+CHANNELS, WIDTH, LAYERS, ENSEMBLE = whole(1, 1024), whole(1, 4096), whole(0, 16), whole(1, 100, optional=True)
 # Learning rates and weight decays above 1 drive float32 parameters to inf (NaN probabilities, "cannot be converted
 # to type float without overflow"); so do μ and rewards of no physical size (μ above about 1 never slides).
 RATE, DECAY, FRICTION = number(0, 1, low_open=True), number(0, 1), number(0, 10, low_open=True)

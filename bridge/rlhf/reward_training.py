@@ -112,15 +112,15 @@ class RewardTrainer:
                 goes through the network once, both sides of the pairs in one pass: the same loss and gradients
                 up to the order of float sums. With batch norm, two passes over every real step as before, only
                 gathered from the table: the same numbers. ``False``: every mini-batch as two
-                :meth:`bridge.rlhf.reward_models.RewardModel.returns` of its episodes (the straightforward path, which
-                ``bench_reward_fit.py`` and the tests compare with).
+                ``RewardModel.returns`` of its episodes (the straightforward path, which ``bench_reward_fit.py``
+                and the tests compare with).
         """
         epochs, batch_size, ensemble = self.settings.epochs, self.settings.batch_size, self.ensemble
         if not comparisons:
             return float("nan")
         device = ensemble.device
-        first = EpisodeBatch.of([c.first for c in comparisons], gamma, ensemble.needs_observations).to(device).precomputed()
-        second = EpisodeBatch.of([c.second for c in comparisons], gamma, ensemble.needs_observations).to(device).precomputed()
+        first, second = (EpisodeBatch.of([getattr(c, side) for c in comparisons], gamma, ensemble.needs_observations)
+                         .to(device).precomputed() for side in ("first", "second"))
         labels = torch.tensor([c.label for c in comparisons], dtype=torch.float32, device=device)
         n = len(comparisons)
         batches = max(1, math.ceil(n / batch_size))

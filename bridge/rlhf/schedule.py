@@ -9,7 +9,8 @@ import numpy as np
 SCHEDULES = ("hyperbolic", "constant", "inverse_quadratic")
 
 
-def query_schedule(total_queries: int, rounds: int, initial_fraction: float = 0.1, kind: str = "hyperbolic") -> list[int]:
+def query_schedule(total_queries: int, rounds: int, initial_fraction: float = 0.1,
+                   kind: str = "hyperbolic") -> list[int]:
     """Queries per round: ``⌊initial_fraction·total_queries⌋`` in round 0, the rest spread over rounds 1…K.
 
     Round k ≥ 1 gets weight ``1/(1+t)`` (hyperbolic), ``1`` (constant) or ``1/(1+t)²`` (inverse_quadratic) with
