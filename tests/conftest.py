@@ -6,10 +6,20 @@ import tempfile
 import numpy as np
 import pytest
 
+import composing
+
 os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 # Layouts certified by the search during the tests stay in the session (subprocesses share them), not in ~/.cache.
 os.environ.setdefault("BRIDGE_CACHE_DIR", tempfile.mkdtemp(prefix="bridge-layouts-"))
+
+
+@pytest.fixture
+def compose():
+    """``compose(config_name="rlhf", *overrides, debug=False, hydra=False)``: a config of ``conf/`` as its entry
+    point composes it (:func:`composing.compose`); a current Hydra job it set is forgotten after the test."""
+    yield composing.compose
+    composing.forget_hydra_config()
 
 
 @pytest.fixture

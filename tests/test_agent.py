@@ -1,5 +1,7 @@
 """Discrete SAC: networks, masks, the lower bound, checkpoints, and that learning improves the policy."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -367,9 +369,13 @@ def test_a_resumed_training_remembers_its_best_probe(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("patience", [0, -5, 2.5, "soon", True])
 def test_a_patience_that_is_not_a_positive_count_is_refused_with_what_is_allowed(patience):
+    from bridge.checks import ConfigError, check_values
     from bridge.rlhf.loop import RLHFConfig
 
     with pytest.raises(ValueError, match=r"^patience=.*allowed are a positive whole number of transitions, or null"):
         TrainConfig(patience=patience)
-    with pytest.raises(ValueError, match=r"^rlhf\.final_patience=.*allowed are a positive whole number"):
-        RLHFConfig(final_patience=patience)
+    with pytest.raises(ValueError, match=r"^patience=.*allowed are a positive whole number"):  # the final training's
+        dataclasses.replace(RLHFConfig().final, patience=patience)
+    for block in ("train", "final_train"):  # and before any work, naming the key of either
+        with pytest.raises(ConfigError, match=rf"^{block}\.patience=.*allowed: an integer ≥ 1 or null"):
+            check_values({block: {"patience": patience}})

@@ -113,24 +113,19 @@ def test_each_layout_shows_how_many_labelled_episodes_were_played_on_it(policy):
 
 
 @pytest.mark.slow
-def test_a_new_policy_learns_from_the_audited_reward_alone_on_the_final_trainings_schedule():
+def test_a_new_policy_learns_from_the_audited_reward_alone_on_the_final_trainings_schedule(compose):
     import sys
     from pathlib import Path
 
-    from hydra import compose, initialize_config_dir
-
-    import bridge.configs  # noqa: F401  (the sim schema)
     from bridge.agents.evaluate import evaluate
 
     root = Path(__file__).resolve().parents[1]
     sys.path.insert(0, str(root / "launch"))
     from audit_reward import train_new_policy
 
-    with initialize_config_dir(version_base="1.3", config_dir=str(root / "conf")):
-        cfg = compose("rlhf", overrides=[
-            "envs=4", "sim.gaps=[1,2]", "rlhf.final_episodes=400", "rlhf.final_eval_every=640",
-            "rlhf.final_probe_episodes=1", "rlhf.final_stop_at_success=1.0", "agent.sac.warmup=256",
-            "agent.sac.updates_per_step=0.5"])
+    cfg = compose("rlhf", "envs=4", "sim.gaps=[1,2]", "final_train.total_episodes=400", "final_train.eval_every=640",
+                  "final_train.eval_episodes=1", "final_train.stop_at_success=1.0", "agent.sac.warmup=256",
+                  "agent.sac.updates_per_step=0.5")
     settings = TaskSettings(gaps=(1, 2))
     torch.manual_seed(0)
     untrained = SACAgent(NUM_PLANES, settings.grid_size + 1, NetworkSpec(**cfg.agent.network), SACConfig(**cfg.agent.sac))

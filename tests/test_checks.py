@@ -17,29 +17,28 @@ from omegaconf import OmegaConf
 from bridge.checks import ConfigError, check_before_work, check_values
 from bridge.rules import list_of, number, whole
 from bridge.tracking.mlflow_run import MlflowRun
+from composing import job
 
 ROOT = Path(__file__).resolve().parents[1]
 ENTRY_POINTS = ["rlhf", "train", "simulate", "solve", "label", "towers_map", "evaluate"]
 
 
-def composed(entry_point: str, *overrides: str):
-    """The job config of ``entry_point`` with ``overrides``, with Hydra's runtime set (as inside the job)."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.hydra_config import HydraConfig
-
-    import bridge.configs  # noqa: F401  (the structured configs conf/sim checks against)
-
-    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf"), job_name=entry_point):
-        cfg = compose(entry_point, overrides=list(overrides), return_hydra_config=True)
-    HydraConfig.instance().set_config(cfg)
-    return OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+@pytest.fixture
+def composed(compose):
+    """``composed(entry_point, *overrides)``: the job config, with Hydra's runtime set (as inside the job)."""
+    return lambda entry_point, *overrides: job(compose(entry_point, *overrides, hydra=True))
 
 
-def refusal(entry_point: str, *overrides: str) -> ConfigError:
-    cfg = composed(entry_point, *overrides)
-    with pytest.raises(ConfigError) as caught:
-        check_before_work(cfg, entry_point)
-    return caught.value
+@pytest.fixture
+def refusal(composed):
+    """``refusal(entry_point, *overrides)``: the ConfigError that check_before_work raises."""
+    def refused(entry_point: str, *overrides: str) -> ConfigError:
+        cfg = composed(entry_point, *overrides)
+        with pytest.raises(ConfigError) as caught:
+            check_before_work(cfg, entry_point)
+        return caught.value
+
+    return refused
 
 
 def test_rules_say_what_they_allow():
@@ -54,13 +53,13 @@ def test_rules_say_what_they_allow():
 
 
 @pytest.mark.parametrize("entry_point", ENTRY_POINTS)
-def test_every_default_passes(entry_point):
+def test_every_default_passes(entry_point, composed):
     overrides = {"label": ["run_dir=x"], "evaluate": ["run_dir=x"]}.get(entry_point, [])
     check_before_work(composed(entry_point, *overrides), entry_point)
 
 
 @pytest.mark.parametrize("preset", sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml")))
-def test_every_preset_passes(preset):
+def test_every_preset_passes(preset, composed):
     entry_point = OmegaConf.load(ROOT / "conf" / "experiment" / f"{preset}.yaml").get("entry_point", "rlhf")
     check_before_work(composed(entry_point, f"+experiment={preset}"), entry_point)
 
@@ -71,10 +70,15 @@ def test_every_preset_passes(preset):
     ("rlhf", ["seed=abc"], "seed"),
     ("rlhf", ["threads=0"], "threads"),
     ("rlhf", ["envs=0"], "envs"),
-    ("rlhf", ["rlhf.reward_batch_size=0"], "rlhf.reward_batch_size"),
+    ("rlhf", ["reward_model.trainer.batch_size=0"], "reward_model.trainer.batch_size"),
+    ("rlhf", ["reward_model.trainer.init=restart"], "reward_model.trainer.init"),
+    ("rlhf", ["reward_model.trainer.lr=2"], "reward_model.trainer.lr"),
+    ("rlhf", ["final_train.total_episodes=0"], "final_train.total_episodes"),
+    ("rlhf", ["final_train.patience=0"], "final_train.patience"),
     ("rlhf", ["feedback.mistake=2"], "feedback.mistake"),
     ("rlhf", ["feedback=human", "feedback.port=70000"], "feedback.port"),
-    ("rlhf", ["query=disagreement", "query.ensemble_size=1"], "query.ensemble_size"),
+    ("rlhf", ["query=disagreement", "reward_model.ensemble_size=1"], "reward_model.ensemble_size"),
+    ("rlhf", ["reward_model.ensemble_size=0"], "reward_model.ensemble_size"),
     ("rlhf", ["schedule.kind=foo"], "schedule.kind"),
     ("rlhf", ["sim.friction=-1"], "sim.friction"),
     ("rlhf", ["device=tpu"], "device"),
@@ -91,12 +95,12 @@ def test_every_preset_passes(preset):
     ("label", ["run_dir=x", "port=-1"], "port"),
     ("towers_map", ["block_caps=[0]"], "block_caps"),
 ])
-def test_a_bad_value_is_refused_naming_its_key(entry_point, overrides, key):
+def test_a_bad_value_is_refused_naming_its_key(entry_point, overrides, key, refusal):
     error = refusal(entry_point, *overrides)
     assert error.key == key and str(error).startswith(key) and "\n" not in str(error)
 
 
-def test_a_protocol_that_needs_a_held_out_part_is_refused_when_nothing_is_held_out():
+def test_a_protocol_that_needs_a_held_out_part_is_refused_when_nothing_is_held_out(refusal, composed):
     error = refusal("rlhf", "sim.heldout_fraction=0.25", "+eval@final_eval.heldout=heldout")
     assert error.key == "final_eval.heldout"
     assert "sim.heldout_fraction=0.25" in str(error) and "sim.gap_position=random" in str(error)
@@ -115,7 +119,8 @@ def run_entry(tmp_path: Path, script: str, *overrides: str):
 
 
 @pytest.mark.parametrize("script, overrides, line", [
-    ("rlhf", ["agent.sac.gamma=2"], "error: agent.sac.gamma=2: allowed: a number in (0, 1]"),
+    # agent.sac's schema types the value (2 → 2.0) before the rule refuses it
+    ("rlhf", ["agent.sac.gamma=2"], "error: agent.sac.gamma=2.0: allowed: a number in (0, 1]"),
     ("train", ["reward=modularr"], "error: reward=modularr: allowed: one of linear, modular"),
     ("solve", ["gaps=3"], "error: gaps=3: allowed: a non-empty list of integers ≥ 1, e.g. [1, 2]"),
 ])

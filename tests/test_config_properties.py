@@ -15,7 +15,7 @@ list with a bad item), one of three things must happen:
 Anything else (another exception from the checks, or one from building after they passed) is a value the
 checks let through that breaks later: a rule of :data:`bridge.rules.RULES` is missing or too wide.
 
-The end-to-end property starts the real ``launch/rlhf.py`` (TINY) with one such value: it refuses it in one line
+The end-to-end property starts the real ``launch/rlhf.py`` (``+debug=rlhf``) with one such value: it refuses it in one line
 with status 2, or runs, and leaves no MLflow run RUNNING either way.
 """
 
@@ -41,6 +41,7 @@ from hypothesis.configuration import set_hypothesis_home_dir
 from omegaconf import OmegaConf
 
 from bridge.checks import ConfigError, check_before_work, flat_items
+from composing import compose, job
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -53,12 +54,8 @@ REQUIRED = {"label": ("run_dir=x",), "evaluate": ("run_dir=x",)}  # keys with no
 BUILT = ("rlhf", "train")  # the entry points whose objects are built here once the checks pass
 # A group's option selected in another package: conf/eval/ protocols are added under final_eval.<name>.
 PACKAGED = {"eval": "+eval@final_eval.x={option}"}
-# What launch/rlhf.py and launch/train.py run with in tests (tests/test_sweep_jobs.py): a run of seconds.
-TINY = ["envs=2", "sim.gaps=[1]", "progress=false", "schedule.total_queries=4", "schedule.rounds=2",
-        "rlhf.policy_episodes=4", "rlhf.reward_epochs=2", "rlhf.final_episodes=4", "rlhf.final_stop_at_success=null",
-        "rlhf.eval_episodes=1", "final_eval.report.episodes_per_gap=1", "final_eval.sampled.episodes_per_gap=1",
-        "rlhf.heldout_pairs=4", "agent.network.conv_layers=1", "agent.network.channels=2", "agent.network.fc_layers=1",
-        "agent.network.fc_width=8", "agent.sac.warmup=8", "agent.sac.batch_size=4", "agent.sac.buffer_capacity=500"]
+# What launch/rlhf.py runs with in tests (conf/debug/rlhf.yaml): a run of seconds; a drawn key=value overrides it.
+TINY = ["+debug=rlhf"]
 
 
 # ---------------------------------------------------------------------------------------------- composing
@@ -72,19 +69,13 @@ class ComposeError(Exception):
 def composed(entry_point: str, overrides: tuple[str, ...] = ()):
     """The config of ``entry_point`` with ``overrides`` as Hydra composes it (its ``hydra`` node too), or the
     :class:`ComposeError` Hydra's refusal became (cached: Hydra composes in a tenth of a second or more)."""
-    from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    import bridge.configs  # noqa: F401  (the structured configs conf/sim checks against)
-
     try:
-        with initialize_config_dir(version_base="1.3", config_dir=str(CONF), job_name=entry_point):
-            cfg = compose(entry_point, overrides=list(REQUIRED.get(entry_point, ())) + list(overrides),
-                          return_hydra_config=True)
+        return compose(entry_point, *REQUIRED.get(entry_point, ()), *overrides, hydra=True)
     except (HydraException, OmegaConfBaseException) as error:
         return ComposeError(str(error))
-    return cfg
 
 
 def job_config(entry_point: str, overrides: tuple[str, ...] = ()):
@@ -95,7 +86,7 @@ def job_config(entry_point: str, overrides: tuple[str, ...] = ()):
     if isinstance(cfg, ComposeError):
         raise cfg
     HydraConfig.instance().set_config(cfg)
-    return OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    return job(cfg)
 
 
 def group_options() -> list[tuple[str, str]]:
@@ -208,17 +199,17 @@ def build(cfg, entry_point: str) -> None:
     reset and stepped once."""
     from hydra.utils import instantiate
 
-    from bridge.experiment import make_agent, make_ensemble, make_env_factory, make_protocols
+    from bridge.experiment import (ensemble_size, make_agent, make_ensemble, make_env_factory, make_loop_config,
+                                   make_protocols, make_reward_trainer)
 
     agent = make_agent(cfg, device="cpu")
     if entry_point == "rlhf":
-        from bridge.rlhf.loop import RLHFConfig
-
+        instantiate(cfg.schedule)
         query = instantiate(cfg.query)
-        reward = make_ensemble(cfg, query.ensemble_size or cfg.reward_model.ensemble_size)
+        reward = make_reward_trainer(cfg, make_ensemble(cfg, ensemble_size(cfg, query))).ensemble
         if not cfg.feedback._target_.endswith("HumanFeedback"):  # a person's page opens a port and a store
             instantiate(cfg.feedback)
-        RLHFConfig(**cfg.rlhf)
+        make_loop_config(cfg)
     else:
         from bridge.agents.training import TrainConfig
         from bridge.envs import make_reward
@@ -283,15 +274,18 @@ def test_the_surface_is_read_off_the_configs():
     """The keys come from the composed configs: every kind, from defaults and from group options."""
     keys = {(key, kind) for _, _, key, kind in numeric_keys()}
     names = {key for key, _ in keys}
-    # One of each kind, from the defaults and from group options only (query.ensemble_size is null in the default
-    # query and a number in query=disagreement; final_eval.x.frictions comes from +eval@final_eval.x=friction).
+    # One of each kind, from the defaults and from group options only (agent.network.view_radius is null in the
+    # default agent and a number in agent=egocentric; final_eval.x.frictions comes from +eval@final_eval.x=friction;
+    # reward_model.ensemble_size is null in every option: the query strategy's own number).
     assert {("sim.grid_size", "int"), ("agent.sac.lr", "float"), ("sim.gaps", "list"), ("block_caps", "list"),
-            ("frictions", "list"), ("query.ensemble_size", "null"), ("query.ensemble_size", "int"),
-            ("final_eval.x.frictions", "list"), ("train.total_frames", "int")} <= keys
+            ("frictions", "list"), ("agent.network.view_radius", "null"), ("agent.network.view_radius", "int"),
+            ("reward_model.ensemble_size", "null"), ("final_eval.x.frictions", "list"), ("train.total_frames", "int"),
+            ("final_train.total_episodes", "int"), ("reward_model.trainer.epochs", "int")} <= keys
+    assert "query.ensemble_size" not in names
     assert not any(n.startswith("hydra.") for n in names)
     # Not numbers: a string, a flag, a string somewhere (target_lower_bound is a number in every source here).
     assert not names & {"device", "sim.cache", "agent.sac.loss_function", "name", "reward_model.model.normalisation"}
-    assert ("agent.sac.target_lower_bound", "float") in keys and ("reward_model.model.outcome_lr", "null") in keys
+    assert ("agent.sac.target_lower_bound", "float") in keys and ("reward_model.trainer.outcome_lr", "null") in keys
 
 
 @pytest.mark.timeout(600)
@@ -305,11 +299,6 @@ def test_a_bad_value_of_any_numeric_key_is_refused_naming_it_or_is_harmless(data
 # ---------------------------------------------------------------------------------------------- end to end
 
 LIMIT = 150  # seconds a run with an accepted value may take (TINY: under a minute) before it is stopped by SIGTERM
-
-
-def _tiny_without(key: str) -> list[str]:
-    """TINY less its setting of ``key`` (the drawn value replaces it)."""
-    return [o for o in TINY if o.split("=", 1)[0] != key]
 
 
 def _running_runs(uri: str) -> list[str]:
@@ -333,7 +322,7 @@ def test_launch_rlhf_refuses_a_bad_value_in_one_line_or_runs_and_leaves_no_run_r
     keys = [key for entry_point, overrides, key, _ in numeric_keys() if (entry_point, overrides) == ("rlhf", ())]
     key = data.draw(st.sampled_from(keys), label="key")
     text = data.draw(BAD_VALUES, label="value")
-    overrides = [*_tiny_without(key), f"{key}={text}"]
+    overrides = [*TINY, f"{key}={text}"]  # the drawn value replaces debug's, where it sets the key
     names = {key} | aliases("rlhf", (), key)
     with tempfile.TemporaryDirectory(prefix="rlhf-bad-value-") as folder:
         uri = f"sqlite:///{Path(folder) / 'mlflow.db'}"

@@ -18,13 +18,14 @@ import torch
 
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACAgent, SACConfig
-from bridge.agents.training import TrainingStopped
+from bridge.agents.training import TrainConfig, TrainingStopped
 from bridge.envs import BridgeEnv
 from bridge.feedback.store import QueryStore
-from bridge.rlhf.feedback import HumanFeedback
+from bridge.rlhf.teachers import HumanFeedback
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.queries import RandomQuery
 from bridge.rlhf.reward_models import LinearRewardModel, RewardEnsemble
+from bridge.rlhf.reward_training import RewardTrainer, RewardTraining
 from bridge.sim import TaskSettings
 from bridge.sim.observation import NUM_PLANES
 
@@ -43,10 +44,12 @@ def tiny_loop(run_dir, feedback, counts, tracker=None, should_stop=None):
     torch.manual_seed(0)
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
                      SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
-    ensemble = RewardEnsemble([LinearRewardModel(seed=i, lr=1e-2) for i in range(2)])
-    cfg = RLHFConfig(policy_episodes=4, reward_epochs=5, reward_batch_size=4, final_episodes=4,
-                     final_stop_at_success=None, final_eval_every=0, eval_episodes=1, heldout_pairs=4)
-    return RLHFLoop(agent, ensemble, RandomQuery(), feedback, counts,
+    reward = RewardTrainer(RewardEnsemble([LinearRewardModel(seed=i) for i in range(2)]),
+                           RewardTraining(lr=1e-2, epochs=5, batch_size=4))
+    final = TrainConfig(total_frames=None, total_episodes=4, frames_per_batch=64, eval_every=0, eval_episodes=1,
+                        checkpoint_every=10_000, stop_at_success=None)
+    cfg = RLHFConfig(policy_episodes=4, final=final, eval_episodes=1, heldout_pairs=4)
+    return RLHFLoop(agent, reward, RandomQuery(), feedback, counts,
                     lambda seed, reward: BridgeEnv(batch_size=(4,), settings=GAPS_1_2, reward=reward, seed=seed),
                     cfg, GAPS_1_2, run_dir=run_dir, tracker=tracker, seed=7, should_stop=should_stop)
 
@@ -89,24 +92,24 @@ class Labeller(threading.Thread):
 
 def record_fits(loop, store_path):
     """Per reward fit: the comparisons it was given and the queries unanswered at that moment."""
-    fits, fit, store = [], loop.ensemble.fit, QueryStore(store_path)
+    fits, fit, store = [], loop.reward.fit, QueryStore(store_path)
 
     def recorded(comparisons, *args, **kwargs):
         fits.append((len(comparisons), store.counts()["pending"]))
         return fit(comparisons, *args, **kwargs)
 
-    loop.ensemble.fit = recorded
+    loop.reward.fit = recorded
     return fits
 
 
 def waiting_counts(caplog):
     """The pending counts the waits logged, in order."""
-    return [int(m[1]) for r in caplog.records if r.name == "bridge.rlhf.feedback"
+    return [int(m[1]) for r in caplog.records if r.name == "bridge.rlhf.teachers"
             and (m := re.search(r"waiting for answers, until .*?: (\d+) pending", r.getMessage()))]
 
 
 def test_the_last_round_waits_for_every_answer_and_counts_the_labels(tmp_path, recorder, caplog):
-    caplog.set_level(logging.INFO, logger="bridge.rlhf.feedback")
+    caplog.set_level(logging.INFO, logger="bridge.rlhf.teachers")
     feedback = human(tmp_path)  # max_pending 20: more than the run asks, so only the final wait waits
     loop = tiny_loop(tmp_path, feedback, [3, 3], tracker=recorder)
     fits = record_fits(loop, feedback.store.path)
@@ -184,13 +187,9 @@ def test_a_stop_requested_while_waiting_stops_before_the_fit_and_the_resumed_rou
 
 @pytest.mark.slow
 def test_a_launched_run_whose_answers_never_come_says_it_used_no_labels(tmp_path):
-    tiny = ["envs=4", "sim.gaps=[1,2]", "progress=false", "schedule.total_queries=4", "schedule.rounds=2",
-            "rlhf.policy_episodes=4", "rlhf.reward_epochs=5", "rlhf.reward_batch_size=4", "rlhf.final_episodes=4",
-            "rlhf.final_stop_at_success=null", "rlhf.eval_episodes=1", "final_eval.report.episodes_per_gap=1",
-            "final_eval.sampled.episodes_per_gap=1", "rlhf.heldout_pairs=4", "agent.network.conv_layers=1",
-            "agent.network.channels=4", "agent.network.fc_layers=1", "agent.network.fc_width=16",
-            "agent.sac.warmup=32", "agent.sac.batch_size=16", "agent.sac.buffer_capacity=5000",
-            "feedback=human", "feedback.serve=false", "feedback.poll_seconds=0.05", "feedback.wait_seconds=0.5"]
+    tiny = ["+debug=rlhf", "schedule.total_queries=4", "schedule.rounds=2", "rlhf.policy_episodes=4",
+            "final_train.total_episodes=4", "feedback=human", "feedback.serve=false", "feedback.poll_seconds=0.05",
+            "feedback.wait_seconds=0.5"]
     env = dict(os.environ, MLFLOW_TRACKING_URI=f"sqlite:///{tmp_path / 'mlflow.db'}", MLFLOW_DISABLE_TELEMETRY="true",
                MLFLOW_LOGGING_LEVEL="WARNING")
     out = subprocess.run([sys.executable, str(ROOT / "launch" / "rlhf.py"), *tiny, f"hydra.run.dir={tmp_path / 'run'}"],

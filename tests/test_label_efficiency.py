@@ -6,24 +6,24 @@ import math
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf
 
-from bridge.experiment import check_preset  # as the entry points compose: with the structured configs registered
+from bridge.experiment import check_preset
 from bridge.study.label_efficiency import MEASURES, labels_of, split_studies
 from bridge.study.report import write_report
 from bridge.tracking.runs import RunRecord, open_client, select_runs
+from composing import job as job_of
 
 ROOT = Path(__file__).resolve().parents[1]
 STRATEGIES = ("random", "disagreement", "entropy", "info_gain")
 BUDGETS = (25, 50, 100, 200, 400)
 
 
-def compose_job(*overrides: str):
-    """``+experiment=label_efficiency`` with a job's overrides, as launch/rlhf.py composes it."""
-    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf"), job_name="rlhf"):
-        return compose("rlhf", overrides=["+experiment=label_efficiency", *overrides], return_hydra_config=True)
+@pytest.fixture
+def compose_job(compose):
+    """``compose_job(*overrides)``: ``+experiment=label_efficiency`` with a job's overrides, as launch/rlhf.py
+    composes it (its ``hydra`` node too, the current job's)."""
+    return lambda *overrides: compose("rlhf", "+experiment=label_efficiency", *overrides, hydra=True)
 
 
 def sweep_jobs(cfg, *command_line: str) -> list[list[str]]:
@@ -36,7 +36,7 @@ def sweep_jobs(cfg, *command_line: str) -> list[list[str]]:
     return batch
 
 
-def test_the_preset_sweeps_budgets_strategies_and_seeds_and_the_command_line_seed_wins():
+def test_the_preset_sweeps_budgets_strategies_and_seeds_and_the_command_line_seed_wins(compose_job):
     cfg = compose_job()
     jobs = sweep_jobs(cfg)
     assert len(jobs) == len(BUDGETS) * len(STRATEGIES) * 3
@@ -47,27 +47,24 @@ def test_the_preset_sweeps_budgets_strategies_and_seeds_and_the_command_line_see
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
-def test_every_job_is_trained_like_general_with_one_ensemble_and_a_name_of_its_own(strategy):
+def test_every_job_is_trained_like_general_with_one_ensemble_and_a_name_of_its_own(strategy, compose_job):
     from hydra.utils import instantiate
 
-    from bridge.rlhf.loop import RLHFConfig
+    from bridge.experiment import ensemble_size, make_ensemble, make_loop_config, make_reward_trainer
 
     cfg = compose_job(f"query={strategy}", "schedule.total_queries=25", "seed=2")
-    HydraConfig.instance().set_config(cfg)
-    try:
-        check_preset(cfg, "rlhf")
-        job = OmegaConf.to_container(OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]), resolve=True)
-    finally:
-        HydraConfig.instance().cfg = None
+    check_preset(cfg, "rlhf")
+    job = OmegaConf.to_container(job_of(cfg), resolve=True)
     assert job["name"] == f"label_efficiency-{strategy}-q25-seed2"
     assert job["sim"]["gap_position"] == "random" and job["sim"]["heldout_fraction"] == 0.25
     assert set(job["final_eval"]) == {"report", "sampled", "layouts", "heldout"}
     query = instantiate(cfg.query)
-    assert (query.ensemble_size or cfg.reward_model.ensemble_size) == 3  # launch/rlhf.py's ensemble: the same for all
-    assert query.ensemble_size == 3 and cfg.reward_model.model._target_.endswith("LinearRewardModel")
-    loop = RLHFConfig(**cfg.rlhf)
-    assert loop.reward_buffer >= max(BUDGETS)  # every label is fitted on
-    assert loop.policy_episodes < 1000 and loop.final_episodes < 20000  # the reduced budget, below the defaults
+    assert ensemble_size(cfg, query) == 3  # launch/rlhf.py's ensemble: the same for all, random's included
+    assert cfg.reward_model.ensemble_size == 3 and cfg.reward_model.model._target_.endswith("LinearRewardModel")
+    reward = make_reward_trainer(cfg, make_ensemble(cfg, ensemble_size(cfg, query)))
+    assert reward.settings.buffer >= max(BUDGETS)  # every label is fitted on
+    loop = make_loop_config(cfg)
+    assert loop.policy_episodes < 1000 and loop.final.total_episodes < 20000  # the reduced budget, below the defaults
     assert cfg.schedule.rounds == 6 and "report_row" not in cfg
 
 

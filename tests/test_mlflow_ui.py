@@ -91,7 +91,8 @@ def test_a_run_says_where_it_came_from_and_what_it_found(store):
     assert tags["machine.cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert tags["machine.torch"] == torch.__version__ and tags["machine.cpu"]
     # What was varied is a tag of its own, so the runs table filters and groups by it.
-    assert tags["sim.friction"] == "0.6" and tags["schedule.rounds"] in ("3", "4")
+    assert tags["sim.friction"] == "0.6" and tags["choice.debug"] == "rlhf"  # +debug=rlhf is a group choice
+    assert tags.get("schedule.rounds") == ("4" if SCREENSHOTS else None)  # only a key set on the command line
     (found,) = client.search_runs([run.info.experiment_id], "tags.`sim.friction` = '0.6'")
     assert found.info.run_id == run_id
     assert "(mlflow ui: http://127.0.0.1:5000/#/experiments/" in out.stdout

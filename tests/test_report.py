@@ -260,40 +260,40 @@ def test_a_configuration_off_the_reports_settings_is_flagged(store, tmp_path):
 
 def composed(preset: str, *overrides: str):
     """``(cfg, tags, params)`` of ``+experiment=preset`` as its entry point composes, tags and logs it."""
-    from hydra import compose, initialize_config_dir
-    from hydra.core.hydra_config import HydraConfig
     from omegaconf import OmegaConf
 
-    from bridge.experiment import check_preset, config_tags  # as the entry points compose (schemas registered)
+    from bridge.experiment import check_preset, config_tags
     from bridge.tracking import flatten_config
+    from composing import compose, forget_hydra_config, job
 
     entry_point = OmegaConf.load(ROOT / "conf" / "experiment" / f"{preset}.yaml").get("entry_point", "rlhf")
-    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf"), job_name=entry_point):
-        cfg = compose(entry_point, overrides=[f"+experiment={preset}", "seed=1", *overrides], return_hydra_config=True)
-    HydraConfig.instance().set_config(cfg)
+    cfg = compose(entry_point, f"+experiment={preset}", "seed=1", *overrides, hydra=True)
     try:
         check_preset(cfg, entry_point)
         tags = config_tags(cfg, entry_point)
-        job = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])  # what the job sees
-        params = flatten_config(OmegaConf.to_container(job, resolve=True))
+        seen = job(cfg)  # what the job sees
+        params = flatten_config(OmegaConf.to_container(seen, resolve=True))
     finally:
-        HydraConfig.instance().cfg = None
-    return job, tags, params
+        forget_hydra_config()
+    return seen, tags, params
 
 
-REPORT_PRESETS = {"report_forward_rl": "forward RL (θ*)", "report": "RLHF linear",
-                  "report_disagreement": "RLHF disagreement", "report_cnn": "RLHF CNN"}
+# The report's Table 2 rows at its annex A.2 exactly: (preset, overrides) → row.
+REPORT_ROWS = {("report_forward_rl", ()): "forward RL (θ*)", ("report", ()): "RLHF linear",
+               ("report", ("query=disagreement",)): "RLHF disagreement",
+               ("report", ("reward_model=cnn_report",)): "RLHF CNN"}
 
 
 def test_the_row_presets_are_the_conf_experiment_files_that_name_a_row(tmp_path):
     from bridge.study.rows import ROW_PRESETS, ROWS, row_presets
 
     assert dict(ROW_PRESETS) == {"forward_rl": "forward RL (θ*)", "rlhf_linear": "RLHF linear",
-                                 "rlhf_disagreement": "RLHF disagreement", "rlhf_cnn": "RLHF CNN", **REPORT_PRESETS}
+                                 "rlhf_disagreement": "RLHF disagreement", "rlhf_cnn": "RLHF CNN",
+                                 "report_forward_rl": "forward RL (θ*)"}
     for preset, row in ROW_PRESETS.items():  # the key composes into the entry point's config, which ignores it
         cfg, tags, _ = composed(preset)
         assert cfg.report_row == row and tags["choice.experiment"] == preset and tags["overrides"] == ""
-    (tmp_path / "longer.yaml").write_text("# @package _global_\nreport_row: RLHF linear\nrlhf:\n  final_episodes: 9\n")
+    (tmp_path / "longer.yaml").write_text("# @package _global_\nreport_row: RLHF linear\nfinal_train:\n  total_episodes: 9\n")
     (tmp_path / "other.yaml").write_text("# @package _global_\nseed: 3\n")
     assert row_presets(tmp_path) == {"longer": "RLHF linear"}  # a new preset is one file
     (tmp_path / "typo.yaml").write_text("report_row: RLHF linaer\n")
@@ -302,22 +302,24 @@ def test_the_row_presets_are_the_conf_experiment_files_that_name_a_row(tmp_path)
     assert {row for _, row in ROW_PRESETS.items()} <= {name for name, _ in ROWS}
 
 
-@pytest.mark.parametrize("preset, row", REPORT_PRESETS.items())
-def test_the_report_presets_are_the_reports_settings_and_build(preset, row):
+@pytest.mark.parametrize("preset, overrides, row", [(p, o, row) for (p, o), row in REPORT_ROWS.items()],
+                         ids=list(REPORT_ROWS.values()))
+def test_the_report_presets_are_the_reports_settings_and_build(preset, overrides, row):
     from hydra.utils import instantiate
 
-    from bridge.rlhf.loop import RLHFConfig
+    from bridge.experiment import make_loop_config
+    from bridge.rlhf.reward_training import RewardTraining, make_optimizer
     from bridge.study.rows import ROWS
     from bridge.study.settings import differences
 
-    cfg, tags, params = composed(preset)
+    cfg, tags, params = composed(preset, *overrides)
     assert next(name for name, matches in ROWS if matches(tags)) == row
     assert differences(row, [params]) == ([], [])  # every setting the annex gives, and given as the annex does
     if tags["entry_point"] == "rlhf":
-        loop = RLHFConfig(**cfg.rlhf)  # the keys still exist
-        assert (loop.reward_batch_size, loop.policy_episodes, loop.final_stop_at_success) == (1, 1000, None)
+        loop, training = make_loop_config(cfg), RewardTraining(**cfg.reward_model.trainer)  # the keys still exist
+        assert (training.batch_size, loop.policy_episodes, loop.final.stop_at_success) == (1, 1000, None)
         model = instantiate(cfg.reward_model.model, seed=0)
-        assert model.make_optimizer().__class__.__name__ == "NAdam"
+        assert make_optimizer(model, training).__class__.__name__ == "NAdam"
 
 
 def test_the_project_presets_differ_from_the_report_where_the_readme_says():
@@ -329,13 +331,13 @@ def test_the_project_presets_differ_from_the_report_where_the_readme_says():
     by_key = {d.key: (d.values, d.report) for d in found}
     assert by_key["agent.sac.batch_size"] == (("128",), "512")
     assert by_key["agent.sac.updates_per_step"] == (("0.15",), "1.0")
-    assert by_key["reward_model.model.lr"] == (("0.01",), "0.0001")
-    assert by_key["rlhf.reward_batch_size"] == (("32",), "1") and "agent.sac.gamma" not in by_key
+    assert by_key["reward_model.trainer.lr"] == (("0.01",), "0.0001")
+    assert by_key["reward_model.trainer.batch_size"] == (("32",), "1") and "agent.sac.gamma" not in by_key
     _, _, cnn = composed("rlhf_cnn")
     cnn_keys = {d.key for d in differences("RLHF CNN", [cnn])[0]}
     assert cnn_keys >= {"reward_model.model.network.channels", "reward_model.model.network.conv_layers",
-                        "agent.sac.batch_size", "rlhf.reward_batch_size"}
-    assert "reward_model.model.lr" not in cnn_keys  # cnn_small has the report's optimiser settings
+                        "agent.sac.batch_size", "reward_model.trainer.batch_size"}
+    assert "reward_model.trainer.lr" not in cnn_keys  # cnn_small has the report's optimiser settings
 
 
 def params_run(client, experiment, name, preset, *overrides, seed=0, metrics=None):
@@ -371,7 +373,7 @@ def test_dagger_comes_from_the_resolved_configuration_and_lists_what_differs(sto
     listed = text.split("## Settings off the report's")[1]
     assert f"**{exact.label}**: the report's settings." in listed
     assert "agent.sac.batch_size = 128 (report: 512)" in listed
-    assert "reward_model.model.lr = 0.01 (report: 0.0001)" in listed
+    assert "reward_model.trainer.lr = 0.01 (report: 0.0001)" in listed
     # Table 3: the coefficients before the first fit, beside the report's (its Table 1).
     assert f"| {cpu.label}: initial coefficients | 2 | 0.00 ± 0.00 | 1.00 ± 0.00 |" in text
     assert "| *report: RLHF linear, initial coefficients* | 1 | *-2.80* | *3.46* |" in text

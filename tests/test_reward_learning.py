@@ -12,12 +12,14 @@ import torch
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACAgent, SACConfig
 from bridge.envs import BridgeEnv
-from bridge.rlhf.feedback import SyntheticTeacher
+from bridge.agents.training import TrainConfig
+from bridge.rlhf.teachers import SyntheticTeacher
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.preferences import Comparison, EpisodeBatch
-from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, InfoGainQuery, OutcomeQuery, RandomQuery
-from bridge.rlhf.reward_models import (CNNRewardModel, LinearRewardModel, RewardEnsemble, RewardModel,
-                                       StepTable, preference_variance)
+from bridge.rlhf.queries import (DisagreementQuery, EntropyQuery, InfoGainQuery, OutcomeQuery, RandomQuery,
+                                 ensemble_size)
+from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble, RewardModel, preference_variance
+from bridge.rlhf.reward_training import RewardTrainer, RewardTraining, StepTable, make_optimizer
 from bridge.sim import FEATURE_NAMES, BridgeSim, Feature, StabilityCache, TaskSettings, play_random_episode
 from bridge.sim.episode import Episode
 from bridge.sim.observation import NUM_PLANES
@@ -26,6 +28,8 @@ from bridge.sim.search import solve_layout
 ROOT = Path(__file__).resolve().parents[1]
 CACHE = StabilityCache()
 TINY_CNN = {"conv_layers": 1, "channels": 4, "fc_layers": 1, "fc_width": 8, "batch_norm": False}
+# What a CNN member was fitted with before its training moved to reward_model.trainer: NAdam, weight decay 1e-4.
+CNN_NADAM = {"optimizer": "nadam", "lr": 3e-5, "weight_decay": 1e-4}
 
 
 def random_episodes(n, seed):
@@ -45,8 +49,22 @@ def labelled(episodes, seed=0):
             for i, (a, b) in enumerate(zip(episodes[::2], episodes[1::2]))]
 
 
-def linear_members(bootstrap=None, n=3, lr=1e-2):
-    return RewardEnsemble([LinearRewardModel(seed=i, lr=lr) for i in range(n)], bootstrap=bootstrap)
+def linear_members(bootstrap=None, n=3, lr=1e-2, **training):
+    """``n`` linear members with their trainer (Adam at ``lr``; ``training``: the rest of RewardTraining)."""
+    return RewardTrainer(RewardEnsemble([LinearRewardModel(seed=i) for i in range(n)]),
+                         RewardTraining(lr=lr, bootstrap=bootstrap, **training))
+
+
+def cnn_trainer(*members, **training):
+    """CNN ``members`` with their trainer (CNN_NADAM, ``training`` overriding it)."""
+    return RewardTrainer(RewardEnsemble(list(members)), RewardTraining(**{**CNN_NADAM, **training}))
+
+
+def final(episodes, **changes):
+    """The loop's final training as it was set by ``rlhf.final_*``: ``episodes`` SAC episodes, 64 transitions a
+    batch, one probe episode a gap, a checkpoint every 10 000 transitions (``changes``: the rest)."""
+    return TrainConfig(**{"total_frames": None, "total_episodes": episodes, "frames_per_batch": 64, "eval_every": 0,
+                          "eval_episodes": 1, "checkpoint_every": 10_000, "stop_at_success": None, **changes})
 
 
 @pytest.fixture(scope="module")
@@ -60,16 +78,16 @@ def fitted(comparisons):
     with and without their own bootstrap resamples."""
     out = {}
     for bootstrap in (True, False):
-        ensemble = linear_members(bootstrap)
-        ensemble.fit(comparisons, 0.9, epochs=1000, batch_size=32, rng=np.random.default_rng(1))
-        out[bootstrap] = ensemble
+        trainer = linear_members(bootstrap, epochs=1000, batch_size=32)
+        trainer.fit(comparisons, 0.9, np.random.default_rng(1))
+        out[bootstrap] = trainer.ensemble
     return out
 
 
 # ------------------------------------------------------------------ §1: an ensemble that disagrees
 def test_bootstrap_is_on_for_ensembles_and_off_for_one_model():
     assert linear_members().bootstrap and not linear_members(False).bootstrap
-    assert not RewardEnsemble([LinearRewardModel()]).bootstrap
+    assert not RewardTrainer(RewardEnsemble([LinearRewardModel()])).bootstrap
 
 
 def test_after_a_fit_on_the_same_pairs_bootstrapped_members_still_differ(fitted):
@@ -85,10 +103,10 @@ def test_after_a_fit_on_the_same_pairs_bootstrapped_members_still_differ(fitted)
 def test_a_refit_keeps_bootstrapped_members_apart_and_without_bootstrap_they_collapse(fitted, comparisons):
     spread = {}
     for bootstrap, ensemble in fitted.items():
-        again = linear_members(bootstrap)
-        again.load_state_dict(ensemble.state_dict())
-        again.fit(comparisons, 0.9, epochs=1000, batch_size=32, rng=np.random.default_rng(2))
-        spread[bootstrap] = again.member_coefficients.std(0).max()
+        again = linear_members(bootstrap, epochs=1000, batch_size=32)
+        again.ensemble.load_state_dict(ensemble.state_dict())
+        again.fit(comparisons, 0.9, np.random.default_rng(2))
+        spread[bootstrap] = again.ensemble.member_coefficients.std(0).max()
     assert spread[True] > 0.1 and spread[False] < 0.05 and spread[True] > 5 * spread[False]
 
 
@@ -96,7 +114,7 @@ def test_disagreement_picks_pairs_whose_variance_is_above_the_candidates_median(
     episodes = random_episodes(160, seed=9)  # not the training pairs
     variances = {}
     for bootstrap, ensemble in fitted.items():
-        query = DisagreementQuery(oversampling=2, ensemble_size=3)
+        query = DisagreementQuery(oversampling=2)
         chosen = query.select(episodes, 40, ensemble, 0.9, np.random.default_rng(4))
         candidates = query.candidates(len(episodes), np.random.default_rng(4))
         variance = preference_variance(query.probabilities(episodes, candidates, ensemble, 0.9))
@@ -109,10 +127,10 @@ def test_disagreement_picks_pairs_whose_variance_is_above_the_candidates_median(
 
 
 def test_bootstrap_is_reproducible_from_the_generator(comparisons):
-    a, b = linear_members(), linear_members()
-    for ensemble in (a, b):
-        ensemble.fit(comparisons[:30], 0.9, epochs=5, batch_size=8, rng=np.random.default_rng(7))
-    np.testing.assert_array_equal(a.member_coefficients, b.member_coefficients)
+    a, b = linear_members(epochs=5, batch_size=8), linear_members(epochs=5, batch_size=8)
+    for trainer in (a, b):
+        trainer.fit(comparisons[:30], 0.9, np.random.default_rng(7))
+    np.testing.assert_array_equal(a.ensemble.member_coefficients, b.ensemble.member_coefficients)
 
 
 # ------------------------------------------------------------------ §2: information-gain queries
@@ -122,27 +140,28 @@ def test_info_gain_is_the_mutual_information_between_the_label_and_the_member():
     def h(x):
         return -(x * math.log(x) + (1 - x) * math.log(1 - x))
 
-    scores = InfoGainQuery(ensemble_size=3).score(p)
+    scores = InfoGainQuery().score(p)
     for k in range(4):
         column = p[:, k].tolist()
         assert scores[k].item() == pytest.approx(h(np.mean(column)) - np.mean([h(x) for x in column]), abs=1e-5)
     # Sure members that disagree: the most to learn; agreeing members, sure or not: nothing (where entropy peaks).
     assert scores[0] > scores[3] > 0 and scores[1] == pytest.approx(0, abs=1e-6)
     assert scores[2] == pytest.approx(0, abs=1e-6)
-    entropy = EntropyQuery(ensemble_size=3).score(p)
+    entropy = EntropyQuery().score(p)
     assert entropy[1] > entropy[0]
 
 
-def test_info_gain_selects_its_best_candidates_and_composes(fitted):
+def test_info_gain_selects_its_best_candidates_and_composes(fitted, compose):
     episodes = random_episodes(40, seed=11)
-    query = InfoGainQuery(oversampling=2, ensemble_size=3)
+    query = InfoGainQuery(oversampling=2)
     chosen = query.select(episodes, 10, fitted[True], 0.9, np.random.default_rng(5))
     candidates = query.candidates(len(episodes), np.random.default_rng(5))
     scores = query.score(query.probabilities(episodes, candidates, fitted[True], 0.9))
     best = {candidates[int(k)] for k in torch.argsort(scores, descending=True)[:10]}
     assert set(chosen) == best and len(set(i for pair in chosen for i in pair)) == 20
-    cfg = compose("query=info_gain")
-    assert type(instantiate(cfg.query)) is InfoGainQuery and cfg.query.ensemble_size == 3
+    cfg = compose("rlhf", "query=info_gain")
+    composed = instantiate(cfg.query)
+    assert type(composed) is InfoGainQuery and ensemble_size(cfg.reward_model.ensemble_size, composed) == 3
 
 
 # ------------------------------------------------------------------ outcome queries
@@ -202,16 +221,15 @@ def test_rare_endings_come_first_and_the_rest_are_uniform_pairs():
             uniform.select(plain, 4, None, 0.9, np.random.default_rng(seed))
 
 
-def test_outcome_queries_compose_and_refuse_bad_settings():
-    cfg = compose("query=outcomes")
-    from hydra.utils import instantiate
-
+def test_outcome_queries_compose_and_refuse_bad_settings(compose):
+    cfg = compose("rlhf", "query=outcomes")
     query = instantiate(cfg.query)
-    assert type(query) is OutcomeQuery and query.oversampling == 10 and query.rare_share == 0.1 and query.ensemble_size is None
+    assert type(query) is OutcomeQuery and query.oversampling == 10 and query.rare_share == 0.1
+    assert cfg.reward_model.ensemble_size is None and ensemble_size(None, query) == 1  # one model, as random's
     with pytest.raises(ValueError, match="query.oversampling must be ≥ 1"):
         OutcomeQuery(oversampling=0.5)
-    with pytest.raises(ValueError, match="query.ensemble_size must be ≥ 1"):
-        OutcomeQuery(ensemble_size=0)
+    with pytest.raises(ValueError, match=r"reward_model\.ensemble_size=0"):
+        ensemble_size(0, query)
     with pytest.raises(ValueError, match=r"query.rare_share must be in \(0, 1\]"):
         OutcomeQuery(rare_share=0)
 
@@ -249,10 +267,11 @@ def test_the_cnn_learns_success_and_failure_that_the_planes_alone_do_not_show(ou
     train, test = outcome_pairs(episodes[:16], seed=0), outcome_pairs(episodes[16:], seed=1)
     results = {}
     for step_features in (("success", "failure"), ()):
-        ensemble = RewardEnsemble([CNNRewardModel(seed=0, network=TINY_CNN, lr=3e-3, step_features=step_features,
-                                                  outcome=outcome)])
+        trainer = cnn_trainer(CNNRewardModel(seed=0, network=TINY_CNN, step_features=step_features, outcome=outcome),
+                              lr=3e-3, epochs=60, batch_size=8)
+        ensemble = trainer.ensemble
         before = accuracy(ensemble, test)
-        ensemble.fit(train, 0.9, epochs=60, batch_size=8, rng=np.random.default_rng(0))
+        trainer.fit(train, 0.9, np.random.default_rng(0))
         results[step_features] = (before, accuracy(ensemble, test), ensemble.preference_probabilities(*batches(test)))
         if step_features:
             ensemble_with_outcome = ensemble
@@ -285,9 +304,10 @@ def test_the_added_weights_learn_at_their_own_rate():
     pairs = outcome_pairs(random_episodes(8, seed=5), seed=0)
     moved = {}
     for outcome_lr in (None, 1e-2):
-        ensemble = RewardEnsemble([CNNRewardModel(seed=0, network=TINY_CNN, outcome="added", outcome_lr=outcome_lr)])
-        ensemble.fit(pairs, 0.9, epochs=5, batch_size=4, rng=np.random.default_rng(0))
-        moved[outcome_lr] = float(ensemble.members[0].outcome_weight.detach().abs().max())
+        trainer = cnn_trainer(CNNRewardModel(seed=0, network=TINY_CNN, outcome="added"), outcome_lr=outcome_lr,
+                              epochs=5, batch_size=4)
+        trainer.fit(pairs, 0.9, np.random.default_rng(0))
+        moved[outcome_lr] = float(trainer.ensemble.members[0].outcome_weight.detach().abs().max())
     # NAdam moves a weight by about its learning rate a step: 10 steps at 3e-5, then at 1e-2
     assert moved[None] < 10 * 3e-5 * 1.5 and moved[1e-2] > 100 * moved[None]
 
@@ -307,15 +327,17 @@ def test_the_cnn_reads_the_step_features_in_every_layout_the_loop_uses():
     ("cnn", 1, 8, 1, False), ("cnn_small", 1, 8, 1, False), ("cnn_report", 5, 64, 3, True),
 ])
 def test_the_cnn_presets_are_named_for_what_they_are_and_not_the_policys(choice, conv, channels, fc_layers,
-                                                                       batch_norm):
-    cfg = compose(f"reward_model={choice}", "agent=small")
+                                                                       batch_norm, compose):
+    cfg = compose("rlhf", f"reward_model={choice}", "agent=small")
     model = instantiate(cfg.reward_model.model, seed=0)
     convolutions = [m for m in model.encoder if isinstance(m, torch.nn.Conv2d)]
     assert len(convolutions) == conv and convolutions[0].out_channels == channels
     assert sum(isinstance(m, torch.nn.Linear) for m in model.head) == fc_layers + 1
     assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.encoder) == batch_norm
     assert model.step_index == [Feature.SUCCESS, Feature.FAILURE]
-    assert model.make_optimizer().__class__.__name__ == "NAdam" and model.lr == 3e-5
+    optimizer = make_optimizer(model, RewardTraining(**cfg.reward_model.trainer))
+    assert optimizer.__class__.__name__ == "NAdam" and optimizer.param_groups[0]["lr"] == 3e-5
+    assert optimizer.param_groups[0]["weight_decay"] == 1e-4
 
 
 # ------------------------------------------------------------------ §1, §4: the loop logs spread and the start
@@ -324,11 +346,10 @@ def test_the_loop_logs_the_initial_coefficients_and_the_members_spread(tmp_path,
     settings = TaskSettings(gaps=(1, 2))
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
                      SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
-    ensemble = linear_members()
-    initial = ensemble.coefficients
-    cfg = RLHFConfig(policy_episodes=8, reward_epochs=10, reward_batch_size=4, final_episodes=8,
-                     final_stop_at_success=None, final_eval_every=0, eval_episodes=1, heldout_pairs=10)
-    loop = RLHFLoop(agent, ensemble, DisagreementQuery(ensemble_size=3), SyntheticTeacher(), [4, 4],
+    reward = linear_members(epochs=10, batch_size=4)
+    initial = reward.ensemble.coefficients
+    cfg = RLHFConfig(policy_episodes=8, final=final(8), eval_episodes=1, heldout_pairs=10)
+    loop = RLHFLoop(agent, reward, DisagreementQuery(), SyntheticTeacher(), [4, 4],
                     lambda seed, reward: BridgeEnv(batch_size=(4,), settings=settings, reward=reward, seed=seed),
                     cfg, settings, run_dir=tmp_path, tracker=recorder, seed=3)
     loop.run_round(0)
@@ -350,9 +371,9 @@ def test_a_round_with_outcome_queries_logs_the_bridges_it_saw_and_labelled(tmp_p
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
                      SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25,
                                target_lower_bound="lowest_reward"))
-    cfg = RLHFConfig(policy_episodes=8, reward_epochs=10, reward_batch_size=4, final_episodes=8,
-                     final_stop_at_success=None, final_eval_every=0, eval_episodes=1, heldout_pairs=10)
-    loop = RLHFLoop(agent, RewardEnsemble([LinearRewardModel(seed=0)]), OutcomeQuery(oversampling=10),
+    cfg = RLHFConfig(policy_episodes=8, final=final(8), eval_episodes=1, heldout_pairs=10)
+    reward = RewardTrainer(RewardEnsemble([LinearRewardModel(seed=0)]), RewardTraining(lr=1e-4, epochs=10, batch_size=4))
+    loop = RLHFLoop(agent, reward, OutcomeQuery(oversampling=10),
                     SyntheticTeacher(), [4], lambda seed, reward: BridgeEnv(batch_size=(4,), settings=settings,
                                                                             reward=reward, seed=seed),
                     cfg, settings, run_dir=tmp_path, tracker=recorder, seed=3)
@@ -380,28 +401,29 @@ def test_a_random_query_measures_an_ensembles_spread_and_not_a_single_models(fit
 
 # ------------------------------------------------------------------ §6: bad input
 @pytest.mark.parametrize("strategy", [DisagreementQuery, EntropyQuery, InfoGainQuery])
-def test_an_ensemble_query_of_one_model_names_both_keys(strategy):
-    with pytest.raises(ValueError, match=r"query\.ensemble_size must be ≥ 2 .*got 1.*reward_model\.ensemble_size"):
-        strategy(ensemble_size=1)
-    with pytest.raises(ValueError, match=r"query\.ensemble_size must be ≥ 2 .*got None.*reward_model\.ensemble_size"):
-        strategy(ensemble_size=None)
-    with pytest.raises(ValueError, match=r"got an ensemble of 1.*reward_model\.ensemble_size"):
-        strategy(ensemble_size=3).select(random_episodes(8, seed=1), 2, RewardEnsemble([LinearRewardModel()]), 0.9,
-                                         np.random.default_rng(0))
+def test_an_ensemble_query_of_one_model_names_the_key(strategy):
+    assert ensemble_size(None, strategy()) == 3 and ensemble_size(2, strategy()) == 2  # null: the strategy's own
+    with pytest.raises(ValueError, match=r"^reward_model\.ensemble_size=1: allowed: ≥ 2 .*query=random"):
+        ensemble_size(1, strategy())
+    with pytest.raises(ValueError, match=r"^reward_model\.ensemble_size=1: allowed: ≥ 2"):
+        strategy().select(random_episodes(8, seed=1), 2, RewardEnsemble([LinearRewardModel()]), 0.9,
+                          np.random.default_rng(0))
 
 
 def test_bootstrap_on_one_model_is_ignored_with_a_warning(comparisons):
-    with pytest.warns(UserWarning, match=r"reward_model\.bootstrap=true is ignored for a single reward model"):
-        asked = RewardEnsemble([LinearRewardModel(seed=0, lr=1e-2)], bootstrap=True)
-    plain = RewardEnsemble([LinearRewardModel(seed=0, lr=1e-2)])
-    for ensemble in (asked, plain):
-        ensemble.fit(comparisons, 0.9, epochs=20, batch_size=32, rng=np.random.default_rng(0))
+    with pytest.warns(UserWarning, match=r"reward_model\.trainer\.bootstrap=true is ignored for a single reward model"):
+        asked = linear_members(True, n=1, epochs=20, batch_size=32)
+    plain = linear_members(n=1, epochs=20, batch_size=32)
+    for trainer in (asked, plain):
+        trainer.fit(comparisons, 0.9, np.random.default_rng(0))
     assert not asked.bootstrap
-    np.testing.assert_array_equal(asked.coefficients, plain.coefficients)  # every comparison, as without it
+    np.testing.assert_array_equal(asked.ensemble.coefficients, plain.ensemble.coefficients)  # every comparison
 
 
 @pytest.mark.parametrize("make, match", [
-    (lambda: LinearRewardModel(optimizer="sgd"), r"reward_model\.model\.optimizer 'sgd'; allowed: adam, nadam"),
+    (lambda: RewardTraining(optimizer="sgd"), r"reward_model\.trainer\.optimizer='sgd': allowed are 'adam', 'nadam'"),
+    (lambda: RewardTraining(init="restart"), r"reward_model\.trainer\.init='restart': allowed are 'continue', 'fresh'"),
+    (lambda: LinearRewardModel(normalisation="unit"), r"unknown normalisation 'unit'; allowed: report, ball, none"),
     (lambda: CNNRewardModel(network=TINY_CNN, step_features=["win"]),
      r"step_features: unknown feature\(s\) 'win'; allowed: action, closer"),
     (lambda: CNNRewardModel(network=TINY_CNN, outcome="sum"), r"outcome: 'sum' is not one of joined, added"),
@@ -412,34 +434,30 @@ def test_bad_reward_settings_name_the_key_and_what_is_allowed(make, match):
         make()
 
 
-def test_make_ensemble_bootstraps_ensembles_unless_switched_off():
-    from bridge.experiment import make_ensemble
+def test_make_ensemble_bootstraps_ensembles_unless_switched_off(compose):
+    from bridge.experiment import ensemble_size as size_of, make_ensemble, make_reward_trainer
 
-    cfg = compose("query=disagreement")
-    ensemble = make_ensemble(cfg, instantiate(cfg.query).ensemble_size)
-    assert len(ensemble.members) == 3 and ensemble.bootstrap
-    assert len({tuple(m.coefficients) for m in ensemble.members}) == 3  # their own initialisations
-    assert not make_ensemble(compose("query=disagreement", "reward_model.bootstrap=false"), 3).bootstrap
-    assert not make_ensemble(compose(), 1).bootstrap
+    cfg = compose("rlhf", "query=disagreement")
+    trainer = make_reward_trainer(cfg, make_ensemble(cfg, size_of(cfg, instantiate(cfg.query))))
+    assert len(trainer.ensemble.members) == 3 and trainer.bootstrap
+    assert len({tuple(m.coefficients) for m in trainer.ensemble.members}) == 3  # their own initialisations
+    off = compose("rlhf", "query=disagreement", "reward_model.trainer.bootstrap=false")
+    assert not make_reward_trainer(off, make_ensemble(off, 3)).bootstrap
+    cfg = compose("rlhf")
+    assert not make_reward_trainer(cfg, make_ensemble(cfg, 1)).bootstrap
 
 
-def test_the_linear_report_preset_is_nadam_at_1e_4():
-    model = instantiate(compose("reward_model=linear_report").reward_model.model, seed=0)
-    assert model.make_optimizer().__class__.__name__ == "NAdam" and model.lr == 1e-4
-    assert instantiate(compose().reward_model.model, seed=0).make_optimizer().__class__.__name__ == "Adam"
+def test_the_linear_report_preset_is_nadam_at_1e_4_a_step_per_pair(compose):
+    cfg = compose("rlhf", "reward_model=linear_report")
+    optimizer = make_optimizer(instantiate(cfg.reward_model.model, seed=0), RewardTraining(**cfg.reward_model.trainer))
+    assert optimizer.__class__.__name__ == "NAdam" and optimizer.param_groups[0]["lr"] == 1e-4
+    assert cfg.reward_model.trainer.batch_size == 1
+    cfg = compose("rlhf")
+    optimizer = make_optimizer(instantiate(cfg.reward_model.model, seed=0), RewardTraining(**cfg.reward_model.trainer))
+    assert optimizer.__class__.__name__ == "Adam"
 
 
 # ------------------------------------------------------------------ helpers
-def compose(*overrides):
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
-    import bridge.experiment  # noqa: F401  (registers the config schemas, as the entry points do)
-
-    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf"), job_name="rlhf"):
-        return hydra_compose("rlhf", overrides=list(overrides))
-
-
 def instantiate(node, **kwargs):
     from hydra.utils import instantiate as hydra_instantiate
 
@@ -453,16 +471,16 @@ def test_the_vectorised_linear_fit_takes_the_general_path_s_steps(comparisons, m
     """Linear members under Adam are fitted in one vectorised pass; it gives what the per-member autograd loop
     gives: the same coefficients, loss and Adam state, over two fits (the second continuing the first's state)."""
     def members():
-        return RewardEnsemble([LinearRewardModel(seed=i, lr=1e-2, normalisation=normalisation) for i in range(n)],
-                              bootstrap=bootstrap)
+        return RewardTrainer(RewardEnsemble([LinearRewardModel(seed=i, normalisation=normalisation) for i in range(n)]),
+                             RewardTraining(lr=1e-2, bootstrap=bootstrap, epochs=50, batch_size=32))
 
     fast, general = members(), members()
     assert fast._fits_linear_in_closed_form()
     monkeypatch.setattr(general, "_fits_linear_in_closed_form", lambda: False)
     for part, seed in ((comparisons[:40], 3), (comparisons[30:100], 4)):
-        losses = [e.fit(part, 0.9, epochs=50, batch_size=32, rng=np.random.default_rng(seed)) for e in (fast, general)]
+        losses = [t.fit(part, 0.9, np.random.default_rng(seed)) for t in (fast, general)]
         assert losses[0] == pytest.approx(losses[1], rel=1e-4)
-        np.testing.assert_allclose(fast.member_coefficients, general.member_coefficients, atol=2e-5)
+        np.testing.assert_allclose(fast.ensemble.member_coefficients, general.ensemble.member_coefficients, atol=2e-5)
         for a, b in zip(fast.optimizers, general.optimizers):
             (sa,), (sb,) = a.state.values(), b.state.values()
             assert float(sa["step"]) == float(sb["step"])
@@ -472,23 +490,20 @@ def test_the_vectorised_linear_fit_takes_the_general_path_s_steps(comparisons, m
 
 
 def test_nadam_linear_members_keep_the_general_path():
-    ensemble = RewardEnsemble([LinearRewardModel(optimizer="nadam")])
-    assert not ensemble._fits_linear_in_closed_form()
+    trainer = RewardTrainer(RewardEnsemble([LinearRewardModel()]), RewardTraining(optimizer="nadam"))
+    assert not trainer._fits_linear_in_closed_form()
 
 
-def test_random_queries_take_an_ensemble_size_like_the_other_strategies():
-    from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
+def test_reward_model_ensemble_size_sets_the_members_of_every_strategy_and_null_is_the_strategy_s_own(compose):
+    from bridge.experiment import ensemble_size as size_of
 
-    import bridge.configs  # noqa: F401
-
-    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "conf")):
-        for query in ("random", "disagreement", "entropy", "info_gain"):
-            cfg = compose("rlhf", overrides=[f"query={query}", "query.ensemble_size=5"])
-            assert instantiate(cfg.query).ensemble_size == 5
-        assert instantiate(compose("rlhf", overrides=["query=random"]).query).ensemble_size is None
-    with pytest.raises(ValueError, match="query.ensemble_size must be ≥ 1"):
-        RandomQuery(ensemble_size=0)
+    for query, default in (("random", 1), ("outcomes", 1), ("disagreement", 3), ("entropy", 3), ("info_gain", 3)):
+        cfg = compose("rlhf", f"query={query}", "reward_model.ensemble_size=5")
+        assert size_of(cfg, instantiate(cfg.query)) == 5
+        cfg = compose("rlhf", f"query={query}")
+        assert cfg.reward_model.ensemble_size is None and size_of(cfg, instantiate(cfg.query)) == default
+    with pytest.raises(Exception, match="query.ensemble_size"):  # the one key: no other sets the number
+        compose("rlhf", "query=disagreement", "query.ensemble_size=5")
 
 
 def test_the_cnn_reads_only_real_transitions_and_gets_the_padded_batch_s_returns_and_gradients():
@@ -526,13 +541,13 @@ def cnn_fits(pairs, network, n=2):
     turns a rounding difference in a gradient near 0 into a difference of up to lr in its parameter."""
     out = {}
     for dedupe in (True, False):
-        ensemble = RewardEnsemble([CNNRewardModel(seed=i, network=network) for i in range(n)])
+        trainer = cnn_trainer(*(CNNRewardModel(seed=i, network=network) for i in range(n)), epochs=4, batch_size=4)
         seen = []
-        for member in ensemble.members:
+        for member in trainer.ensemble.members:
             member.encoder.register_forward_hook(lambda module, inputs, output: seen.append(inputs[0].shape[0]))
         rng = np.random.default_rng(3)
-        loss = ensemble.fit(pairs, 0.9, epochs=4, batch_size=4, rng=rng, dedupe=dedupe)
-        out[dedupe] = ensemble, loss, sum(seen), rng.random()  # the last: where the generator was left
+        loss = trainer.fit(pairs, 0.9, rng, dedupe=dedupe)
+        out[dedupe] = trainer, loss, sum(seen), rng.random()  # the last: where the generator was left
     return out
 
 
@@ -543,10 +558,10 @@ def test_the_deduplicated_cnn_fit_gives_the_per_subset_fit_s_parameters_and_loss
     assert len(table.features) < table.steps == int(first.mask.sum() + second.mask.sum())
     fits = cnn_fits(pairs, TINY_CNN)
     (fast, fast_loss, fast_rows, fast_draw), (plain, plain_loss, plain_rows, plain_draw) = fits[True], fits[False]
-    assert fast.members[0].rows_are_independent and fast_rows < plain_rows  # fewer rows through the network
+    assert fast.ensemble.members[0].rows_are_independent and fast_rows < plain_rows  # fewer rows through the network
     assert fast_draw == plain_draw  # the same bootstrap samples and batch orders
     assert fast_loss == pytest.approx(plain_loss, rel=1e-5, abs=1e-7)
-    for a, b in zip(fast.parameters(), plain.parameters()):
+    for a, b in zip(fast.ensemble.parameters(), plain.ensemble.parameters()):
         torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
     for a, b in zip(fast.optimizers, plain.optimizers):
         for sa, sb in zip(a.state.values(), b.state.values()):
@@ -592,7 +607,7 @@ def test_cnn_members_with_batch_norm_keep_their_two_passes_and_their_numbers():
     network = {**TINY_CNN, "batch_norm": True}
     fits = cnn_fits(repeated_steps(), network)
     (fast, fast_loss, fast_rows, _), (plain, plain_loss, plain_rows, _) = fits[True], fits[False]
-    assert not fast.members[0].rows_are_independent
+    assert not fast.ensemble.members[0].rows_are_independent
     assert fast_rows == plain_rows and fast_loss == plain_loss  # every real step, each side its own pass
-    for a, b in zip(fast.state_dict().values(), plain.state_dict().values()):  # with batch norm's running stats
+    for a, b in zip(fast.ensemble.state_dict().values(), plain.ensemble.state_dict().values()):  # with batch norm's running stats
         torch.testing.assert_close(a, b, atol=0, rtol=0)

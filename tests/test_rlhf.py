@@ -9,14 +9,16 @@ import torch
 
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACAgent, SACConfig
+from bridge.agents.training import TrainConfig
 from bridge.envs import BridgeEnv, LinearFeatureReward
 from bridge.envs.bridge_env import MaskedRandomPolicy
-from bridge.rlhf.feedback import SyntheticTeacher
+from bridge.rlhf.teachers import SyntheticTeacher
 from bridge.agents.evaluate import play_episodes, policy_logits
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop, round_seed
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog, bradley_terry_loss
-from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, RandomQuery
+from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, RandomQuery, ensemble_size
 from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble, cosine
+from bridge.rlhf.reward_training import RewardTrainer, RewardTraining
 from bridge.rlhf.schedule import query_schedule
 from bridge.sim import THETA_STAR, BridgeSim, StabilityCache, TaskSettings, play_random_episode
 from bridge.sim.distribution import task_distribution
@@ -151,8 +153,8 @@ def linear_ensemble(weights):
 
 
 @pytest.mark.parametrize("strategy,score", [
-    (DisagreementQuery(oversampling=2, ensemble_size=3), lambda p: p.var(0, unbiased=False)),
-    (EntropyQuery(oversampling=2, ensemble_size=3),
+    (DisagreementQuery(oversampling=2), lambda p: p.var(0, unbiased=False)),
+    (EntropyQuery(oversampling=2),
      lambda p: -(p.mean(0) * p.mean(0).log() + (1 - p.mean(0)) * (1 - p.mean(0)).log())),
 ])
 def test_scored_queries_keep_the_highest_scoring_candidates(strategy, score):
@@ -171,8 +173,8 @@ def test_scored_queries_keep_the_highest_scoring_candidates(strategy, score):
 
 
 def test_a_scored_query_needs_an_ensemble():
-    with pytest.raises(ValueError, match="ensemble_size must be ≥ 2"):
-        DisagreementQuery(ensemble_size=1)
+    with pytest.raises(ValueError, match=r"reward_model\.ensemble_size=1: allowed: ≥ 2"):
+        ensemble_size(1, DisagreementQuery())
 
 
 # ------------------------------------------------------------------ reward models
@@ -184,9 +186,10 @@ def test_linear_reward_fitted_on_labelled_random_trajectories_points_towards_the
                               teacher.preference(episodes[2 * i], episodes[2 * i + 1], rng), "synthetic", 0.0)
                    for i in range(300)]
     # The unbounded maximum-likelihood fit (normalisation none); with random play, closer is over-weighted.
-    ensemble = RewardEnsemble([LinearRewardModel(seed=1, normalisation="none", lr=3e-2)])
+    ensemble = RewardEnsemble([LinearRewardModel(seed=1, normalisation="none")])
     before = cosine(ensemble.coefficients, np.array(THETA_STAR))
-    ensemble.fit(comparisons, 0.9, epochs=150, batch_size=32, rng=np.random.default_rng(0))
+    RewardTrainer(ensemble, RewardTraining(lr=3e-2, epochs=150, batch_size=32)).fit(comparisons, 0.9,
+                                                                                    np.random.default_rng(0))
     after = cosine(ensemble.coefficients, np.array(THETA_STAR))
     assert after >= 0.9 > before
 
@@ -198,7 +201,10 @@ def small_cnn(seed):
 
 @pytest.mark.parametrize("kind", ["linear", "cnn"])
 def test_a_reset_ensemble_fits_as_a_new_ensemble_of_the_same_seeds(kind):
-    make = (lambda i: LinearRewardModel(seed=i, lr=1e-2)) if kind == "linear" else small_cnn
+    make = (lambda i: LinearRewardModel(seed=i)) if kind == "linear" else small_cnn
+    # Adam at 1e-2 for the linear members; the CNN's NAdam at 3e-5, weight decay 1e-4 (cnn_small's trainer)
+    settings = (RewardTraining(lr=1e-2, epochs=5, batch_size=8) if kind == "linear" else
+                RewardTraining(optimizer="nadam", lr=3e-5, weight_decay=1e-4, epochs=5, batch_size=8))
     rng = np.random.default_rng(0)
     episodes = random_episodes(80, seed=9, gaps=(1, 2))
     teacher = SyntheticTeacher()
@@ -206,16 +212,16 @@ def test_a_reset_ensemble_fits_as_a_new_ensemble_of_the_same_seeds(kind):
                               teacher.preference(episodes[2 * i], episodes[2 * i + 1], rng), "synthetic", 0.0)
                    for i in range(40)]
     early, late = comparisons[:20], comparisons[20:]
-    params = lambda e: torch.cat([p.detach().flatten() for p in e.parameters()])
-    continued = RewardEnsemble([make(i) for i in range(2)])
-    continued.fit(early, 0.9, epochs=5, batch_size=8, rng=np.random.default_rng(1))
-    reset = RewardEnsemble([make(i) for i in range(2)])
-    reset.fit(early, 0.9, epochs=5, batch_size=8, rng=np.random.default_rng(1))
+    params = lambda t: torch.cat([p.detach().flatten() for p in t.ensemble.parameters()])
+    continued = RewardTrainer(RewardEnsemble([make(i) for i in range(2)]), settings)
+    continued.fit(early, 0.9, np.random.default_rng(1))
+    reset = RewardTrainer(RewardEnsemble([make(i) for i in range(2)]), settings)
+    reset.fit(early, 0.9, np.random.default_rng(1))
     reset.reset()
-    new = RewardEnsemble([make(i) for i in range(2)])
+    new = RewardTrainer(RewardEnsemble([make(i) for i in range(2)]), settings)
     torch.testing.assert_close(params(reset), params(new), rtol=0, atol=0)
-    for ensemble in (continued, reset, new):
-        ensemble.fit(late, 0.9, epochs=5, batch_size=8, rng=np.random.default_rng(2))
+    for trainer in (continued, reset, new):
+        trainer.fit(late, 0.9, np.random.default_rng(2))
     torch.testing.assert_close(params(reset), params(new), rtol=0, atol=0)  # the optimisers' state is new too
     assert not torch.allclose(params(continued), params(new))
 
@@ -289,15 +295,17 @@ def test_relabel_shows_a_reward_model_the_observation_as_it_was_including_fricti
 
 
 # ------------------------------------------------------------------ the loop
-def tiny_loop(run_dir, rounds=3, settings=GAPS_1_2, **rlhf):
+def tiny_loop(run_dir, rounds=3, settings=GAPS_1_2, init="continue", **rlhf):
+    """A loop of seconds; ``init``: ``reward_model.trainer.init``, ``rlhf``: the rest of RLHFConfig."""
     torch.manual_seed(0)
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
                      SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
-    ensemble = RewardEnsemble([LinearRewardModel(seed=i, lr=1e-2) for i in range(2)])
-    cfg = RLHFConfig(policy_episodes=12, reward_epochs=10, reward_batch_size=4, final_episodes=12,
-                     final_stop_at_success=None, final_eval_every=0, eval_episodes=2,
-                     heldout_pairs=10, **rlhf)
-    return RLHFLoop(agent, ensemble, RandomQuery(), SyntheticTeacher(), [4] * rounds,
+    reward = RewardTrainer(RewardEnsemble([LinearRewardModel(seed=i) for i in range(2)]),
+                           RewardTraining(lr=1e-2, epochs=10, batch_size=4, init=init))
+    final = TrainConfig(total_frames=None, total_episodes=12, frames_per_batch=64, eval_every=0, eval_episodes=1,
+                        checkpoint_every=10_000, stop_at_success=None)
+    cfg = RLHFConfig(policy_episodes=12, final=final, eval_episodes=2, heldout_pairs=10, **rlhf)
+    return RLHFLoop(agent, reward, RandomQuery(), SyntheticTeacher(), [4] * rounds,
                     lambda seed, reward: BridgeEnv(batch_size=(4,), settings=settings, reward=reward, seed=seed),
                     cfg, settings, run_dir=run_dir, seed=7)
 
@@ -330,9 +338,10 @@ def test_killed_mid_round_the_loop_resumes_loses_no_comparison_and_ends_like_an_
 
 @pytest.mark.parametrize("reward_init", ["continue", "fresh"])
 def test_with_reward_init_fresh_every_rounds_fit_starts_from_the_initial_reward(tmp_path, reward_init):
-    loop = tiny_loop(tmp_path, rounds=3, reward_init=reward_init)
+    loop = tiny_loop(tmp_path, rounds=3, init=reward_init)
+    assert loop.ensemble is loop.reward.ensemble
     initial = loop.ensemble.coefficients.copy()
-    starts, ends, fit = [], [], loop.ensemble.fit
+    starts, ends, fit = [], [], loop.reward.fit
 
     def recorded(*args, **kwargs):
         starts.append(loop.ensemble.coefficients.copy())
@@ -340,7 +349,7 @@ def test_with_reward_init_fresh_every_rounds_fit_starts_from_the_initial_reward(
         ends.append(loop.ensemble.coefficients.copy())
         return loss
 
-    loop.ensemble.fit = recorded
+    loop.reward.fit = recorded  # what fit_round fits with, after its reset
     loop.run()
     assert len(starts) == 3
     for k in range(3):
@@ -373,8 +382,8 @@ def test_with_final_policy_fresh_the_final_training_starts_from_a_new_agent(tmp_
 
 
 def test_bad_reward_init_and_final_policy_name_the_key_and_the_allowed_values():
-    with pytest.raises(ValueError, match=r"rlhf.reward_init='restart': allowed are 'continue', 'fresh'"):
-        RLHFConfig(reward_init="restart")
+    with pytest.raises(ValueError, match=r"reward_model.trainer.init='restart': allowed are 'continue', 'fresh'"):
+        RewardTraining(init="restart")
     with pytest.raises(ValueError, match=r"rlhf.final_policy='new': allowed are 'continue', 'fresh'"):
         RLHFConfig(final_policy="new")
 
@@ -430,8 +439,8 @@ def test_a_cnn_reward_model_is_seeded_without_reseeding_torch():
 def test_a_final_training_stuck_below_its_target_stops_on_its_plateau_and_says_so(tmp_path, recorder):
     loop = tiny_loop(tmp_path, rounds=1)
     loop.tracker = recorder
-    loop.cfg = dataclasses.replace(loop.cfg, final_episodes=1500, final_eval_every=16, final_patience=48,
-                                   final_stop_at_success=1.1)  # never reached
+    loop.cfg = dataclasses.replace(loop.cfg, final=dataclasses.replace(
+        loop.cfg.final, total_episodes=1500, eval_every=16, patience=48, stop_at_success=1.1))  # never reached
     loop.run()
     final = {k: v for _, metrics in recorder.logged for k, v in metrics.items() if k.startswith("final/")}
     assert final["final/plateaued"] == 1.0 and final["final/episodes"] < 12 + 1500  # the rounds', and far fewer
@@ -441,7 +450,7 @@ def test_a_final_training_stuck_below_its_target_stops_on_its_plateau_and_says_s
     assert probes[-1][0] - probes[best][0] >= 48 > probes[-2][0] - probes[best][0]  # stopped at the first chance
 
 
-def test_the_final_trainings_probe_plays_final_probe_episodes_a_gap(tmp_path, monkeypatch):
+def test_the_final_trainings_probe_plays_its_eval_episodes_a_gap(tmp_path, monkeypatch):
     import bridge.agents.training as training
 
     played = []
@@ -453,7 +462,7 @@ def test_the_final_trainings_probe_plays_final_probe_episodes_a_gap(tmp_path, mo
     evaluate_on = training.evaluate
     monkeypatch.setattr(training, "evaluate", counting)
     loop = tiny_loop(tmp_path, rounds=1)
-    loop.cfg = dataclasses.replace(loop.cfg, final_episodes=8, final_eval_every=16, final_probe_episodes=3,
-                                   final_stop_at_success=1.1)  # never reached: every probe runs
+    loop.cfg = dataclasses.replace(loop.cfg, final=dataclasses.replace(
+        loop.cfg.final, total_episodes=8, eval_every=16, eval_episodes=3, stop_at_success=1.1))  # every probe runs
     loop.run()
     assert played and set(played) == {3}

@@ -1,25 +1,20 @@
 """launch/rlhf.py end to end: a subprocess with tiny overrides into a temporary MLflow store."""
 
 import os
+import re
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = [
-    "envs=4", "sim.gaps=[1,2]", "progress=false", "schedule.total_queries=12", "schedule.rounds=3",
-    "rlhf.policy_episodes=12", "rlhf.reward_epochs=10", "rlhf.reward_batch_size=4", "rlhf.final_episodes=12",
-    "rlhf.final_stop_at_success=null", "rlhf.eval_episodes=2", "final_eval.report.episodes_per_gap=2", "final_eval.sampled.episodes_per_gap=2", "rlhf.heldout_pairs=10",
-    "agent.network.conv_layers=1", "agent.network.channels=4", "agent.network.fc_layers=1",
-    "agent.network.fc_width=16", "agent.sac.warmup=32", "agent.sac.batch_size=16", "agent.sac.buffer_capacity=5000",
-]
+TINY = ["+debug=rlhf"]  # conf/debug/rlhf.yaml: a run of seconds (after any +experiment=..., so that it shrinks it)
 
 
 def run(tmp_path, *overrides):
     env = dict(os.environ, MLFLOW_TRACKING_URI=f"sqlite:///{tmp_path / 'mlflow.db'}", MLFLOW_DISABLE_TELEMETRY="true",
                MLFLOW_LOGGING_LEVEL="WARNING")
-    cmd = [sys.executable, str(ROOT / "launch" / "rlhf.py"), *TINY, f"hydra.run.dir={tmp_path / 'run'}", *overrides]
+    cmd = [sys.executable, str(ROOT / "launch" / "rlhf.py"), f"hydra.run.dir={tmp_path / 'run'}", *overrides, *TINY]
     return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600, cwd=ROOT), env
 
 
@@ -63,13 +58,18 @@ def test_rlhf_bad_overrides_name_the_key_and_allowed_values(tmp_path):
     bad_query, _ = run(tmp_path, "query=greedy")
     assert bad_query.returncode != 0 and "query/greedy" in bad_query.stderr and "disagreement" in bad_query.stderr
     bad_mistake, _ = run(tmp_path, "feedback.mistake=2")
-    assert bad_mistake.returncode != 0 and "error: feedback.mistake=2: allowed: a number in [0, 1]" in bad_mistake.stderr
+    # feedback's schema types the value (2 → 2.0) before the rule refuses it
+    assert bad_mistake.returncode != 0 and re.search(r"error: feedback\.mistake=2(\.0)?: allowed: a number in \[0, 1\]",
+                                                     bad_mistake.stderr)
     bad_norm, _ = run(tmp_path, "reward_model.model.normalisation=unit")
     assert bad_norm.returncode != 0 and "error: reward_model.model.normalisation=unit: allowed: one of report, ball, none" in bad_norm.stderr
-    bad_init, _ = run(tmp_path, "rlhf.reward_init=restart")
-    assert bad_init.returncode != 0 and "error: rlhf.reward_init=restart: allowed: one of continue, fresh" in bad_init.stderr
-    bad_patience, _ = run(tmp_path, "rlhf.final_patience=soon")
-    assert bad_patience.returncode != 0 and "error: rlhf.final_patience=soon: allowed: an integer ≥ 1 or null" in bad_patience.stderr
+    bad_init, _ = run(tmp_path, "reward_model.trainer.init=restart")
+    assert bad_init.returncode != 0 and "error: reward_model.trainer.init=restart: allowed: one of continue, fresh" in bad_init.stderr
+    bad_patience, _ = run(tmp_path, "final_train.patience=0")
+    assert bad_patience.returncode != 0 and "error: final_train.patience=0: allowed: an integer ≥ 1 or null" in bad_patience.stderr
+    # Not a number at all: refused by final_train's schema (TrainConfig's) when Hydra composes, naming the key.
+    ill_typed, _ = run(tmp_path, "final_train.patience=soon")
+    assert ill_typed.returncode != 0 and "full_key: final_train.patience" in ill_typed.stderr and "'soon'" in ill_typed.stderr
 
 
 def test_a_run_folder_refuses_to_continue_with_other_settings(tmp_path):
@@ -85,7 +85,7 @@ def test_a_run_folder_refuses_to_continue_with_other_settings(tmp_path):
     (tmp_path / "checkpoint").mkdir()
     check_resumed_config(OmegaConf.merge(cfg, {"progress": False, "train": {"total_frames": 99}}), tmp_path)
     check_resumed_config(OmegaConf.merge(cfg, {"entry_point": "rlhf", "rlhf": {"checkpoint_every": 5}}), tmp_path)
-    check_resumed_config(OmegaConf.merge(cfg, {"rlhf": {"final_probe_episodes": 20}}), tmp_path)  # the key is new
+    check_resumed_config(OmegaConf.merge(cfg, {"final_train": {"eval_episodes": 20}}), tmp_path)  # a resumable change
     with pytest.raises(ValueError, match=r"schedule.rounds: 5 → 7\); rerunning continues a run"):
         check_resumed_config(OmegaConf.merge(cfg, {"schedule": {"rounds": 7}}), tmp_path)
 
@@ -96,7 +96,7 @@ def test_a_run_started_before_a_setting_existed_goes_on_with_the_value_it_had(tm
 
     from bridge.experiment import check_resumed_config
 
-    before = OmegaConf.create({"seed": 0, "reward_model": {"model": {"lr": 3e-5}}})
+    before = OmegaConf.create({"seed": 0, "reward_model": {"trainer": {"lr": 3e-5}}})
     check_resumed_config(before, tmp_path)
     (tmp_path / "checkpoint").mkdir()
     check_resumed_config(OmegaConf.merge(before, {"reward_model": {"model": {"outcome": "joined"}}}), tmp_path)
@@ -134,19 +134,19 @@ def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(t
     assert going.returncode == 0, going.stderr[-3000:]
     assert going.stdout.splitlines()[0].startswith("run, not finished: the reward and policy of its last checkpoint, after its ")
     assert going.stdout.splitlines()[1:] == lines[1:]  # the last checkpoint holds the final reward and policy
-    refit = subprocess.run(script + ["--refit", "first:8", "--sampled", "2", "rlhf.reward_epochs=5"],
+    refit = subprocess.run(script + ["--refit", "first:8", "--sampled", "2", "reward_model.trainer.epochs=5"],
                            capture_output=True, text=True, timeout=600, cwd=ROOT)  # what would another fit learn?
     assert refit.returncode == 0, refit.stderr[-3000:]
-    assert "a reward refitted on 8 of its labels (first:8, rlhf.reward_epochs=5), 5 epochs" in refit.stdout
+    assert "a reward refitted on 8 of its labels (first:8, reward_model.trainer.epochs=5), 5 epochs" in refit.stdout
     assert len(refit.stdout.splitlines()) == len(lines) + (1 if "sampled episodes:" in refit.stdout else 0)
-    fresh = subprocess.run(script + ["--new-policy", "rlhf.final_episodes=12"], capture_output=True, text=True,
+    fresh = subprocess.run(script + ["--new-policy", "final_train.total_episodes=12"], capture_output=True, text=True,
                            timeout=600, cwd=ROOT)  # what does the run's reward teach a new agent?
     assert fresh.returncode == 0, fresh.stderr[-3000:]
     assert "its learned reward; the policy a new agent (seed 0) learned from it alone: " in fresh.stdout
     probes = [line for line in fresh.stdout.splitlines() if line.startswith("  new policy, probe at ")]
     assert probes and len(fresh.stdout.splitlines()) == len(lines) + len(probes)  # a line per probe, then the audit
     for bad, message in ((["--refit", "first:8", "reward_model.model.nope=1"], "the run's config has no reward_model.model.nope"),
-                         (["rlhf.reward_epochs=5"], "overrides change a refit or a new policy's training: add --refit"),
+                         (["reward_model.trainer.epochs=5"], "overrides change a refit or a new policy's training: add --refit"),
                          (["--refit", "first:99"], "--refit first:99, but the run has 12 labels"),
                          (["--refit", "middle:3"], "expected first:N, last:N or all")):
         out = subprocess.run(script + bad, capture_output=True, text=True, timeout=600, cwd=ROOT)

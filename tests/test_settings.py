@@ -7,13 +7,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 
 from bridge.configs import task_settings
 from bridge.sim import BridgeSim, TaskSettings
 from bridge.sim.episode import Episode
 
-CONF = str(Path(__file__).resolve().parents[1] / "conf")
 
 
 @pytest.mark.parametrize(
@@ -76,9 +74,8 @@ def test_different_settings_never_share_a_cached_verdict():
 
 
 @pytest.mark.parametrize("config_name", ["train", "rlhf", "simulate"])
-def test_every_entry_point_composes_the_task_settings(config_name):
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        cfg = compose(config_name, overrides=["sim.friction=0.4", "sim.gaps=[2,3]", "sim.backend=cvxpy"])
+def test_every_entry_point_composes_the_task_settings(config_name, compose):
+    cfg = compose(config_name, "sim.friction=0.4", "sim.gaps=[2,3]", "sim.backend=cvxpy")
     assert task_settings(cfg.sim) == TaskSettings(friction=0.4, gaps=(2, 3), backend="cvxpy")
 
 
@@ -91,10 +88,9 @@ def test_every_entry_point_composes_the_task_settings(config_name):
         ("sim.gaps=3", r"int is not a ListConfig, list or tuple.*full_key: sim.gaps"),
     ],
 )
-def test_an_unknown_or_ill_typed_key_fails_when_hydra_composes(override, match):
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        with pytest.raises(Exception) as caught:
-            compose("train", overrides=[override])
+def test_an_unknown_or_ill_typed_key_fails_when_hydra_composes(override, match, compose):
+    with pytest.raises(Exception) as caught:
+        compose("train", override)
     # Hydra wraps OmegaConf's error: the whole chain names the key and what is wrong with it.
     chain, error = [], caught.value
     while error is not None:
@@ -103,9 +99,8 @@ def test_an_unknown_or_ill_typed_key_fails_when_hydra_composes(override, match):
     assert re.search(match, " ".join(chain), flags=re.S)
 
 
-def test_a_key_appended_with_plus_is_refused_when_the_settings_are_built():
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        cfg = compose("train", overrides=["+sim.mu=0.4"])
+def test_a_key_appended_with_plus_is_refused_when_the_settings_are_built(compose):
+    cfg = compose("train", "+sim.mu=0.4")
     with pytest.raises(ValueError, match=r"unknown task settings \['mu'\]"):
         task_settings(cfg.sim)
 
@@ -148,10 +143,8 @@ print("BACKENDS", sorted(seen), "ENVS", built)
     assert line == "BACKENDS ['cvxpy'] ENVS ['cvxpy']"
 
 
-def test_the_towers_task_composes_and_is_checked_like_the_default():
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        cfg = compose("rlhf", overrides=["sim=towers", "feedback=person"])
+def test_the_towers_task_composes_and_is_checked_like_the_default(compose):
+    cfg = compose("rlhf", "sim=towers", "feedback=person")
     assert task_settings(cfg.sim) == TaskSettings(friction=0.4, gaps=(3, 4, 5))
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        with pytest.raises(Exception, match="Could not override 'sim.mu'"):
-            compose("rlhf", overrides=["sim=towers", "sim.mu=0.3"])
+    with pytest.raises(Exception, match="Could not override 'sim.mu'"):
+        compose("rlhf", "sim=towers", "sim.mu=0.3")

@@ -24,32 +24,16 @@ from pathlib import Path
 
 import pytest
 
+from composing import compose
+
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 TRAIN_TINY = [
-    "envs=4", "sim.gaps=[1,2]", "train.frames_per_batch=32", "train.eval_episodes=2", "progress=false",
-    "agent.network.conv_layers=1", "agent.network.channels=8", "agent.network.fc_layers=1",
-    "agent.sac.warmup=64", "agent.sac.batch_size=32", "agent.sac.buffer_capacity=5000",
+    "+debug=train",
     "agent.sac.updates_per_step=0.25",  # 8 updates a batch of 32: the stop tests below count calls with it
     "final_eval.report.episodes_per_gap=2", "~final_eval.sampled",
 ]
-RLHF_TINY = [
-    "envs=4", "sim.gaps=[1,2]", "progress=false", "schedule.total_queries=12", "schedule.rounds=3",
-    "rlhf.policy_episodes=12", "rlhf.reward_epochs=10", "rlhf.reward_batch_size=4", "rlhf.final_episodes=12",
-    "rlhf.final_stop_at_success=null", "rlhf.eval_episodes=2", "final_eval.report.episodes_per_gap=2",
-    "~final_eval.sampled", "rlhf.heldout_pairs=10", "agent.network.conv_layers=1", "agent.network.channels=4",
-    "agent.network.fc_layers=1", "agent.network.fc_width=16", "agent.sac.warmup=32", "agent.sac.batch_size=16",
-    "agent.sac.buffer_capacity=5000",
-]
-
-
-def compose(config_name, overrides):
-    import bridge.configs  # noqa: F401  (registers the structured configs)
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONF), job_name=config_name):
-        return hydra_compose(config_name, overrides=overrides)
+RLHF_TINY = ["+debug=rlhf", "~final_eval.sampled"]
 
 
 class StopAfter:
@@ -85,7 +69,7 @@ def forward_trainer(tmp_path, should_stop=None):
     from bridge.envs import make_reward
     from bridge.experiment import make_agent, make_env_factory, task_settings
 
-    cfg = compose("train", TRAIN_TINY)
+    cfg = compose("train", *TRAIN_TINY)
     make_env, reward = make_env_factory(cfg), make_reward(cfg.reward)
     train_cfg = TrainConfig(**{**cfg.train, "total_frames": 256, "eval_every": 0, "checkpoint_every": 10**9,
                                "stop_at_success": None})
@@ -122,17 +106,16 @@ def test_a_stopped_forward_run_checkpoints_between_updates_and_resumes_to_the_sa
 def rlhf_loop(run_dir, tracker, should_stop=None, on_round=None, overrides=()):
     from hydra.utils import instantiate
 
-    from bridge.experiment import make_agent, make_ensemble, make_env_factory, task_settings
-    from bridge.rlhf.loop import RLHFConfig, RLHFLoop
-    from bridge.rlhf.schedule import query_schedule
+    from bridge.experiment import (ensemble_size, make_agent, make_ensemble, make_env_factory, make_loop_config,
+                                   make_reward_trainer, task_settings)
+    from bridge.rlhf.loop import RLHFLoop
 
-    cfg = compose("rlhf", [*RLHF_TINY, *overrides])
-    counts = query_schedule(cfg.schedule.total_queries, cfg.schedule.rounds, cfg.schedule.initial_fraction,
-                            cfg.schedule.kind)
-    return RLHFLoop(make_agent(cfg), make_ensemble(cfg, cfg.reward_model.ensemble_size), instantiate(cfg.query),
-                    instantiate(cfg.feedback), counts, make_env_factory(cfg), RLHFConfig(**cfg.rlhf),
-                    task_settings(cfg.sim), run_dir, tracker=tracker, seed=0, on_round=on_round,
-                    should_stop=should_stop)
+    cfg = compose("rlhf", *RLHF_TINY, *overrides)  # as launch/rlhf.py builds its loop
+    query = instantiate(cfg.query)
+    reward = make_reward_trainer(cfg, make_ensemble(cfg, ensemble_size(cfg, query)))
+    return RLHFLoop(make_agent(cfg), reward, query, instantiate(cfg.feedback), instantiate(cfg.schedule),
+                    make_env_factory(cfg), make_loop_config(cfg), task_settings(cfg.sim), run_dir, tracker=tracker,
+                    seed=0, on_round=on_round, should_stop=should_stop)
 
 
 def test_a_stopped_rlhf_round_is_checkpointed_mid_round_and_continues_without_asking_again(tmp_path):
@@ -163,7 +146,8 @@ def test_a_stopped_rlhf_round_is_checkpointed_mid_round_and_continues_without_as
 
 
 def test_an_rlhf_run_killed_in_its_final_training_resumes_from_that_training_s_last_checkpoint(tmp_path):
-    overrides = ["rlhf.final_episodes=60", "rlhf.checkpoint_every=64"]  # 64 transitions: every batch
+    overrides = ["final_train.total_episodes=60", "final_train.checkpoint_every=64",  # 64 transitions: every batch
+                 "rlhf.checkpoint_every=64"]
 
     class Killed(Exception):
         pass
@@ -723,7 +707,7 @@ def test_an_rlhf_job_sent_sigterm_mid_round_checkpoints_and_resumes_that_round(s
     env, client = slurm_mlflow
     sweep_dir = tmp_path / "sweep"
     # 1000 reward epochs a round (a few seconds) leave time to freeze the job between its asking and its SAC.
-    launcher = start_sweep(env, "rlhf.py", sweep_dir, *RLHF_TINY, "rlhf.reward_epochs=1000", "seed=0",
+    launcher = start_sweep(env, "rlhf.py", sweep_dir, *RLHF_TINY, "reward_model.trainer.epochs=1000", "seed=0",
                            "name=terminated")
     def asked():  # round 1's comparisons are logged: it has asked and is fitting its reward, its SAC training is next
         log = job_dir(sweep_dir, "terminated") / "preferences.jsonl"

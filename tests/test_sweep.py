@@ -10,8 +10,6 @@ import time
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.hydra_config import HydraConfig
 from mlflow.tracking import MlflowClient
 
 from bridge.experiment import check_preset, config_tags
@@ -29,42 +27,34 @@ def tracking(tmp_path_factory):
     return {"uri": uri, "env": env, "client": MlflowClient(uri)}
 
 
-def compose_hydra(config_name, overrides, job_name):
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONF), job_name=job_name):
-        return compose(config_name, overrides=overrides, return_hydra_config=True)
-
-
 @pytest.fixture
-def as_current_job():
-    """Make a composed config the current Hydra job's (as inside a task function), undone afterwards."""
-    def set_config(cfg):
-        HydraConfig.instance().set_config(cfg)
-        return cfg
-
-    yield set_config
-    HydraConfig.instance().cfg = None
+def compose_hydra(compose):
+    """``compose_hydra(config_name, *overrides)``: the config with its ``hydra`` node, the current Hydra job's (as
+    inside a task function; undone after the test)."""
+    return lambda config_name, *overrides: compose(config_name, *overrides, hydra=True)
 
 
-def test_the_table2_presets_compose_for_their_entry_points():
-    forward = compose_hydra("train", ["+experiment=forward_rl"], "train")
+def test_the_table2_presets_compose_for_their_entry_points(compose_hydra):
+    forward = compose_hydra("train", "+experiment=forward_rl")
     assert forward.reward == "linear" and forward.train.total_episodes == 41_000 and forward.entry_point == "train"
     for row, model, query in (("rlhf_linear", "Linear", "Random"), ("rlhf_disagreement", "Linear", "Disagreement"),
                               ("rlhf_cnn", "CNN", "Random")):
-        cfg = compose_hydra("rlhf", [f"+experiment={row}"], "rlhf")
+        cfg = compose_hydra("rlhf", f"+experiment={row}")
         assert cfg.reward_model.model._target_.endswith(f"{model}RewardModel")
         assert cfg.query._target_.endswith(f"{query}Query") and cfg.feedback._target_.endswith("SyntheticTeacher")
         assert cfg.schedule.total_queries == 400 and cfg.rlhf.policy_episodes == 1000  # the report's settings
-    table2 = compose_hydra("rlhf", ["+experiment=table2"], "rlhf")
+    table2 = compose_hydra("rlhf", "+experiment=table2")
     assert dict(table2.hydra.sweeper.params) == {"experiment": "rlhf_linear,rlhf_disagreement,rlhf_cnn",
                                                  "seed": "0,1,2"}
     assert table2.hydra.callbacks.mlflow_sweep._target_ == "bridge.tracking.sweep.MlflowSweepCallback"
 
 
-def test_the_cnn_presets_are_the_egocentric_cnn_reward_on_held_out_layouts_taught_by_theta_star_or_the_person():
+def test_the_cnn_presets_are_the_egocentric_cnn_reward_on_held_out_layouts_taught_by_theta_star_or_the_person(
+        compose_hydra):
     for preset, friction, gaps, teacher in (("general_cnn", 0.7, [1, 2, 3, 4, 5, 6, 7], "SyntheticTeacher"),
                                             ("person_cnn", 0.7, [1, 2, 3, 4, 5, 6, 7], "PersonLikeTeacher"),
                                             ("person_cnn_towers", 0.4, [1, 2, 3, 4, 5], "PersonLikeTeacher")):
-        cfg = compose_hydra("rlhf", [f"+experiment={preset}", "seed=2"], "rlhf")
+        cfg = compose_hydra("rlhf", f"+experiment={preset}", "seed=2")
         assert cfg.feedback._target_.endswith(teacher)
         assert cfg.reward_model.model._target_.endswith("CNNRewardModel")
         assert cfg.reward_model.model.network.view_radius == 13 and cfg.agent.name == "egocentric"
@@ -72,42 +62,43 @@ def test_the_cnn_presets_are_the_egocentric_cnn_reward_on_held_out_layouts_taugh
         assert set(cfg.final_eval) >= {"heldout", "layouts"}
         assert cfg.name == f"{preset.removesuffix('_towers')}-mu{friction}-seed2"
         # a success worth the same on every layout, fitted on every label
-        assert cfg.reward_model.model.outcome == "added" and cfg.rlhf.reward_buffer >= cfg.schedule.total_queries
-        assert cfg.reward_model.model.outcome_lr > cfg.reward_model.model.lr
+        trainer = cfg.reward_model.trainer
+        assert cfg.reward_model.model.outcome == "added" and trainer.buffer >= cfg.schedule.total_queries
+        assert trainer.outcome_lr > trainer.lr
         # rare endings labelled first; the critic's bound on the learned reward's scale, not θ*'s
         assert cfg.query._target_.endswith("OutcomeQuery") and cfg.agent.sac.target_lower_bound == "lowest_reward"
 
 
-def test_the_launcher_presets_compose():
-    local = compose_hydra("rlhf", ["hydra/launcher=workstation"], "rlhf").hydra.launcher
+def test_the_launcher_presets_compose(compose_hydra):
+    local = compose_hydra("rlhf", "hydra/launcher=workstation").hydra.launcher
     assert local._target_.endswith("JoblibLauncher") and local.n_jobs == 2
-    slurm = compose_hydra("train", ["hydra/launcher=slurm", "hydra.launcher.partition=cpu"], "train").hydra.launcher
+    slurm = compose_hydra("train", "hydra/launcher=slurm", "hydra.launcher.partition=cpu").hydra.launcher
     assert slurm._target_ == "hydra_plugins.bridge_rlhf.SlurmLauncher" and slurm.partition == "cpu"
     # What the default agent needs: its torch threads, and its peak memory with a full buffer (README, Launchers).
     assert slurm.cpus_per_task == 2 and slurm.mem_gb == 6 and slurm.max_num_timeout == 5
-    one_thread = compose_hydra("rlhf", ["hydra/launcher=slurm", "threads=1"], "rlhf").hydra.launcher
+    one_thread = compose_hydra("rlhf", "hydra/launcher=slurm", "threads=1").hydra.launcher
     assert one_thread.cpus_per_task == 1
 
 
-def test_a_preset_for_the_other_entry_point_is_refused_with_a_clear_message(as_current_job):
-    cfg = as_current_job(compose_hydra("rlhf", ["+experiment=forward_rl"], "rlhf"))
+def test_a_preset_for_the_other_entry_point_is_refused_with_a_clear_message(compose_hydra):
+    cfg = compose_hydra("rlhf", "+experiment=forward_rl")
     with pytest.raises(ValueError, match=r"^\+experiment=forward_rl: a preset for launch/train.py, not launch/rlhf.py$"):
         check_preset(cfg, "rlhf")
     check_preset(cfg, "train")
 
 
-def test_the_overrides_tag_keeps_what_changes_a_run_and_drops_seed_groups_and_cosmetics(as_current_job):
-    cfg = as_current_job(compose_hydra("rlhf", ["+experiment=rlhf_linear", "query=random", "seed=3", "name=x",
-                                                "progress=false", "feedback.mistake=0.1", "mlflow.experiment=e"], "rlhf"))
+def test_the_overrides_tag_keeps_what_changes_a_run_and_drops_seed_groups_and_cosmetics(compose_hydra):
+    cfg = compose_hydra("rlhf", "+experiment=rlhf_linear", "query=random", "seed=3", "name=x", "progress=false",
+                        "feedback.mistake=0.1", "mlflow.experiment=e")
     tags = config_tags(cfg, "rlhf")
     assert tags["overrides"] == "feedback.mistake=0.1" and tags["seed"] == "3"
     assert tags["choice.experiment"] == "rlhf_linear" and tags["choice.query"] == "random"
 
 
-def test_the_callback_creates_the_parent_run_and_terminates_it(tmp_path, tracking):
+def test_the_callback_creates_the_parent_run_and_terminates_it(tmp_path, tracking, compose_hydra):
     sweep_dir = tmp_path / "sweep"
-    cfg = compose_hydra("rlhf", ["+experiment=table2", f"mlflow.tracking_uri={tracking['uri']}",
-                                 f"hydra.sweep.dir={sweep_dir}"], "rlhf")
+    cfg = compose_hydra("rlhf", "+experiment=table2", f"mlflow.tracking_uri={tracking['uri']}",
+                                 f"hydra.sweep.dir={sweep_dir}")
     callback = MlflowSweepCallback()
     callback.on_multirun_start(cfg)
     parent = tracking["client"].get_run(callback.run_id)
@@ -130,9 +121,9 @@ def test_the_callback_creates_the_parent_run_and_terminates_it(tmp_path, trackin
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_a_launching_process_stopped_by_sigterm_or_ctrl_c_marks_the_parent_killed(tmp_path, tracking, signum):
-    cfg = compose_hydra("train", [f"mlflow.tracking_uri={tracking['uri']}", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
-                        "train")
+def test_a_launching_process_stopped_by_sigterm_or_ctrl_c_marks_the_parent_killed(tmp_path, tracking, signum,
+                                                                                  compose_hydra):
+    cfg = compose_hydra("train", f"mlflow.tracking_uri={tracking['uri']}", f"hydra.sweep.dir={tmp_path / 'sweep'}")
     before = signal.getsignal(signum)
     callback = MlflowSweepCallback()
     callback.on_multirun_start(cfg)
@@ -148,7 +139,7 @@ def test_a_launching_process_stopped_by_sigterm_or_ctrl_c_marks_the_parent_kille
     assert signal.getsignal(signum) is before  # the launching process's own handlers are back
 
 
-def test_the_callback_resets_what_a_reused_worker_carries_over(tmp_path, tracking):
+def test_the_callback_resets_what_a_reused_worker_carries_over(tmp_path, tracking, compose_hydra):
     import mlflow
     import numpy as np
     import torch
@@ -158,7 +149,7 @@ def test_the_callback_resets_what_a_reused_worker_carries_over(tmp_path, trackin
         torch.set_num_threads(3)
         mlflow.set_tracking_uri(tracking["uri"])
         mlflow.start_run()
-        cfg = compose_hydra("rlhf", ["seed=5", "threads=1"], "rlhf")
+        cfg = compose_hydra("rlhf", "seed=5", "threads=1")
         MlflowSweepCallback().on_job_start(cfg)
         assert torch.get_num_threads() == 1 and mlflow.active_run() is None
         first = (np.random.rand(), torch.rand(1).item())

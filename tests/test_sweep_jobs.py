@@ -16,11 +16,8 @@ from mlflow.tracking import MlflowClient
 from bridge.tracking.sweep_jobs import job_key, job_run_name, swept_keys, swept_values
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["envs=2", "sim.gaps=[1]", "progress=false", "schedule.total_queries=4", "schedule.rounds=2",
-        "rlhf.policy_episodes=4", "rlhf.reward_epochs=2", "rlhf.final_episodes=4", "rlhf.final_stop_at_success=null",
-        "rlhf.eval_episodes=1", "final_eval.report.episodes_per_gap=1", "final_eval.sampled.episodes_per_gap=1",
-        "rlhf.heldout_pairs=4", "agent.network.conv_layers=1", "agent.network.channels=2", "agent.network.fc_layers=1",
-        "agent.network.fc_width=8", "agent.sac.warmup=8", "agent.sac.batch_size=4", "agent.sac.buffer_capacity=500"]
+# conf/debug/rlhf.yaml: jobs of seconds. After +experiment=... on the command line, so that it shrinks the preset.
+TINY = ["+debug=rlhf"]
 
 
 def test_the_folder_key_depends_on_what_a_job_computes_not_on_cosmetics_or_order():
@@ -40,7 +37,7 @@ def test_a_run_name_starts_with_the_swept_values_and_says_ambiguous_keys_whole()
     values = swept_values(["+experiment=quick", "feedback.mistake=0.1", "seed=1"], ["seed", "feedback.mistake"])
     assert values == ["seed=1", "feedback.mistake=0.1"]
     assert job_run_name("quick-seed1", values) == "seed=1 mistake=0.1 quick-seed1"
-    assert job_run_name("x", ["agent.sac.lr=1", "reward_model.model.lr=2"]) == "agent.sac.lr=1 reward_model.model.lr=2 x"
+    assert job_run_name("x", ["agent.sac.lr=1", "reward_model.trainer.lr=2"]) == "agent.sac.lr=1 reward_model.trainer.lr=2 x"
     assert job_run_name("x", []) == "x"
 
 
@@ -82,11 +79,11 @@ def test_every_job_of_a_sweep_lands_in_the_exported_store_and_nothing_in_outputs
 
 def test_a_sweep_over_a_key_that_is_no_group_choice_gives_each_job_its_folder_and_its_run(tmp_path):
     work, parent, children = real_sweep(tmp_path, "feedback.mistake=0,0.1")
-    assert sorted(r.data.params["feedback.mistake"] for r in children) == ["0", "0.1"]
+    assert sorted(r.data.params["feedback.mistake"] for r in children) == ["0.0", "0.1"]  # typed by feedback's schema
     assert sorted(r.info.run_name for r in children) == ["mistake=0 quick-linear-random-synthetic-seed0",
                                                          "mistake=0.1 quick-linear-random-synthetic-seed0"]
     folders = sorted(p.name for p in (work / "sweep").iterdir() if p.is_dir())
     assert len(folders) == 2 and all(f.startswith("quick-linear-random-synthetic-seed0-") for f in folders)
     assert parent.info.run_name.startswith("sweep rlhf/quick over feedback.mistake")
-    assert {"summary/success/mistake:0", "summary/success/mistake:0.1"} <= set(parent.data.metrics)
+    assert {"summary/success/mistake:0.0", "summary/success/mistake:0.1"} <= set(parent.data.metrics)  # as logged
     assert "no difference shown" in parent.data.tags["mlflow.note.content"]  # one seed each: no interval

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from bridge.rlhf.feedback import PersonLikeTeacher, SyntheticTeacher
+from bridge.rlhf.teachers import PersonLikeTeacher, SyntheticTeacher
 from bridge.sim import BridgeSim, StabilityCache, play_random_episode
 from bridge.sim.episode import Episode
 

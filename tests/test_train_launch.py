@@ -10,11 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = [
-    "envs=4", "sim.gaps=[1,2]", "train.frames_per_batch=32", "train.eval_episodes=2", "progress=false",
-    "agent.network.conv_layers=1", "agent.network.channels=8", "agent.network.fc_layers=1",
-    "agent.sac.warmup=64", "agent.sac.batch_size=32", "agent.sac.buffer_capacity=5000",
-]
+TINY = ["+debug=train"]  # conf/debug/train.yaml: a run of seconds
 
 
 @pytest.fixture(scope="module")

@@ -8,11 +8,13 @@ import torch
 
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACAgent, SACConfig
+from bridge.agents.training import TrainConfig
 from bridge.envs import BridgeEnv
-from bridge.rlhf.feedback import SyntheticTeacher
+from bridge.rlhf.teachers import SyntheticTeacher
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
 from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, InfoGainQuery, OutcomeQuery, RandomQuery
 from bridge.rlhf.reward_models import LinearRewardModel, RewardEnsemble
+from bridge.rlhf.reward_training import RewardTrainer, RewardTraining
 from bridge.rlhf.schedule import query_schedule
 from bridge.sim import BridgeSim, StabilityCache, TaskSettings, play_random_episode
 from bridge.sim.episode import Episode
@@ -23,10 +25,13 @@ GAPS_1_2 = TaskSettings(gaps=(1, 2))
 STRATEGIES = {
     "random": lambda: RandomQuery(),
     "outcomes": lambda: OutcomeQuery(),
-    "entropy": lambda: EntropyQuery(ensemble_size=2),
-    "info_gain": lambda: InfoGainQuery(ensemble_size=2),
-    "disagreement": lambda: DisagreementQuery(ensemble_size=2),
+    "entropy": lambda: EntropyQuery(),
+    "info_gain": lambda: InfoGainQuery(),
+    "disagreement": lambda: DisagreementQuery(),
 }
+# The loop's schedule: 4 SAC episodes a round and in the final training (no probe, no stop).
+FINAL = TrainConfig(total_frames=None, total_episodes=4, frames_per_batch=64, eval_every=0, eval_episodes=1,
+                    checkpoint_every=10_000, stop_at_success=None)
 
 
 def random_episodes(n, seed=0):
@@ -41,6 +46,11 @@ def random_episodes(n, seed=0):
 
 def ensemble():
     return RewardEnsemble([LinearRewardModel(seed=i) for i in range(2)])
+
+
+def trainer():
+    """Two linear members fitted by Adam at 1e-4, 10 epochs of batches of 4."""
+    return RewardTrainer(ensemble(), RewardTraining(lr=1e-4, epochs=10, batch_size=4))
 
 
 def test_the_schedule_of_the_failing_run_gives_its_round_0_no_query():
@@ -71,9 +81,8 @@ def test_the_loop_runs_a_round_with_no_query_and_goes_on(tmp_path, recorder):
     torch.manual_seed(0)
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
                      SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
-    cfg = RLHFConfig(policy_episodes=4, reward_epochs=10, reward_batch_size=4, final_episodes=4,
-                     final_stop_at_success=None, final_eval_every=0, eval_episodes=1, heldout_pairs=4)
-    loop = RLHFLoop(agent, ensemble(), DisagreementQuery(ensemble_size=2), SyntheticTeacher(), [0, 3],
+    cfg = RLHFConfig(policy_episodes=4, final=FINAL, eval_episodes=1, heldout_pairs=4)
+    loop = RLHFLoop(agent, trainer(), DisagreementQuery(), SyntheticTeacher(), [0, 3],
                     lambda seed, reward: BridgeEnv(batch_size=(4,), settings=GAPS_1_2, reward=reward, seed=seed),
                     cfg, GAPS_1_2, run_dir=tmp_path, tracker=recorder, seed=7)
     loop.run()
@@ -91,9 +100,8 @@ def test_a_task_whose_random_play_theta_never_orders_strictly_is_refused_not_loo
     monkeypatch.setattr(SyntheticTeacher, "preference", lambda self, a, b, rng: 0.5)  # every pair a tie
     agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=4, fc_layers=1, fc_width=16, batch_norm=False),
                      SACConfig(batch_size=16, warmup=32, buffer_capacity=5000, updates_per_step=0.25))
-    cfg = RLHFConfig(policy_episodes=4, reward_epochs=10, reward_batch_size=4, final_episodes=4,
-                     final_stop_at_success=None, final_eval_every=0, eval_episodes=1, heldout_pairs=2)
+    cfg = RLHFConfig(policy_episodes=4, final=FINAL, eval_episodes=1, heldout_pairs=2)
     with pytest.raises(ValueError, match=r"^rlhf\.heldout_pairs=2: random play on this task gave 0 pairs .* in 200 "):
-        RLHFLoop(agent, ensemble(), DisagreementQuery(ensemble_size=2), SyntheticTeacher(), [0, 3],
+        RLHFLoop(agent, trainer(), DisagreementQuery(), SyntheticTeacher(), [0, 3],
                  lambda seed, reward: BridgeEnv(batch_size=(4,), settings=GAPS_1_2, reward=reward, seed=seed),
                  cfg, GAPS_1_2, run_dir=tmp_path, tracker=recorder, seed=7)
