@@ -131,7 +131,7 @@ BATCH_NORM_STATISTICS = ("running_mean", "running_var", "num_batches_tracked")
 def test_direct_forward_gives_torchrl_losses_and_gradients(batch_norm, lower_bound):
     """The direct forward is DiscreteSACLoss's: the same losses and gradients, bit for bit, with masked actions,
     terminal transitions and the lower bound (rewards of −50 put most targets under it)."""
-    from bridge.agents.sac import compact, expand
+    from bridge.agents.replay import compact, expand
 
     spec = NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=16, batch_norm=batch_norm)
     data = random_transitions(n_steps=30, envs=8)
@@ -163,7 +163,8 @@ def test_direct_forward_gives_torchrl_losses_and_gradients(batch_norm, lower_bou
 
 
 def test_direct_forward_refuses_networks_it_does_not_know():
-    from bridge.agents.sac import BoundedDiscreteSACLoss, make_actor
+    from bridge.agents.sac import make_actor
+    from bridge.agents.sac_loss import BoundedDiscreteSACLoss
 
     other = TensorDictModule(torch.nn.Linear(4, 6), in_keys=["observation"], out_keys=["action_value"])
     with pytest.raises(TypeError, match="around one QNet"):
@@ -207,7 +208,7 @@ def test_replay_buffer_stores_observations_compactly_and_returns_them_exactly():
     agent.store(data)
     assert agent.buffer.storage._storage.get("observation").dtype == torch.int8
     sample = agent.buffer.sample()
-    from bridge.agents.sac import expand
+    from bridge.agents.replay import expand
 
     obs, after = expand(sample)["observation"], sample["next", "observation"]
     originals = {tuple(o.flatten().tolist()) for o in data["observation"][:, :, ::3, ::3]}
@@ -225,7 +226,7 @@ def test_replay_batches_are_the_sampled_rows_and_convolve_channels_last():
     rows = agent.buffer.storage.get(index)
     for key in stored.keys(include_nested=True, leaves_only=True):
         assert torch.equal(rows.get(key), stored.get(key)[index]), key  # torchrl's own indexing
-    from bridge.agents.sac import expand
+    from bridge.agents.replay import expand
 
     batch = expand(agent.buffer.sample())
     for key in ("observation", ("next", "observation")):

@@ -120,7 +120,7 @@ class ChannelsLastConv2d(nn.Conv2d):
     when its input is laid out channels-last (``(B, H, W, C)`` in memory); the same numbers up to the order of
     float sums (the tests compare the two; a whole run can therefore part from one with ``nn.Conv2d``). The output goes back to the contiguous layout, so that the bias, ReLU and the flattening
     that follow (also under the critics' ``vmap``) run on plain memory. An input already channels-last, as the
-    replay buffer's batches are (``bridge.agents.sac.expand``), is not copied. The parameters are ``nn.Conv2d``'s,
+    replay buffer's batches are (``bridge.agents.replay.expand``), is not copied. The parameters are ``nn.Conv2d``'s,
     so checkpoints are unchanged. The convolutions after it stay ``nn.Conv2d``: under the critics' ``vmap`` their
     input is batched, and ``vmap`` cannot ask a batched tensor for another memory format.
     """
