@@ -175,7 +175,7 @@ def final_evaluation(actor, protocols: Mapping, settings, seed: int, gamma: floa
         protocol name → its results (condition → gap → GapEvaluation).
     """
     from bridge.agents.evaluate import policy_logits
-    from bridge.agents.protocols import format_results, protocol_metrics
+    from bridge.agents.eval_protocols import format_results, protocol_metrics
     from bridge.tracking.describe import result_summary
     from bridge.tracking.results import log_evaluation, log_success_by_gap, summary_metrics
 

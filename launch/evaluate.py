@@ -56,7 +56,7 @@ def main(cfg: DictConfig) -> None:
     except FileNotFoundError as err:
         sys.exit(f"error: {err}")
     from bridge.agents.evaluate import policy_logits
-    from bridge.agents.protocols import format_results, protocol_metrics
+    from bridge.agents.eval_protocols import format_results, protocol_metrics
 
     torch.set_num_threads(cfg.threads)
     settings = task_settings(run_cfg.sim)

@@ -308,7 +308,7 @@ def test_the_report_presets_are_the_reports_settings_and_build(preset, row):
 
     from bridge.rlhf.loop import RLHFConfig
     from bridge.study.rows import ROWS
-    from bridge.study.settings import differences
+    from bridge.study.report_settings import differences
 
     cfg, tags, params = composed(preset)
     assert next(name for name, matches in ROWS if matches(tags)) == row
@@ -321,7 +321,7 @@ def test_the_report_presets_are_the_reports_settings_and_build(preset, row):
 
 
 def test_the_project_presets_differ_from_the_report_where_the_readme_says():
-    from bridge.study.settings import differences
+    from bridge.study.report_settings import differences
 
     _, _, params = composed("rlhf_linear")
     found, unlogged = differences("RLHF linear", [params])

@@ -2,7 +2,7 @@
 
 Runs plain :class:`~bridge.sim.BridgeSim` episodes, all at once, one batched forward pass of the policy per
 step; no environment wrapper is needed to look at a policy. Which tasks to play is an evaluation protocol's
-business (:mod:`bridge.agents.protocols`); :func:`evaluate` is the simplest one, episodes drawn from the
+business (:mod:`bridge.agents.eval_protocols`); :func:`evaluate` is the simplest one, episodes drawn from the
 training part of the task.
 
 A greedy policy on one task always builds the same construction, so its figures rest on as many independent

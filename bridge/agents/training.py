@@ -220,7 +220,7 @@ class ForwardTrainer:
         """The probe: greedy on training tasks of every gap; logs it and decides whether to stop.
 
         It decides when training stops, so it is never the figure reported: that comes from the evaluation
-        protocols run afterwards (:mod:`bridge.agents.protocols`), on their own episodes.
+        protocols run afterwards (:mod:`bridge.agents.eval_protocols`), on their own episodes.
         """
         p = self.progress
         results = evaluate(policy_logits(self.agent.actor), self.settings, self.cfg.eval_episodes, greedy=True,

@@ -4,7 +4,7 @@ label-efficiency study beyond it.
 
 - ``bridge.study.rows``: the report's rows, their published numbers, and whether a configuration had the
   report's settings (†);
-- ``bridge.study.settings``: the report's settings of each row (its annex A.2), and what a run's resolved
+- ``bridge.study.report_settings``: the report's settings of each row (its annex A.2), and what a run's resolved
   configuration set otherwise;
 - ``bridge.study.estimates``: means and standard errors over seeds;
 - ``bridge.study.tables``: Tables 2 and 3, and their Markdown;

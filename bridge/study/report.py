@@ -130,7 +130,7 @@ def _replication_sections(configs: list[ReportConfiguration], t2: list[Table2Row
     ]
     if differences := markdown_differences(configs):
         sections += ["## Settings off the report's", "What each configuration of a report row set otherwise than "
-                     "the report's annex A.2 (its resolved configuration against bridge/study/settings.py); † "
+                     "the report's annex A.2 (its resolved configuration against bridge/study/report_settings.py); † "
                      "in the tables marks these.", differences]
     if f8:
         plot_figure8(f8, out_dir / "figure8.png", round_metric)

@@ -2,7 +2,7 @@
 had the report's settings.
 
 A configuration is marked modified (†) when its runs' resolved configurations, logged as MLflow parameters,
-differ from the report's settings of its row (:mod:`bridge.study.settings`), and the differences are listed.
+differ from the report's settings of its row (:mod:`bridge.study.report_settings`), and the differences are listed.
 Runs that logged no parameters fall back to their tags: modified if they had command-line overrides or a
 preset other than one that names a row in its ``report_row`` key (``conf/experiment``).
 """
@@ -16,7 +16,7 @@ from typing import Callable, Mapping, Sequence
 from omegaconf import OmegaConf
 
 import bridge
-from bridge.study.settings import REPORT_SETTINGS, Difference, differences
+from bridge.study.report_settings import REPORT_SETTINGS, Difference, differences
 from bridge.tracking.runs import Configuration, RunRecord, group_by_configuration
 
 # The report's Table 2 (single runs): (average return under θ*, greedy success rate).

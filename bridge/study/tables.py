@@ -16,7 +16,7 @@ from bridge.study.rows import PUBLISHED_INITIAL, PUBLISHED_TABLE2, PUBLISHED_TAB
 
 RETURN, SUCCESS = "final/return_mean", "final/success_mean"
 # Beside the report's protocol, where the runs have them: the exact limit of the return on the same tasks,
-# and the success on what training never saw (the heldout protocol, bridge/agents/protocols.py).
+# and the success on what training never saw (the heldout protocol, bridge/agents/eval_protocols.py).
 OPTIMUM, HELDOUT_SUCCESS = "final/optimum_mean", "final/heldout/success_mean"
 WEIGHT_PREFIX, COSINE = "final/w_", "final/cosine_theta"
 INITIAL_PREFIX, INITIAL_COSINE = "initial/w_", "initial/cosine_theta"  # logged before round 0's fit
@@ -221,7 +221,7 @@ def markdown_table3(rows: Sequence[Table3Row], labels_to_rows: Mapping[str, str 
 
 def markdown_differences(configs: Sequence[ReportConfiguration]) -> str:
     """For each configuration of a report row, the settings its runs had otherwise than the report's
-    (:mod:`bridge.study.settings`), or that it matched them, or why it was judged by its tags instead."""
+    (:mod:`bridge.study.report_settings`), or that it matched them, or why it was judged by its tags instead."""
     lines = []
     for c in configs:
         if c.row is None:

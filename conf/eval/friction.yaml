@@ -1,3 +1,3 @@
 # Greedy on every layout of each gap at each μ of the sweep.
-_target_: bridge.agents.protocols.FrictionProtocol
+_target_: bridge.agents.eval_protocols.FrictionProtocol
 frictions: [0.4, 0.5, 0.6, 0.7]

@@ -1,3 +1,3 @@
 # Greedy on what training never saw: every held-out layout, and every layout at μ from each held-out band.
 # Needs sim.heldout_fraction > 0 (with sim.gap_position=random and/or a sim.friction_range).
-_target_: bridge.agents.protocols.HeldoutProtocol
+_target_: bridge.agents.eval_protocols.HeldoutProtocol

@@ -1,2 +1,2 @@
 # Greedy on every training layout of each gap (what the policy was trained on), at each training μ band's centre.
-_target_: bridge.agents.protocols.LayoutsProtocol
+_target_: bridge.agents.eval_protocols.LayoutsProtocol

@@ -1,4 +1,4 @@
 # The report's Table 2: greedy on the training task, 100 episodes per gap (with the gap at the right and a
 # fixed μ these are copies of one construction per gap: the figures say so).
-_target_: bridge.agents.protocols.ReportProtocol
+_target_: bridge.agents.eval_protocols.ReportProtocol
 episodes_per_gap: 100

@@ -3,7 +3,7 @@
 #   python launch/rlhf.py +experiment=report [seed=0]        # rows: report (linear), report_disagreement,
 #   python launch/rlhf.py -m +experiment=report_table2       # report_cnn; forward RL: report_forward_rl
 # Every setting the annex gives is spelled out here, so that a change of a default elsewhere does not change
-# this preset; bridge/study/settings.py holds the same values, against which the report marks a run † and
+# this preset; bridge/study/report_settings.py holds the same values, against which the report marks a run † and
 # lists what differs. The other report_* presets start from this one.
 #   Table 4, the task: conf/sim/default.yaml (grid 15, μ 0.7, 15 blocks, gaps 1–7 at the right).
 #   Table 5, SAC: agent=paper (1 + 4 convolutions of 64, 3 × 64 fully connected, batch norm, dueling; batch 512,

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from bridge.agents.evaluate import evaluate, wilson_interval
-from bridge.agents.protocols import (
+from bridge.agents.eval_protocols import (
     FrictionProtocol,
     HeldoutProtocol,
     LayoutsProtocol,
