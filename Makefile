@@ -1,7 +1,7 @@
 # make run   — set up .venv if missing, then the main job (launch/rlhf.py, the report's headline experiment)
 # make test  — set up .venv if missing, then the whole test suite (what CI runs)
 # make test-fast — the fast tier, before every commit: no end-to-end jobs, servers or clusters (-m "not slow")
-# make bench — the benchmarks under launch/
+# make bench — the simulator benchmark (benchmarks/bench_sim.py); the others are benchmarks/bench_*.py
 # make table2 — the report's Table 2 replicated over seeds, then its tables and figures (launch/report.py)
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -29,7 +29,7 @@ test-fast: setup
 	$(PY) -m pytest -q -m "not slow" $(ARGS)
 
 bench: setup
-	$(PY) launch/bench_sim.py $(ARGS)
+	$(PY) benchmarks/bench_sim.py $(ARGS)
 
 # make table2 SEEDS=0,1,2,3,4 LAUNCHER=workstation|slurm ARGS="threads=1 hydra.launcher.n_jobs=2"
 # Two sweeps, forward RL (launch/train.py) and the RLHF rows (launch/rlhf.py), each with an MLflow parent run;

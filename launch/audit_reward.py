@@ -39,7 +39,7 @@ from pathlib import Path
 
 import torch
 
-from evaluate import run_config  # launch/evaluate.py: the config a run folder was started with
+from bridge.tracking.run_folders import checkpoint_stage, run_config
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -143,20 +143,6 @@ def train_new_policy(cfg, reward, seed: int, report=print):
     trainer = ForwardTrainer(agent, lambda s: make_env(s, reward), final_training(RLHFConfig(**cfg.rlhf)),
                              task_settings(cfg.sim), seed=round_seed(seed, cfg.schedule.rounds), on_evaluation=probe)
     return agent, trainer.run()
-
-
-def checkpoint_stage(loop: dict, rounds: int) -> str:
-    """Where an unfinished run's last checkpoint stands, in words (``loop``: the loop's saved state)."""
-    stopped, frames = loop.get("stopped"), loop["frames"]
-    if loop.get("finished"):
-        where = f"after its {rounds} rounds and its final training"
-    elif stopped is None:
-        where = f"after {loop['next_round']} of {rounds} rounds"
-    else:
-        stage = "the final training" if stopped["stage"] >= rounds else f"round {stopped['stage']}'s policy training"
-        where = f"{stopped['progress']['episodes']} episodes into {stage} ({rounds} rounds)"
-        frames += stopped["progress"]["frames"]
-    return f"the reward and policy of its last checkpoint, {where}, {frames} transitions"
 
 
 def main(argv: list[str] | None = None) -> None:

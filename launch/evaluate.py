@@ -24,23 +24,7 @@ from bridge.checks import check_before_work, refusing_bad_settings
 from bridge.agents.checkpoint import load_checkpoint
 from bridge.experiment import log_pictures, make_agent, task_settings
 from bridge.tracking import MlflowRun, resolve_tracking_uri
-
-
-def run_config(run_dir: Path) -> DictConfig:
-    """The composed config a run was started with.
-
-    Raises:
-        FileNotFoundError: naming what is missing, when ``run_dir`` is not a run folder with a checkpoint.
-    """
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"no run folder {run_dir}")
-    config = run_dir / ".hydra" / "config.yaml"
-    if not config.is_file():
-        raise FileNotFoundError(f"{run_dir} has no .hydra/config.yaml: run_dir must be a folder that "
-                                f"launch/train.py or launch/rlhf.py wrote (e.g. outputs/train/<name>)")
-    if not any((run_dir / name / "checkpoint.pt").is_file() for name in ("checkpoint", "checkpoint.old")):
-        raise FileNotFoundError(f"{run_dir} has no checkpoint (checkpoint/checkpoint.pt) yet: nothing to evaluate")
-    return OmegaConf.load(config)
+from bridge.tracking.run_folders import run_config
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")

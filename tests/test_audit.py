@@ -114,7 +114,7 @@ def test_each_layout_shows_how_many_labelled_episodes_were_played_on_it(policy):
 
 @pytest.mark.slow
 def test_a_new_policy_learns_from_the_audited_reward_alone_on_the_final_trainings_schedule():
-    import sys
+    import importlib.util
     from pathlib import Path
 
     from hydra import compose, initialize_config_dir
@@ -123,8 +123,10 @@ def test_a_new_policy_learns_from_the_audited_reward_alone_on_the_final_training
     from bridge.agents.evaluate import evaluate
 
     root = Path(__file__).resolve().parents[1]
-    sys.path.insert(0, str(root / "launch"))
-    from audit_reward import train_new_policy
+    spec = importlib.util.spec_from_file_location("audit_reward", root / "launch" / "audit_reward.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    train_new_policy = script.train_new_policy
 
     with initialize_config_dir(version_base="1.3", config_dir=str(root / "conf")):
         cfg = compose("rlhf", overrides=[

@@ -1,4 +1,4 @@
-"""launch/bench_sac.py: the arithmetic it reports for an update, and its reference rate."""
+"""benchmarks/bench_sac.py: the arithmetic it reports for an update, and its reference rate."""
 
 import importlib.util
 from pathlib import Path
@@ -6,7 +6,8 @@ from pathlib import Path
 import pytest
 
 from bridge.agents.networks import NetworkSpec
-from bridge.agents.sac import SACAgent, SACConfig, expand
+from bridge.agents.replay import expand
+from bridge.agents.sac import SACAgent, SACConfig
 from bridge.envs import BridgeEnv
 from bridge.envs.bridge_env import MaskedRandomPolicy
 from bridge.sim import TaskSettings
@@ -17,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_sac", ROOT / "launch" / "bench_sac.py")
+    spec = importlib.util.spec_from_file_location("bench_sac", ROOT / "benchmarks" / "bench_sac.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

@@ -453,7 +453,7 @@ def test_label_launcher_prints_its_url_serves_and_stops_on_ctrl_c(tmp_path, pair
 
 @pytest.mark.timeout(180)
 def test_label_benchmark_runs_and_prints_its_table(tmp_path):
-    out = subprocess.run([sys.executable, str(ROOT / "launch" / "bench_label.py"), "--queries", "12",
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_label.py"), "--queries", "12",
                           "--operations", "3", "--prefetched", "2", "--look", "0.3"],
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]

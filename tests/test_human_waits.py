@@ -201,8 +201,7 @@ def test_a_launched_run_whose_answers_never_come_says_it_used_no_labels(tmp_path
     assert lines[summary].startswith("rlhf-linear-random-human-q4-seed0: 0 comparisons, ")
     assert lines[summary].endswith("; labels: 0 used, 4 unanswered")
     assert lines[summary + 1].startswith("WARNING: no labels were used (4 queries unanswered)")
-    sys.path.insert(0, str(ROOT / "launch"))
-    from bench_rlhf import SUMMARY  # what launch/bench_rlhf.py reads of the line still reads
+    from bridge.benchmarks.rlhf_runs import SUMMARY  # what benchmarks/bench_rlhf.py reads of the line still reads
 
     found = SUMMARY.search(lines[summary])
     assert found and int(found["queries"]) == 0 and len(found["success"].split()) == 2

@@ -3,7 +3,8 @@
 Every import counts, at module level or inside a function (a lazy import is still a dependency). Layers, from the
 bottom: the task (``sim``, with ``devices``); what is built on one episode or batch of them (``configs``, ``envs``,
 ``agents``, ``feedback``); the loop (``rlhf``); recording (``tracking``); what reads records or settings back
-(``study``, ``checks``); and the composition of a job (``experiment``).
+(``study``, ``checks``); the composition of a job (``experiment``); and what the benchmarks measure, jobs as
+``experiment`` composes them included (``benchmarks``).
 """
 
 import ast
@@ -13,7 +14,7 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "bridge"
 LAYERS = [{"sim", "devices", "cluster", "rules"}, {"configs", "envs", "agents", "feedback"}, {"rlhf"}, {"tracking"},
-          {"study", "checks"}, {"experiment"}]
+          {"study", "checks"}, {"experiment"}, {"benchmarks"}]
 
 
 def module_name(path: Path) -> str:

@@ -29,8 +29,7 @@ def test_rlhf_logs_coefficients_per_round_and_the_final_evaluation(tmp_path):
     minutes = (time.perf_counter() - started) / 60
     assert out.returncode == 0, out.stderr[-3000:]
     assert "comparisons" in out.stdout and "w = (" in out.stdout
-    sys.path.insert(0, str(ROOT / "launch"))
-    from bench_rlhf import SUMMARY, phases, sameness  # what launch/bench_rlhf.py reads of a run's lines and store
+    from bridge.benchmarks.rlhf_runs import SUMMARY, phases, sameness  # what benchmarks/bench_rlhf.py reads of a run
 
     found = SUMMARY.search(out.stdout)
     assert found and int(found["queries"]) == 12 and len(found["success"].split()) == 2
@@ -154,8 +153,7 @@ def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(t
 
 
 def test_the_audit_names_where_an_unfinished_runs_checkpoint_stands():
-    sys.path.insert(0, str(ROOT / "launch"))
-    from audit_reward import checkpoint_stage
+    from bridge.tracking.run_folders import checkpoint_stage
 
     between = {"next_round": 7, "frames": 5000, "finished": False, "stopped": None}
     assert checkpoint_stage(between, 21) == "the reward and policy of its last checkpoint, after 7 of 21 rounds, 5000 transitions"

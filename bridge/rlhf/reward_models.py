@@ -270,7 +270,7 @@ class RewardEnsemble(nn.Module):
                 up to the order of float sums. With batch norm, two passes over every real step as before, only
                 gathered from the table: the same numbers. ``False``: every mini-batch as two
                 :meth:`RewardModel.returns` of its episodes (the straightforward path, which
-                ``launch/bench_reward_fit.py`` and the tests compare with).
+                ``benchmarks/bench_reward_fit.py`` and the tests compare with).
         """
         if not comparisons:
             return float("nan")

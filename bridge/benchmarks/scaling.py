@@ -1,33 +1,25 @@
-"""Benchmark of how cost grows with the task: stability checks against blocks, SAC updates against grid size,
-forward RL's transitions to solve against gap.
+"""How cost grows with the task: stability checks against blocks, SAC updates against grid size, forward RL's
+transitions to solve against gap. The measurements of ``benchmarks/bench_scale.py``; their tables and figures are
+:mod:`bridge.benchmarks.scaling_report`, and ``docs/scaling.md`` explains them.
 
-    python launch/bench_scale.py                          # all three parts, default settings (tens of minutes)
-    python launch/bench_scale.py --parts stability sac    # the two quick parts only (about a minute)
-    python launch/bench_scale.py --forward 15:1-7 25:4,8,12 --budget 30000 --threads 1   # docs/scaling.md
-
-Prints a table per part and draws each as a PNG in ``--out`` (``docs/scaling/`` by default). A grid of size N
-gets ``max_blocks = N`` (15 is the task's default), so that a larger grid also allows larger structures.
-``docs/scaling.md`` explains the figures.
+A grid of size N gets ``max_blocks = N`` (15 is the task's default), so that a larger grid also allows larger
+structures.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import time
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
-from bench_sac import CONF, preset
 from bridge.agents.sac import SACAgent, SACConfig
 from bridge.agents.training import ForwardTrainer, TrainConfig
+from bridge.benchmarks.presets import CONF, preset
 from bridge.envs import BridgeEnv, make_reward
 from bridge.envs.bridge_env import MaskedRandomPolicy
 from bridge.experiment import make_agent, make_env_factory, task_settings
@@ -140,40 +132,6 @@ def _stability_bins(grid: int, samples: np.ndarray) -> list[StabilityRow]:
     return rows
 
 
-def stability_table(rows: Sequence[StabilityRow]) -> str:
-    """The stability rows as text, with each grid's growth exponents (all bins, and large structures only)."""
-    lines = ["Stability check (Clarabel direct, no cache) of structures reached by random play",
-             f"{'grid':>4} {'blocks':>7} {'states':>6} {'mean blocks':>11} {'contact pts':>11} {'pts/block':>9} "
-             f"{'LP vars':>7} {'ms/solve':>8}"]
-    for r in rows:
-        lines.append(f"{r.grid:>4} {f'{r.low}-{r.high}':>7} {r.states:>6} {r.mean_blocks:>11.1f} "
-                     f"{r.mean_points:>11.1f} {r.mean_points / r.mean_blocks:>9.2f} {r.mean_variables:>7.0f} "
-                     f"{r.median_ms:>8.3f}")
-    for grid in sorted({r.grid for r in rows}):
-        mine = [r for r in rows if r.grid == grid]
-        large = [r for r in mine if r.mean_blocks >= LARGE_STRUCTURE]
-        lines.append(f"grid {grid}: ms/solve grows as {_stability_growth(mine)}" + (
-            f"; from {LARGE_STRUCTURE} blocks on as {_stability_growth(large)}" if len(large) > 1 else ""))
-    return "\n".join(lines)
-
-
-def _stability_growth(rows: Sequence[StabilityRow]) -> str:
-    ms = [r.median_ms for r in rows]
-    return (f"blocks^{growth_exponent([r.mean_blocks for r in rows], ms):.2f}, "
-            f"contact points^{growth_exponent([r.mean_points for r in rows], ms):.2f}")
-
-
-def plot_stability(rows: Sequence[StabilityRow], path: Path) -> None:
-    """ms per solve against mean blocks of each bin, a line per grid."""
-    fig, ax = _figure()
-    for grid in sorted({r.grid for r in rows}):
-        mine = [r for r in rows if r.grid == grid]
-        ax.plot([r.mean_blocks for r in mine], [r.median_ms for r in mine], marker="o", label=f"grid {grid}")
-    ax.set(xlabel="blocks in the structure (bin mean)", ylabel="ms per stability solve (median)",
-           title="Stability check against structure size")
-    _finish(fig, ax, path)
-
-
 # ---------------------------------------------------------------------------------------- 2. SAC update
 @dataclasses.dataclass(frozen=True)
 class SACRow:
@@ -197,7 +155,7 @@ def random_play_data(grid: int, seed: int, envs: int = 16, steps: int = 64):
 def time_sac(grids: Sequence[int], updates: int, agent: str = "fast", seed: int = 0) -> list[SACRow]:
     """ms per SAC update of the ``agent`` preset on each grid, on random-play replay data at its batch size.
 
-    The measurement of ``launch/bench_sac.py`` (whose ``time_updates`` is fixed to grid 15), but the median of
+    The measurement of ``benchmarks/bench_sac.py`` (whose ``time_updates`` is fixed to grid 15), but the median of
     single updates rather than their mean: on a shared machine one preempted update would skew a mean.
     """
     network, sac = preset(agent)
@@ -220,35 +178,6 @@ def time_sac(grids: Sequence[int], updates: int, agent: str = "fast", seed: int 
         channels = network.channels if network.conv_layers else NUM_PLANES
         rows.append(SACRow(grid, params, channels * side * side, 1e3 * float(np.median(seconds)), rate))
     return rows
-
-
-def sac_table(rows: Sequence[SACRow], agent: str = "fast") -> str:
-    """The SAC rows as text, with the growth exponents against grid and against the encoder's output size."""
-    lines = [f"SAC update, agent={agent}, {torch.get_num_threads()} torch threads",
-             f"{'grid':>4} {'encoder out':>11} {'parameters':>10} {'ms/update':>9} {'env steps/s':>11}"]
-    for r in rows:
-        lines.append(f"{r.grid:>4} {r.encoder_features:>11} {r.parameters:>10} {r.ms_per_update:>9.1f} "
-                     f"{r.env_steps_per_s:>11.0f}")
-    ms = [r.ms_per_update for r in rows]
-    lines.append(f"ms/update grows as grid^{growth_exponent([r.grid for r in rows], ms):.2f}, "
-                 f"encoder out^{growth_exponent([r.encoder_features for r in rows], ms):.2f}; "
-                 f"parameters as grid^{growth_exponent([r.grid for r in rows], [r.parameters for r in rows]):.2f}")
-    return "\n".join(lines)
-
-
-def plot_sac(rows: Sequence[SACRow], path: Path) -> None:
-    """ms per update against grid size."""
-    fig, ax = _figure()
-    grids = np.array([r.grid for r in rows], dtype=float)
-    ax.plot(grids, [r.ms_per_update for r in rows], marker="o", label="measured")
-    ax.plot(grids, rows[0].ms_per_update * (grids / grids[0]) ** 2, linestyle="--", color="grey",
-            label=f"∝ N², through grid {rows[0].grid}")
-    for r in rows:
-        ax.annotate(f"{r.parameters / 1e3:.0f}k params", (r.grid, r.ms_per_update), textcoords="offset points",
-                    xytext=(6, -4), fontsize=8)
-    ax.set(xlabel="grid size N", ylabel="ms per SAC update (median)",
-           title="SAC update (agent=fast) against grid size")
-    _finish(fig, ax, path)
 
 
 # ---------------------------------------------------------------------------------------- 3. forward RL
@@ -316,54 +245,13 @@ def transitions_to_solve(tasks: Sequence[ForwardTask], seeds: Sequence[int] = (0
             progress = trainer.run()
             rows.append(ForwardRow(task.grid, task.gap, seed, task.budget, progress.solved, progress.frames,
                                    agent.num_updates, (time.perf_counter() - tic) / 60))
-            print(f"  grid {task.grid} gap {task.gap} seed {seed}: {_outcome(rows[-1])}", flush=True)
+            print(f"  grid {task.grid} gap {task.gap} seed {seed}: {outcome(rows[-1])}", flush=True)
     return rows
 
 
-def _outcome(row: ForwardRow) -> str:
+def outcome(row: ForwardRow) -> str:
+    """A training's result in words: its transitions to solve, or its budget unsolved."""
     return f"{row.transitions} transitions" if row.solved else f"not solved within {row.budget}"
-
-
-def forward_table(rows: Sequence[ForwardRow]) -> str:
-    """The forward-RL rows as text."""
-    lines = ["Forward RL (agent=fast, reward θ*) on one gap: transitions until the greedy probe succeeds",
-             f"{'grid':>4} {'gap':>3} {'seed':>4} {'transitions to solve':>26} {'updates':>7} {'minutes':>7} "
-             f"{'ms/transition':>13}"]
-    for r in rows:
-        lines.append(f"{r.grid:>4} {r.gap:>3} {r.seed:>4} {_outcome(r):>26} {r.updates:>7} {r.minutes:>7.1f} "
-                     f"{r.ms_per_transition:>13.1f}")
-    return "\n".join(lines)
-
-
-def plot_forward(rows: Sequence[ForwardRow], path: Path) -> None:
-    """Transitions to solve against gap, a line per grid; an open marker at the budget where unsolved."""
-    fig, ax = _figure()
-    for grid in sorted({r.grid for r in rows}):
-        mine = [r for r in rows if r.grid == grid]
-        line, = ax.plot([r.gap for r in mine], [r.transitions for r in mine], marker="o", label=f"grid {grid}")
-        unsolved = [r for r in mine if not r.solved]
-        if unsolved:
-            ax.plot([r.gap for r in unsolved], [r.transitions for r in unsolved], linestyle="none", marker="o",
-                    markersize=11, markerfacecolor="none", color=line.get_color(),
-                    label=f"grid {grid}: not solved within budget")
-    ax.set(xlabel="gap", ylabel="transitions until the greedy probe succeeds",
-           title="Forward RL: transitions to solve against gap")
-    _finish(fig, ax, path)
-
-
-# ---------------------------------------------------------------------------------------- figures, main
-def _figure():
-    fig = Figure(figsize=(6.4, 4.2), layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig, fig.subplots()
-
-
-def _finish(fig: Figure, ax, path: Path, legend: bool = True) -> None:
-    ax.grid(alpha=0.3)
-    if legend:
-        ax.legend(fontsize=8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
 
 
 def parse_forward(specs: Sequence[str], budget: int) -> list[ForwardTask]:
@@ -388,43 +276,3 @@ def parse_forward(specs: Sequence[str], budget: int) -> list[ForwardTask]:
                 from None
         tasks += [ForwardTask(grid, scaled_task(grid).check_gap(gap), own_budget) for gap in values]
     return tasks
-
-
-def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
-    parser.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS), help="which parts to run")
-    parser.add_argument("--grids", nargs="+", type=int, default=[15, 25, 35], help="grids of parts 1 and 2")
-    parser.add_argument("--walks", type=int, default=30, help="random walks per grid (part 1)")
-    parser.add_argument("--nodes", type=int, default=300, help="simulator steps per walk (part 1)")
-    parser.add_argument("--updates", type=int, default=30, help="timed SAC updates per grid (part 2)")
-    parser.add_argument("--forward", nargs="+", default=["15:1-7", "25:2,4,6,8,10,12"], metavar="GRID:GAPS[@BUDGET]",
-                        help="trainings of part 3, one per gap, e.g. 15:1-7 25:4,8,12@10000")
-    parser.add_argument("--budget", type=int, default=50_000,
-                        help="transition budget of each training whose spec names none (part 3)")
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0], help="seeds of each training (part 3)")
-    parser.add_argument("--eval-every", type=int, default=1000, help="transitions between greedy probes (part 3)")
-    parser.add_argument("--threads", type=int, default=2, help="torch threads")
-    parser.add_argument("--seed", type=int, default=0, help="seed of parts 1 and 2")
-    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "scaling",
-                        help="folder of the PNGs")
-    args = parser.parse_args(argv)
-    tasks = parse_forward(args.forward, args.budget) if "forward" in args.parts else []
-    for grid in args.grids:
-        scaled_task(grid)  # a bad grid fails before anything runs
-    torch.set_num_threads(args.threads)
-    if "stability" in args.parts:
-        rows = time_stability(args.grids, args.walks, args.nodes, args.seed)
-        print(stability_table(rows) + "\n", flush=True)
-        plot_stability(rows, args.out / "stability.png")
-    if "sac" in args.parts:
-        rows = time_sac(args.grids, args.updates, seed=args.seed)
-        print(sac_table(rows) + "\n", flush=True)
-        plot_sac(rows, args.out / "sac.png")
-    if tasks:
-        rows = transitions_to_solve(tasks, args.seeds, args.eval_every, args.threads)
-        print(forward_table(rows), flush=True)
-        plot_forward(rows, args.out / "forward.png")
-
-
-if __name__ == "__main__":
-    main()

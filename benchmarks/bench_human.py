@@ -6,7 +6,7 @@ perfect θ* teacher would, and answers (POST /api/answer, with the page's Origin
 would. The server draws the animations of the pairs it hands out (prefetch), as for a person, in its separate
 drawing process; the table counts them. The loop's own time is what is compared: the ratio should stay near 1.
 
-    python launch/bench_human.py [--rounds 4] [--queries 40] [--max-pending 0]
+    python benchmarks/bench_human.py [--rounds 4] [--queries 40] [--max-pending 0]
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """Benchmark of one CNN reward fit: the straightforward per-subset path beside the deduplicated one, in one command.
 
-    python launch/bench_reward_fit.py                                   # 100 random-play pairs, reward_model=cnn
-    python launch/bench_reward_fit.py --log outputs/rlhf/<run>/preferences.jsonl   # a run's last 100 comparisons
-    python launch/bench_reward_fit.py --reward-model cnn_report --epochs 50         # the report's network (batch norm)
-    python launch/bench_reward_fit.py --noise    # and a third fit: the per-subset path, each batch's pairs sorted
+    python benchmarks/bench_reward_fit.py                                   # 100 random-play pairs, reward_model=cnn
+    python benchmarks/bench_reward_fit.py --log outputs/rlhf/<run>/preferences.jsonl   # a run's last 100 comparisons
+    python benchmarks/bench_reward_fit.py --reward-model cnn_report --epochs 50         # the report's network (batch norm)
+    python benchmarks/bench_reward_fit.py --noise    # and a third fit: the per-subset path, each batch's pairs sorted
 
 Both fits are ``RewardEnsemble.fit`` as a round calls it (``rlhf.reward_epochs`` epochs over the last
 ``rlhf.reward_buffer`` comparisons in batches of ``rlhf.reward_batch_size``), from the same initialisation and

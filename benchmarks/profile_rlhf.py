@@ -1,13 +1,13 @@
 """Where an RLHF run's time goes: one run of ``launch/rlhf.py`` under cProfile, summarised by stage.
 
-    python launch/profile_rlhf.py                                   # the default run at a quarter of its policy budget
-    python launch/profile_rlhf.py --scale 1 -- reward_model=cnn    # anything after -- goes to launch/rlhf.py
+    python benchmarks/profile_rlhf.py                                   # the default run at a quarter of its policy budget
+    python benchmarks/profile_rlhf.py --scale 1 -- reward_model=cnn    # anything after -- goes to launch/rlhf.py
 
 Prints one row per stage of the loop (SAC updates, collection, reward fitting, relabelling, per-round
 evaluation, pictures and MLflow, checkpoints, the final evaluation, start-up) with its seconds and share of
 the run, measured as the cumulative time of the functions that do it. cProfile adds its own overhead to every
 Python call, more to the Python-heavy stages than to the convolutions, so the shares are indicative and the
-wall-clock of an unprofiled run is ``launch/bench_rlhf.py``'s.
+wall-clock of an unprofiled run is ``benchmarks/bench_rlhf.py``'s.
 """
 
 from __future__ import annotations

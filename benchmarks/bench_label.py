@@ -9,7 +9,7 @@ access token, as on a phone). Each operation answers the pair it loaded, so the 
     next pair, cached       the same pairs again from a copy of the queue, their GIFs already on disk
     next pair, prefetched   prefetch on, after looking at the previous pair for --look seconds
 
-    python launch/bench_label.py [--queries 500] [--operations 50] [--prefetched 10] [--look 2] [--seed 0]
+    python benchmarks/bench_label.py [--queries 500] [--operations 50] [--prefetched 10] [--look 2] [--seed 0]
 """
 
 from __future__ import annotations

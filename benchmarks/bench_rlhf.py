@@ -1,8 +1,8 @@
 """Benchmark of whole RLHF runs: wall-clock of this tree beside a baseline commit, in one command.
 
-    python launch/bench_rlhf.py --baseline <commit>                 # the default run (linear reward), both trees
-    python launch/bench_rlhf.py --baseline <commit> --runs linear,cnn
-    python launch/bench_rlhf.py --baseline <commit> --scale 0.25   # a quarter of the policy budget, for a quick look
+    python benchmarks/bench_rlhf.py --baseline <commit>                 # the default run (linear reward), both trees
+    python benchmarks/bench_rlhf.py --baseline <commit> --runs linear,cnn
+    python benchmarks/bench_rlhf.py --baseline <commit> --scale 0.25   # a quarter of the policy budget, for a quick look
 
 Each run is ``launch/rlhf.py`` as a user starts it (its own process, MLflow into a temporary sqlite store), once
 with the baseline's code (checked out into a temporary git worktree) and once with this tree's, one after the
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -27,14 +26,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from bridge.benchmarks.rlhf_runs import COSINE, SUMMARY, phases, sameness
+
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = {  # what each named run adds to the default loop of conf/rlhf.yaml
     "linear": [],
     "cnn": ["reward_model=cnn"],
 }
-SUMMARY = re.compile(r"(?P<queries>\d+) comparisons, (?P<frames>\d+) transitions;.*?report: success per gap "
-                     r"(?P<success>[0-9: .]+), mean return under θ\* (?P<ret>[-0-9.]+)")
-COSINE = re.compile(r"cosine (?P<cos>[-0-9.]+), sampled")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -102,38 +100,6 @@ def run_once(tree: Path, run: str, args: argparse.Namespace, work: Path, label: 
     return {"store": store, "minutes": minutes, "rounds": rounds, "final": final,
             "frames": int(found["frames"]) if found else 0, "success": success, "return": float(found["ret"]) if found else float("nan"),
             "cosine": float(cosines[-1]) if cosines else float("nan")}
-
-
-def the_run(tracking_uri: str):
-    """``(client, run)`` of the one run in the store at ``tracking_uri``, or ``(client, None)``."""
-    from mlflow.tracking import MlflowClient
-
-    client = MlflowClient(tracking_uri=tracking_uri)
-    experiment = client.get_experiment_by_name("bridge-rlhf")
-    runs = [] if experiment is None else client.search_runs([experiment.experiment_id])
-    return client, (runs[0] if len(runs) == 1 else None)
-
-
-def sameness(store_a: str, store_b: str) -> str:
-    """Whether the runs in two stores made the same computation (``bridge.tracking.runs.compare_runs``)."""
-    from bridge.tracking.runs import compare_runs
-
-    (client_a, run_a), (client_b, run_b) = the_run(store_a), the_run(store_b)
-    if run_a is None or run_b is None:
-        return "not compared (a store without exactly one run)"
-    return compare_runs(client_a, run_a.info.run_id, client_b, run_b.info.run_id).sentence()
-
-
-def phases(tracking_uri: str) -> tuple[float, float]:
-    """``(rounds, final training)`` in minutes, from the one run in the store at ``tracking_uri``: the sum of its
-    ``time/round_s`` and its ``time/final_policy_s`` (NaN where the run logged none)."""
-    client, run = the_run(tracking_uri)
-    if run is None:
-        return float("nan"), float("nan")
-    rounds = client.get_metric_history(run.info.run_id, "time/round_s")
-    final = run.data.metrics.get("time/final_policy_s")
-    return (sum(m.value for m in rounds) / 60 if rounds else float("nan"),
-            float("nan") if final is None else final / 60)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -3,7 +3,7 @@
 Prints, in one run, placements per second and mean stability-check time for the fast path (Clarabel
 called directly), the same with the verdict cache, and the plain cvxpy path, with ratios.
 
-    python launch/bench_sim.py [--episodes 2100] [--cvxpy-episodes 280] [--seed 0]
+    python benchmarks/bench_sim.py [--episodes 2100] [--cvxpy-episodes 280] [--seed 0]
 """
 
 from __future__ import annotations

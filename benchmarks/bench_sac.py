@@ -1,6 +1,6 @@
 """Benchmark of the learner: time per SAC update of the `paper` and default presets on every device, and env steps/s.
 
-    python launch/bench_sac.py [--updates 20] [--paper-updates 5] [--threads 2] [--envs 16] [--devices cpu,cuda]
+    python benchmarks/bench_sac.py [--updates 20] [--paper-updates 5] [--threads 2] [--envs 16] [--devices cpu,cuda]
                                [--presets egocentric,small]
 
 Both presets are measured in one run, on replay data from random play, at their own batch sizes, on the CPU
@@ -17,28 +17,17 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import torch
-from hydra import compose, initialize_config_dir
 from torch.utils.flop_counter import FlopCounterMode
 
-import bridge.configs  # noqa: F401  (registers the sim schema that conf/sim is checked against)
-from bridge.agents.networks import NetworkSpec
-from bridge.agents.sac import SACAgent, SACConfig, expand
+from bridge.agents.replay import expand
+from bridge.agents.sac import SACAgent, SACConfig
+from bridge.benchmarks.presets import preset
 from bridge.devices import resolve_device
 from bridge.envs import BridgeEnv
 from bridge.envs.bridge_env import MaskedRandomPolicy
 from bridge.sim.observation import NUM_PLANES
-
-CONF = Path(__file__).resolve().parents[1] / "conf"
-
-
-def preset(name: str):
-    """The network and SAC settings of ``conf/agent/<name>.yaml``."""
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
-        cfg = compose("train", overrides=[f"agent={name}"])
-    return NetworkSpec(**cfg.agent.network), SACConfig(**cfg.agent.sac)
 
 
 def update_flops(agent: SACAgent, batch) -> int:
