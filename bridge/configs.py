@@ -29,8 +29,8 @@ from typing import Any, Callable, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from bridge.agents.protocols import (FrictionProtocol, HeldoutProtocol, LayoutsProtocol, ReportProtocol,
-                                     SampledProtocol)
+from bridge.agents.eval_protocols import (FrictionProtocol, HeldoutProtocol, LayoutsProtocol, ReportProtocol,
+                                          SampledProtocol)
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACConfig
 from bridge.agents.training import TrainConfig

@@ -13,7 +13,6 @@ from omegaconf import DictConfig
 
 from bridge.checks import ConfigError, check_preset
 from bridge.configs import task_settings
-from bridge.rules import RENAMED_SETTINGS
 from bridge.sim.observation import NUM_PLANES
 from bridge.cluster import preemption
 from bridge.tracking import MlflowRun, resolve_tracking_uri
@@ -28,7 +27,7 @@ if TYPE_CHECKING:
     from bridge.rlhf.reward_models import RewardEnsemble
     from bridge.rlhf.reward_training import RewardTrainer
 
-__all__ = ["started_config", "task_settings", "make_agent", "make_env_factory", "ensemble_size", "make_ensemble",
+__all__ = ["task_settings", "make_agent", "make_env_factory", "ensemble_size", "make_ensemble",
            "make_reward_trainer", "make_loop_config", "make_tracker", "make_protocols", "final_evaluation",
            "summary_line", "log_pictures", "log_run_artifacts", "check_resumed_config", "config_tags"]
 
@@ -199,7 +198,7 @@ def final_evaluation(actor, protocols: Mapping, settings, seed: int, gamma: floa
         protocol name → its results (condition → gap → GapEvaluation).
     """
     from bridge.agents.evaluate import policy_logits
-    from bridge.agents.protocols import format_results, protocol_metrics
+    from bridge.agents.eval_protocols import format_results, protocol_metrics
     from bridge.tracking.describe import result_summary
     from bridge.tracking.results import log_evaluation, log_success_by_gap, summary_metrics
 
@@ -250,42 +249,6 @@ ADDED_SETTINGS = {"reward_model.model.outcome": "joined", "reward_model.trainer.
                   "reward_model.trainer.init": "continue", "rlhf.final_policy": "continue",
                   "feedback.wait_seconds": "None"}
 RUN_CONFIG = "run_config.yaml"
-
-
-def started_config(run_dir: Path) -> DictConfig:
-    """The composed config a run was started with (``.hydra/config.yaml``), in today's key names.
-
-    Raises:
-        FileNotFoundError: naming what is missing, when ``run_dir`` is not a run folder with a checkpoint.
-    """
-    from omegaconf import OmegaConf
-
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"no run folder {run_dir}")
-    config = run_dir / ".hydra" / "config.yaml"
-    if not config.is_file():
-        raise FileNotFoundError(f"{run_dir} has no .hydra/config.yaml: run_dir must be a folder that "
-                                f"launch/train.py or launch/rlhf.py wrote (e.g. outputs/train/<name>)")
-    if not any((run_dir / name / "checkpoint.pt").is_file() for name in ("checkpoint", "checkpoint.old")):
-        raise FileNotFoundError(f"{run_dir} has no checkpoint (checkpoint/checkpoint.pt) yet: nothing to evaluate")
-    cfg = OmegaConf.load(config)
-    absent = object()
-    for old, new in RENAMED_SETTINGS.items():
-        value = OmegaConf.select(cfg, old, default=absent)
-        if value is absent:
-            continue
-        parent, _, leaf = old.rpartition(".")
-        del OmegaConf.select(cfg, parent)[leaf]
-        if value is not None or OmegaConf.select(cfg, new, default=None) is None:
-            OmegaConf.update(cfg, new, value, force_add=True)
-    model = OmegaConf.select(cfg, "reward_model.model._target_", default="") or ""
-    if model.endswith("CNNRewardModel") and OmegaConf.select(cfg, "reward_model.trainer.optimizer") is None:
-        OmegaConf.update(cfg, "reward_model.trainer.optimizer", "nadam", force_add=True)  # the CNN's, before the key
-    if "final_train" in cfg and "rlhf" in cfg:  # the final training's keys the old names had fixed
-        for key, value in {"total_frames": None, "frames_per_batch": 64, "success_window": 100,
-                           "checkpoint_every": cfg.rlhf.get("checkpoint_every", 10_000)}.items():
-            cfg.final_train.setdefault(key, value)
-    return cfg
 
 
 def check_resumed_config(cfg: DictConfig, run_dir: Path) -> None:

@@ -39,6 +39,7 @@ from pathlib import Path
 import torch
 from hydra.utils import instantiate
 
+from bridge.tracking.run_folders import checkpoint_stage, run_config
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -144,25 +145,11 @@ def train_new_policy(cfg, reward, seed: int, report=print):
     return agent, trainer.run()
 
 
-def checkpoint_stage(loop: dict, rounds: int) -> str:
-    """Where an unfinished run's last checkpoint stands, in words (``loop``: the loop's saved state)."""
-    stopped, frames = loop.get("stopped"), loop["frames"]
-    if loop.get("finished"):
-        where = f"after its {rounds} rounds and its final training"
-    elif stopped is None:
-        where = f"after {loop['next_round']} of {rounds} rounds"
-    else:
-        stage = "the final training" if stopped["stage"] >= rounds else f"round {stopped['stage']}'s policy training"
-        where = f"{stopped['progress']['episodes']} episodes into {stage} ({rounds} rounds)"
-        frames += stopped["progress"]["frames"]
-    return f"the reward and policy of its last checkpoint, {where}, {frames} transitions"
-
-
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     from bridge.agents.checkpoint import load_checkpoint
     from bridge.agents.evaluate import policy_logits
-    from bridge.experiment import ensemble_size, make_agent, make_ensemble, started_config, task_settings
+    from bridge.experiment import ensemble_size, make_agent, make_ensemble, task_settings
     from bridge.rlhf.audit import audit_reward, format_audit, labelled_layouts
     from bridge.rlhf.preferences import PreferenceLog
     from bridge.sim.distribution import PARTS
@@ -171,7 +158,7 @@ def main(argv: list[str] | None = None) -> None:
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # its buffer's INFO lines would interleave with the table
     run_dir = args.run_dir.resolve()
     try:
-        cfg = started_config(run_dir)
+        cfg = run_config(run_dir)
     except FileNotFoundError as err:
         sys.exit(f"error: {err}")
     agent = make_agent(cfg, device="cpu")

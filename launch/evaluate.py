@@ -22,8 +22,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from bridge.checks import check_before_work, refusing_bad_settings
 from bridge.agents.checkpoint import load_checkpoint
-from bridge.experiment import log_pictures, make_agent, started_config, task_settings
+from bridge.experiment import log_pictures, make_agent, task_settings
 from bridge.tracking import MlflowRun, resolve_tracking_uri
+from bridge.tracking.run_folders import run_config
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="evaluate")
@@ -35,11 +36,11 @@ def main(cfg: DictConfig) -> None:
     check_before_work(cfg, "evaluate")
     run_dir = Path(cfg.run_dir).resolve()
     try:
-        run_cfg = started_config(run_dir)
+        run_cfg = run_config(run_dir)
     except FileNotFoundError as err:
         sys.exit(f"error: {err}")
     from bridge.agents.evaluate import policy_logits
-    from bridge.agents.protocols import format_results, protocol_metrics
+    from bridge.agents.eval_protocols import format_results, protocol_metrics
 
     torch.set_num_threads(cfg.threads)
     settings = task_settings(run_cfg.sim)

@@ -112,8 +112,8 @@ class RewardTrainer:
                 goes through the network once, both sides of the pairs in one pass: the same loss and gradients
                 up to the order of float sums. With batch norm, two passes over every real step as before, only
                 gathered from the table: the same numbers. ``False``: every mini-batch as two
-                ``RewardModel.returns`` of its episodes (the straightforward path, which ``bench_reward_fit.py``
-                and the tests compare with).
+                ``RewardModel.returns`` of its episodes (the straightforward path, which
+                ``benchmarks/bench_reward_fit.py`` and the tests compare with).
         """
         epochs, batch_size, ensemble = self.settings.epochs, self.settings.batch_size, self.ensemble
         if not comparisons:

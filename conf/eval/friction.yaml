@@ -3,5 +3,5 @@ defaults:
   - friction_schema
   - _self_
 
-_target_: bridge.agents.protocols.FrictionProtocol
+_target_: bridge.agents.eval_protocols.FrictionProtocol
 frictions: [0.4, 0.5, 0.6, 0.7]

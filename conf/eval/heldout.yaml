@@ -4,4 +4,4 @@ defaults:
   - heldout_schema
   - _self_
 
-_target_: bridge.agents.protocols.HeldoutProtocol
+_target_: bridge.agents.eval_protocols.HeldoutProtocol

@@ -3,4 +3,4 @@ defaults:
   - layouts_schema
   - _self_
 
-_target_: bridge.agents.protocols.LayoutsProtocol
+_target_: bridge.agents.eval_protocols.LayoutsProtocol

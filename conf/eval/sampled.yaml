@@ -3,5 +3,5 @@ defaults:
   - sampled_schema
   - _self_
 
-_target_: bridge.agents.protocols.SampledProtocol
+_target_: bridge.agents.eval_protocols.SampledProtocol
 episodes_per_gap: 100
