@@ -3,11 +3,11 @@ forward RL's transitions to solve against gap.
 
     python benchmarks/bench_scale.py                          # all three parts, default settings (tens of minutes)
     python benchmarks/bench_scale.py --parts stability sac    # the two quick parts only (about a minute)
-    python benchmarks/bench_scale.py --forward 15:1-7 25:4,8,12 --budget 30000 --threads 1   # docs/scaling.md
+    python benchmarks/bench_scale.py --forward 15:1-7 25:4,8,12 --budget 30000 --threads 1   # docs/results/scaling.md
 
-Prints a table per part and draws each as a PNG in ``--out`` (``docs/scaling/`` by default). A grid of size N
+Prints a table per part and draws each as a PNG in ``--out`` (``docs/results/scaling/`` by default). A grid of size N
 gets ``max_blocks = N`` (15 is the task's default), so that a larger grid also allows larger structures.
-``docs/scaling.md`` explains the figures. What it measures is :mod:`bridge.benchmarks.scaling`, and how it
+``docs/results/scaling.md`` explains the figures. What it measures is :mod:`bridge.benchmarks.scaling`, and how it
 shows it :mod:`bridge.benchmarks.scaling_report`.
 """
 
@@ -40,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--eval-every", type=int, default=1000, help="transitions between greedy probes (part 3)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--seed", type=int, default=0, help="seed of parts 1 and 2")
-    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "scaling",
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "docs" / "results" / "scaling",
                         help="folder of the PNGs")
     args = parser.parse_args(argv)
     tasks = parse_forward(args.forward, args.budget) if "forward" in args.parts else []

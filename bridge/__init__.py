@@ -14,6 +14,7 @@ Packages and modules, by layer, with dependencies pointing one way (each imports
 - ``bridge.study``: the report's tables from runs. ``bridge.checks``: settings checked before any work.
   ``bridge.configs``: the structured configs Hydra checks every group against while composing.
 - ``bridge.experiment``: a composed config turned into the objects of a job (the entry points' shared part).
+- ``bridge.benchmarks``: what the scripts in ``benchmarks/`` measure.
 
 ``tests/test_layering.py`` checks the direction and that there is no import circle.
 """

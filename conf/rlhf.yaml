@@ -2,7 +2,7 @@
 # Compose: reward_model=linear|linear_report|cnn|cnn_small|cnn_report|cnn_egocentric
 #          query=random|disagreement|entropy|info_gain|outcomes  feedback=synthetic|person|human
 #          schedule=hyperbolic|constant|inverse_quadratic  sim=default|towers  agent=fast|small|paper|egocentric
-#          presets: +experiment=<name> (conf/experiment/; +experiment=debug shrinks any run for tests)
+#          presets: +experiment=<name> (conf/experiment/); +debug=rlhf shrinks any run to seconds
 defaults:
   - sim: default
   - agent: fast
@@ -40,7 +40,7 @@ final_train:                  # SAC on the final reward after the last round: th
   eval_episodes: 1            # probe episodes per gap (the report's task is one episode a gap)
   checkpoint_every: 10000
   stop_at_success: 0.95       # stop once a probe reaches this on every gap (null: never)
-  patience: null              # or once no probe has beaten its best mean success for this many transitions
+  patience: 30000             # or once no probe has beaten its best mean success for this many transitions (null: never)
   success_window: 100
 
 mlflow:

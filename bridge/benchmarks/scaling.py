@@ -1,6 +1,6 @@
 """How cost grows with the task: stability checks against blocks, SAC updates against grid size, forward RL's
 transitions to solve against gap. The measurements of ``benchmarks/bench_scale.py``; their tables and figures are
-:mod:`bridge.benchmarks.scaling_report`, and ``docs/scaling.md`` explains them.
+:mod:`bridge.benchmarks.scaling_report`, and ``docs/results/scaling.md`` explains them.
 
 A grid of size N gets ``max_blocks = N`` (15 is the task's default), so that a larger grid also allows larger
 structures.

@@ -1,5 +1,5 @@
 """The tables and figures of :mod:`bridge.benchmarks.scaling`'s measurements: text with growth exponents, and PNGs
-(``benchmarks/bench_scale.py`` draws them in ``docs/scaling/``; ``docs/scaling.md`` explains them).
+(``benchmarks/bench_scale.py`` draws them in ``docs/results/scaling/``; ``docs/results/scaling.md`` explains them).
 """
 
 from __future__ import annotations

@@ -48,14 +48,12 @@ agent:                        # Table 5
     warmup: 512
     buffer_capacity: 1000000
     loss_function: smooth_l1
-reward_model:                 # Table 6
+reward_model:                 # Table 6 (the optimiser and its rate: reward_model=linear_report or cnn_report)
   trainer:
     epochs: 1000
     batch_size: 1
     buffer: 100
     init: continue
-    optimizer: nadam
-    lr: 1.0e-4
 schedule:
   kind: hyperbolic
   total_queries: 400
