@@ -179,7 +179,7 @@ RULES: dict[str, Rule] = {
 # Where an entry point reads a key otherwise: launch/evaluate.py's ``seed: null`` is the run's own seed.
 ENTRY_RULES: dict[str, dict[str, Rule]] = {"evaluate": {"seed": whole(0, 2**32 - 1, optional=True)}}
 # Settings renamed since runs were started: the old key → the new one (a started run's config and its logged
-# parameters are read in the new names: bridge.experiment.started_config, the report's comparison).
+# parameters are read in the new names: bridge.tracking.run_folders.run_config, the report's comparison).
 RENAMED_SETTINGS = {
     "rlhf.reward_epochs": "reward_model.trainer.epochs", "rlhf.reward_batch_size": "reward_model.trainer.batch_size",
     "rlhf.reward_buffer": "reward_model.trainer.buffer", "rlhf.reward_init": "reward_model.trainer.init",

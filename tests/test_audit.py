@@ -114,14 +114,16 @@ def test_each_layout_shows_how_many_labelled_episodes_were_played_on_it(policy):
 
 @pytest.mark.slow
 def test_a_new_policy_learns_from_the_audited_reward_alone_on_the_final_trainings_schedule(compose):
-    import sys
+    import importlib.util
     from pathlib import Path
 
     from bridge.agents.evaluate import evaluate
 
     root = Path(__file__).resolve().parents[1]
-    sys.path.insert(0, str(root / "launch"))
-    from audit_reward import train_new_policy
+    spec = importlib.util.spec_from_file_location("audit_reward", root / "launch" / "audit_reward.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    train_new_policy = script.train_new_policy
 
     cfg = compose("rlhf", "envs=4", "sim.gaps=[1,2]", "final_train.total_episodes=400", "final_train.eval_every=640",
                   "final_train.eval_episodes=1", "final_train.stop_at_success=1.0", "agent.sac.warmup=256",

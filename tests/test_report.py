@@ -310,7 +310,7 @@ def test_the_report_presets_are_the_reports_settings_and_build(preset, overrides
     from bridge.experiment import make_loop_config
     from bridge.rlhf.reward_training import RewardTraining, make_optimizer
     from bridge.study.rows import ROWS
-    from bridge.study.settings import differences
+    from bridge.study.report_settings import differences
 
     cfg, tags, params = composed(preset, *overrides)
     assert next(name for name, matches in ROWS if matches(tags)) == row
@@ -323,7 +323,7 @@ def test_the_report_presets_are_the_reports_settings_and_build(preset, overrides
 
 
 def test_the_project_presets_differ_from_the_report_where_the_readme_says():
-    from bridge.study.settings import differences
+    from bridge.study.report_settings import differences
 
     _, _, params = composed("rlhf_linear")
     found, unlogged = differences("RLHF linear", [params])

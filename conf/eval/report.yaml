@@ -4,5 +4,5 @@ defaults:
   - report_schema
   - _self_
 
-_target_: bridge.agents.protocols.ReportProtocol
+_target_: bridge.agents.eval_protocols.ReportProtocol
 episodes_per_gap: 100
