@@ -26,9 +26,10 @@ from pathlib import Path
 import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
 
 from bridge.configs import task_settings
-from bridge.experiment import make_ensemble, make_reward_trainer
+from bridge.experiment import ensemble_size, make_ensemble, make_reward_trainer
 from bridge.rlhf.teachers import SyntheticTeacher
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
 from bridge.rlhf.reward_models import CNNRewardModel
@@ -100,7 +101,7 @@ def main(argv: list[str] | None = None) -> None:
     rl, fit = cfg.rlhf, cfg.reward_model.trainer
     if args.epochs is not None:
         fit.epochs = args.epochs
-    epochs, size = fit.epochs, cfg.reward_model.ensemble_size or 1
+    epochs, size = fit.epochs, ensemble_size(cfg, instantiate(cfg.query))
     if args.log is not None:
         comparisons, source = PreferenceLog(args.log).latest(fit.buffer), str(args.log)
     else:

@@ -205,6 +205,11 @@ def check_before_work(cfg: DictConfig, entry_point: str):
 
         with building("reward_model.trainer", None):
             RewardTraining(**cfg.reward_model.trainer)
+    for block in ("train", "final_train"):
+        node = cfg.get(block)
+        if node is not None and node.get("total_frames", 0) is None and node.get("total_episodes") is None:
+            raise ConfigError(f"{block}.total_frames", None, f"allowed: null only with a {block}.total_episodes "
+                                                              f"(the training would never end)")
     if entry_point == "rlhf" and cfg.get("rlhf") is not None:
         from bridge.agents.training import TrainConfig
         from bridge.rlhf.loop_config import RLHFConfig

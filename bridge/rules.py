@@ -102,6 +102,8 @@ SHARE = number(0, 1, low_open=True)  # a fraction that must be above 0: a succes
 # tie (1e-9), every random pair is a tie, and the loop waits forever for the strict preferences of its held-out pairs.
 DISCOUNT = number(0.01, 1)
 COUNT = whole(1)
+# Episodes a gap of an evaluation or probe: each is held in memory until its gap's figures are computed.
+EPISODES = whole(1, 100_000)
 PORT = whole(0, 65535)
 SEED = whole(0, 2**32 - 1)  # numpy's and torch's; the loop's round seeds (seed·1 000 003 + round) stay in 64 bits
 # Sizes that allocate: generous ceilings (the report's networks are 64 wide), below which the objects build.
@@ -127,11 +129,11 @@ RULES: dict[str, Rule] = {
     **{f"{block}.{key}": rule for block in ("train", "final_train") for key, rule in {
         "total_frames": whole(1, optional=True), "total_episodes": whole(1, optional=True),
         "frames_per_batch": COUNT, "eval_every": whole(0),  # 0: at the end only
-        "eval_episodes": COUNT, "checkpoint_every": COUNT, "stop_at_success": number(0, 1, True, False, True),
+        "eval_episodes": EPISODES, "checkpoint_every": COUNT, "stop_at_success": number(0, 1, True, False, True),
         "patience": whole(1, optional=True), "success_window": COUNT}.items()},
     "reward": choice("linear", "modular"),
     "rlhf.policy_episodes": whole(0), "rlhf.relabel": boolean(), "rlhf.final_policy": choice("continue", "fresh"),
-    "rlhf.checkpoint_every": COUNT, "rlhf.eval_episodes": COUNT, "rlhf.heldout_pairs": whole(0), "rlhf.gamma": DISCOUNT,
+    "rlhf.checkpoint_every": COUNT, "rlhf.eval_episodes": EPISODES, "rlhf.heldout_pairs": whole(0), "rlhf.gamma": DISCOUNT,
     "agent.sac.gamma": SHARE, "agent.sac.batch_size": whole(1, 65536), "agent.sac.lr": RATE,
     "agent.sac.weight_decay": DECAY,
     "agent.sac.tau": SHARE, "agent.sac.alpha_init": number(0, 100, low_open=True), "agent.sac.alpha_lr": RATE,
@@ -168,7 +170,7 @@ RULES: dict[str, Rule] = {
     "feedback.max_pending": whole(0), "feedback.poll_seconds": number(0, 3600, low_open=True),
     "feedback.wait_seconds": number(0, optional=True), "feedback.port": PORT,
     # episodes_per_gap: the checks draw every protocol's tasks (a million a gap takes minutes).
-    "final_eval.*.episodes_per_gap": whole(1, 100_000), "final_eval.*.frictions": list_of(FRICTION),
+    "final_eval.*.episodes_per_gap": EPISODES, "final_eval.*.frictions": list_of(FRICTION),
     # A grid under 5, or sim.max_blocks=2 (one hexagon): every episode is the same, nothing to prefer (the loop
     # waits forever for a strict preference) or to learn.
     "sim.grid_size": whole(5, 100), "sim.max_blocks": whole(3, 1000), "sim.friction": number(0, 10),

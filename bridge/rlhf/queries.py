@@ -19,8 +19,10 @@ from bridge.rlhf.reward_models import RewardEnsemble, preference_variance
 from bridge.sim.episode import Episode
 
 
-def _ensemble_error(got) -> str:
-    return (f"reward_model.ensemble_size={got}: allowed: ≥ 2 for a query strategy that scores the ensemble's "
+def _ensemble_error(got, least: int = 2) -> str:
+    if least < 2:
+        return f"reward_model.ensemble_size={got}: allowed: ≥ {least}, or null (the query strategy's own)"
+    return (f"reward_model.ensemble_size={got}: allowed: ≥ {least} for a query strategy that scores the ensemble's "
             f"disagreement (disagreement, entropy, info_gain; null: 3), or query=random for one reward model")
 
 
@@ -34,7 +36,7 @@ def ensemble_size(requested: int | None, query: "QueryStrategy") -> int:
     """
     size = query.default_ensemble if requested is None else int(requested)
     if size < query.min_ensemble:
-        raise ValueError(_ensemble_error(size))
+        raise ValueError(_ensemble_error(size, query.min_ensemble))
     return size
 
 

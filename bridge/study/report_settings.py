@@ -105,6 +105,21 @@ def same(logged: str, expected: Any) -> bool:
     return value == expected
 
 
+def resolved(params: Mapping[str, str]) -> dict[str, str]:
+    """A run's parameters in today's key names (a run of older names), with a null ``reward_model.ensemble_size``
+    as the number it stands for: the query strategy's own (what ``launch/rlhf.py`` logs)."""
+    params = {RENAMED_SETTINGS.get(k, k): v for k, v in params.items()}
+    target = params.get("query._target_")
+    if params.get("reward_model.ensemble_size") in ("None", "null") and target:
+        from hydra.utils import get_class
+
+        try:
+            params["reward_model.ensemble_size"] = str(get_class(target).default_ensemble)
+        except Exception:  # a strategy this code no longer has: left as logged
+            pass
+    return params
+
+
 def differences(row: str, params: Sequence[Mapping[str, str]]) -> tuple[list[Difference], list[str]]:
     """The report's settings of ``row`` that the runs (their logged ``params``) had otherwise, and the keys no
     run logged (so not checked: a run from before the key existed).
@@ -112,7 +127,7 @@ def differences(row: str, params: Sequence[Mapping[str, str]]) -> tuple[list[Dif
     Raises:
         KeyError: for a row the report has no settings for.
     """
-    params = [{RENAMED_SETTINGS.get(k, k): v for k, v in p.items()} for p in params]  # a run of older key names
+    params = [resolved(p) for p in params]
     found, unlogged = [], []
     for key, expected in REPORT_SETTINGS[row].items():
         logged = [p[key] for p in params if key in p]

@@ -1,6 +1,6 @@
 # @package _global_
 # Shrinks any launch/rlhf.py run to seconds, for tests and for trying a change:
-#   python launch/rlhf.py +debug=rlhf [+experiment=...]
+#   python launch/rlhf.py [+experiment=...] +debug=rlhf      (last: it wins over the preset's values)
 envs: 4
 progress: false
 sim:

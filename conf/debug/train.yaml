@@ -1,6 +1,6 @@
 # @package _global_
 # Shrinks any launch/train.py run to seconds, for tests and for trying a change:
-#   python launch/train.py +debug=train [train.total_frames=...]
+#   python launch/train.py [+experiment=...] +debug=train    (last: it wins over the preset's values)
 envs: 4
 progress: false
 sim:
