@@ -12,8 +12,9 @@ Two kinds of schema, one route each from config to code:
 - a **component** (a query strategy, a feedback source, a reward model, an evaluation protocol, the query
   schedule) is built by ``hydra.utils.instantiate``; its schema is its constructor's signature, with ``_target_``;
 - a **settings** block (``sim``, ``agent.network``, ``agent.sac``, ``reward_model.trainer``, ``rlhf``, ``train`` and
-  ``final_train``) is a frozen dataclass of the package built by :func:`settings`; its schema is that dataclass's
-  fields, made mutable so that overrides can change them.
+  ``final_train``) is a frozen dataclass of the package, built from the composed block (``SACConfig(**cfg.agent.sac)``;
+  ``sim`` by :func:`task_settings`); its schema is that dataclass's fields, made mutable so that overrides can
+  change them.
 """
 
 from __future__ import annotations
@@ -93,7 +94,7 @@ def schema(cls: type, exclude: tuple[str, ...] = ()) -> type:
     """A settings dataclass's fields as a mutable dataclass of the same name (nested dataclasses likewise).
 
     A frozen dataclass would make a read-only config, which Hydra's overrides could not change; the frozen
-    object is built from the composed config instead (:func:`settings`).
+    object is built from the composed config instead.
     """
     if cls in _SCHEMAS and not exclude:
         return _SCHEMAS[cls]
@@ -168,16 +169,6 @@ SCHEMAS: dict[str | None, dict[str, type]] = {
 for _group, _nodes in SCHEMAS.items():
     for _name, _node in _nodes.items():
         ConfigStore.instance().store(group=_group, name=_name, node=_node)
-
-
-def settings(cls: type, node: DictConfig | dict | None):
-    """The frozen settings dataclass ``cls`` of a composed block (resolved; ``None``: ``cls``'s defaults).
-
-    Raises:
-        ValueError, TypeError: from ``cls`` itself, for a value it refuses.
-    """
-    values = OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else dict(node or {})
-    return cls(**values)
 
 
 def task_settings(sim: DictConfig | dict) -> TaskSettings:

@@ -21,15 +21,7 @@ from pathlib import Path
 
 import pytest
 
-
-ROOT = Path(__file__).resolve().parents[1]
-CONF = ROOT / "conf"
-TRAIN_TINY = [
-    "+debug=train",
-    "agent.sac.updates_per_step=0.25",  # 8 updates a batch of 32: the stop tests below count calls with it
-    "final_eval.report.episodes_per_gap=2", "~final_eval.sampled",
-]
-RLHF_TINY = ["+debug=rlhf", "~final_eval.sampled"]
+from test_preemption import CONF, RLHF_TINY, ROOT, TRAIN_TINY
 
 
 # ---------------------------------------------------------------------------------------------- a real Slurm

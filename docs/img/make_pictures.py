@@ -9,14 +9,12 @@ before drawing, so a picture never shows numbers the simulator no longer produce
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parents[1]))  # the repository root, in case the package is not installed
+from bridge.sim import BridgeSim
+from bridge.sim.render import render_structure
 
-from bridge.sim import BridgeSim  # noqa: E402
-from bridge.sim.render import render_structure  # noqa: E402
+HERE = Path(__file__).resolve().parent
 
 DPI = 90  # 576 × 324 pixels: sharp enough in a browser, small in the repository
 ARCH_OPTIMUM = 30.0194708774847

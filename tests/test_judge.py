@@ -1,0 +1,115 @@
+"""The exact judge of a learned reward (bridge.rlhf.judge) on every episode of small tasks."""
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from bridge.rlhf.judge import judge_tree, node_rewards, preference_accuracy, summarise, wilson_interval
+from bridge.rlhf.preferences import EpisodeBatch
+from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble
+from bridge.sim import THETA_STAR, BridgeSim, Feature, TaskSettings
+from bridge.sim.episode import Episode
+from bridge.sim.episode_tree import episode_tree
+
+SMALL = TaskSettings(grid_size=7, max_blocks=6, gaps=(1, 2, 3))
+GAMMA = 0.9
+
+
+@pytest.fixture(scope="module")
+def trees():
+    """Every layout of gaps 1–3 on a 7-wide grid with at most 5 hexagons."""
+    return [episode_tree(g, SMALL, x) for g in SMALL.gaps for x in range(g + 1, SMALL.grid_size)]
+
+
+def linear(w) -> RewardEnsemble:
+    model = LinearRewardModel(normalisation="none")
+    with torch.no_grad():
+        model.w.copy_(torch.tensor(w, dtype=torch.float32))
+    return RewardEnsemble([model])
+
+
+def test_theta_star_judged_by_itself_has_no_regret_and_bridges_every_task_that_has_a_bridge(trees):
+    reward = linear(THETA_STAR)
+    judged = [judge_tree(t, node_rewards(reward, t), GAMMA) for t in trees]
+    solvable = [j for j in judged if j.fewest is not None]
+    assert solvable and len(solvable) < len(judged)  # the small grid has tasks with and without a bridge
+    assert all(j.regret == 0 and j.bridged for j in solvable)
+    # The same ranking up to float32 rounding of the learned returns (θ* ties broken either way).
+    assert all(j.tau > 0.99 and j.accuracy > 0.999 for j in solvable)
+    assert all(s.success == 1.0 and s.regret == 0.0 for s in summarise(judged))
+
+
+def test_a_reward_that_prefers_falling_never_bridges_and_regrets_it(trees):
+    w = np.zeros(6)
+    w[Feature.FAILURE], w[Feature.SUCCESS] = 10.0, -10.0
+    reward = linear(w)
+    judged = [judge_tree(t, node_rewards(reward, t), GAMMA) for t in trees if t.success.any()]
+    assert judged and not any(j.bridged for j in judged)
+    assert all(j.regret > 0 for j in judged)
+    assert all(s.success == 0.0 and s.success_interval[1] < 1 for s in summarise(judged))
+    reversed_ = linear(-np.asarray(THETA_STAR))
+    assert all(judge_tree(t, node_rewards(reversed_, t), GAMMA).tau < -0.99 for t in trees if t.success.any())
+
+
+def every_episode(gap: int, x: int):
+    """Brute force: every sequence of directions the simulator accepts, played from scratch."""
+    def extend(prefix):
+        sim = BridgeSim(gap, SMALL.replace(gap_position="right"), right_support_x=x)
+        for d in prefix:
+            sim.step(d)
+        if sim.done:
+            yield Episode.from_sim(sim)
+            return
+        for d in np.flatnonzero(sim.valid_directions()):
+            yield from extend((*prefix, int(d)))
+
+    return list(extend(()))
+
+
+def test_the_judges_optimum_is_the_best_of_every_episode_played_from_scratch():
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=6)
+    tree = episode_tree(2, SMALL, 4)
+    episodes = every_episode(2, 4)
+    returns = [float(sum(GAMMA**t * np.dot(w, f) for t, f in enumerate(e.features))) for e in episodes]
+    judged = judge_tree(tree, node_rewards(linear(w), tree), GAMMA)
+    assert judged.episodes == len(episodes)
+    assert {e.directions for e in episodes} == {tree.directions(int(leaf)) for leaf in tree.leaves}
+    best = episodes[int(np.argmax(returns))]
+    assert judged.directions == best.directions and judged.bridged == best.success
+
+
+def test_returns_along_the_tree_are_the_reward_models_returns_of_the_episodes():
+    tree = episode_tree(1, SMALL, 3, observations=True)
+    torch.manual_seed(0)
+    cnn = CNNRewardModel(seed=0, grid_size=SMALL.grid_size,
+                         network=dict(conv_layers=1, channels=4, fc_layers=1, fc_width=8, batch_norm=False))
+    cnn.eval()
+    ensemble = RewardEnsemble([cnn])
+    along = tree.returns(node_rewards(ensemble, tree, needs_observations=True), GAMMA)
+    leaves = tree.leaves[:: max(1, len(tree.leaves) // 25)]
+    episodes = [Episode.from_sim(_replay(tree, int(leaf))) for leaf in leaves]
+    with torch.no_grad():
+        expected = cnn.returns(EpisodeBatch.of(episodes, GAMMA, with_observations=True)).double().numpy()
+    np.testing.assert_allclose(along[leaves], expected, rtol=1e-3, atol=1e-3)  # float16 planes, float32 sums
+    with pytest.raises(ValueError, match="observations=True"):
+        node_rewards(ensemble, episode_tree(1, SMALL, 3), needs_observations=True)
+
+
+def _replay(tree, leaf: int) -> BridgeSim:
+    sim = BridgeSim(tree.gap, SMALL.replace(gap_position="right"), right_support_x=tree.right_support_x)
+    for d in tree.directions(leaf):
+        sim.step(d)
+    return sim
+
+
+def test_preference_accuracy_counts_ties_as_half_and_only_strict_pairs():
+    truth = np.array([0.0, 1.0, 2.0, 2.0])
+    assert preference_accuracy(truth, truth, np.random.default_rng(0)) == (1.0, 5)
+    assert preference_accuracy(-truth, truth, np.random.default_rng(0)) == (0.0, 5)
+    assert preference_accuracy(np.zeros(4), truth, np.random.default_rng(0)) == (0.5, 5)
+    low, high = wilson_interval(3, 3)
+    assert 0.4 < low < 0.5 and high == 1.0
+    assert list(itertools.islice(iter(wilson_interval(0, 3)), 1)) == [0.0]
