@@ -8,8 +8,8 @@ records every node. A reward then only has to be evaluated on the nodes (each tr
 exactly once), and the discounted return of every episode is a sum along the tree
 (:meth:`EpisodeTree.returns`).
 
-The whole tree of gap 7 on the report's layout at μ 0.7 has 13 528 nodes; every layout of gaps 1–7 at μ 0.7
-together, 172 903.
+The whole tree of gap 7 on the report's layout at μ 0.7 has 13 528 nodes (9 832 episodes); every layout of gaps
+1–7 at μ 0.7 together, 823 028 nodes (577 100 episodes), where the search, which prunes, visits 172 903.
 """
 
 from __future__ import annotations
