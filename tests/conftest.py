@@ -51,7 +51,8 @@ def recorder():
 # and the long learning checks: these files are end-to-end throughout, and a test elsewhere that takes more than
 # a few seconds on 2 cores is marked ``@pytest.mark.slow`` where it is defined.
 END_TO_END_FILES = {"test_slurm.py", "test_cluster_store.py", "test_mlflow_ui.py", "test_feedback_e2e.py",
-                    "test_sweep_jobs.py", "test_train_launch.py", "test_rlhf_launch.py", "test_sweep.py"}
+                    "test_sweep_jobs.py", "test_train_launch.py", "test_rlhf_launch.py", "test_sweep.py",
+                    "test_judge_reward.py"}
 
 
 def pytest_collection_modifyitems(config, items):
