@@ -30,6 +30,8 @@ rlhf:
   checkpoint_every: 10000     # transitions between checkpoints inside a round's SAC training
   eval_episodes: 20           # sampled episodes per gap in each round's evaluation
   heldout_pairs: 200          # random-play pairs labelled by θ*, for preference accuracy
+  judge: true                 # each round's reward judged exactly on every episode of the tasks (reward_exact/*)
+  judge_tasks: null           # ... on at most this many tasks of each part, a fixed sample (null: all)
   gamma: ${agent.sac.gamma}
 
 final_train:                  # SAC on the final reward after the last round: the keys of train.* (conf/train.yaml)

@@ -48,25 +48,6 @@ def fail(message: str) -> None:
     sys.exit(2)
 
 
-def tasks(settings, parts: tuple[str, ...]) -> list[tuple[str, int, int, float]]:
-    """``(part, gap, layout, μ)`` of every task of the family's ``parts``, μ at the centre of each band: the training
-    layouts at the training bands; held out, the held-out layouts at the training bands and every layout at the
-    held-out bands (what ``eval=heldout`` plays)."""
-    from bridge.sim.distribution import HELDOUT, TRAIN, task_distribution
-
-    distribution = task_distribution(settings)
-    centres = {part: [(low + high) / 2 for low, high in distribution.friction_bands(part)] for part in (TRAIN, HELDOUT)}
-    out = []
-    for part in parts:
-        for gap in settings.gaps:
-            if part == TRAIN:
-                out += [(part, gap, x, mu) for x in distribution.layouts(gap, TRAIN) for mu in centres[TRAIN]]
-            else:
-                out += [(part, gap, x, mu) for x in distribution.layouts(gap, HELDOUT) for mu in centres[TRAIN]]
-                out += [(part, gap, x, mu) for x in distribution.all_layouts(gap) for mu in centres[HELDOUT]]
-    return out
-
-
 def load_reward(cfg, run_dir: Path):
     """The run's learned reward: ``reward_model.pt`` if it finished, else its last checkpoint's."""
     from bridge.experiment import ensemble_size, make_ensemble
@@ -115,23 +96,10 @@ def format_summaries(summaries) -> str:
     return "\n".join(lines)
 
 
-def metrics(summaries) -> dict[str, float]:
-    """``final/reward_exact/<part>_success_gap<g>`` and the like, and the means over gaps per part."""
-    out = {}
-    for s in summaries:
-        for name in ("success", "regret", "tau", "accuracy"):
-            out[f"final/reward_exact/{s.part}_{name}_gap{s.gap}"] = float(getattr(s, name))
-    for part in sorted({s.part for s in summaries}):
-        mine = [s for s in summaries if s.part == part]
-        out[f"final/reward_exact/{part}_success"] = float(np.mean([s.success for s in mine]))
-        out[f"final/reward_exact/{part}_regret"] = float(np.mean([s.regret for s in mine]))
-    return out
-
-
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     from bridge.experiment import task_settings
-    from bridge.rlhf.judge import judge_tree, node_rewards, summarise
+    from bridge.rlhf.judge import family_tasks, judge_metrics, judge_tree, node_rewards, summarise
     from bridge.sim.distribution import HELDOUT, PARTS, TRAIN, task_distribution
     from bridge.sim.episode_tree import episode_tree
     from bridge.sim.stability_cache import StabilityCache
@@ -154,7 +122,7 @@ def main(argv: list[str] | None = None) -> None:
     ensemble.eval()
     gamma, cache = float(cfg.rlhf.gamma), StabilityCache()
     judged, trees = [], []
-    for part, gap, x, mu in tasks(settings, parts):
+    for part, gap, x, mu in family_tasks(settings, parts):
         tree = episode_tree(gap, settings, x, friction=mu, observations=ensemble.needs_observations, cache=cache)
         rewards = node_rewards(ensemble, tree, ensemble.device, ensemble.needs_observations)
         judged.append(judge_tree(tree, rewards, gamma, part=part))
@@ -172,7 +140,7 @@ def main(argv: list[str] | None = None) -> None:
 
     tracker = MlflowRun(cfg.mlflow.experiment, run_dir, resolve_tracking_uri(cfg.mlflow.tracking_uri))
     status = tracker.previous_status
-    tracker.log_metrics(metrics(summaries), step=int(cfg.schedule.rounds))
+    tracker.log_metrics(judge_metrics(judged, prefix="final/reward_exact"), step=int(cfg.schedule.rounds))
     for path in paths:
         tracker.log_artifact(path, "reward_exact")
     tracker.finish(status) if status in ("FINISHED", "FAILED", "KILLED") else tracker.flush()

@@ -113,3 +113,21 @@ def test_preference_accuracy_counts_ties_as_half_and_only_strict_pairs():
     low, high = wilson_interval(3, 3)
     assert 0.4 < low < 0.5 and high == 1.0
     assert list(itertools.islice(iter(wilson_interval(0, 3)), 1)) == [0.0]
+
+
+def test_the_judge_measures_every_round_and_changes_nothing_the_loop_trains(tmp_path, recorder):
+    from test_rlhf import tiny_loop
+
+    judged, plain = tiny_loop(tmp_path / "on", rounds=2, judge=True), tiny_loop(tmp_path / "off", rounds=2, judge=False)
+    judged.tracker = recorder
+    judged.run(), plain.run()
+    rounds = [metrics for step, metrics in recorder.logged if "reward_exact/train_success" in metrics]
+    assert len(rounds) == 2 and all(0 <= m["reward_exact/train_success_gap1"] <= 1 for m in rounds)
+    assert any("final/reward_exact/train_regret" in metrics for _, metrics in recorder.logged)
+    assert [(c.first.directions, c.second.directions, c.label) for c in judged.preferences.comparisons] == \
+        [(c.first.directions, c.second.directions, c.label) for c in plain.preferences.comparisons]
+    for a, b in zip(judged.ensemble.state_dict().values(), plain.ensemble.state_dict().values()):
+        assert torch.equal(a, b)
+    for a, b in zip(judged.agent.actor.parameters(), plain.agent.actor.parameters()):
+        assert torch.equal(a, b)
+    assert judged.state.frames == plain.state.frames

@@ -24,8 +24,10 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from bridge.sim import THETA_STAR
-from bridge.sim.episode_tree import EpisodeTree
+from bridge.sim import THETA_STAR, TaskSettings
+from bridge.sim.distribution import HELDOUT, TRAIN, task_distribution
+from bridge.sim.episode_tree import EpisodeTree, cached_episode_tree, episode_tree
+from bridge.sim.stability_cache import StabilityCache
 
 # Pairs of episodes of one task on which the preference accuracy is measured (all of them when fewer exist).
 ACCURACY_PAIRS = 20_000
@@ -204,3 +206,79 @@ def mean_interval(values: np.ndarray) -> tuple[float, float]:
         return mean, mean
     half = float(t.ppf(0.975, n - 1) * np.std(values, ddof=1) / math.sqrt(n))
     return mean - half, mean + half
+
+
+def family_tasks(settings: TaskSettings, parts: Sequence[str]) -> list[tuple[str, int, int, float]]:
+    """``(part, gap, layout, μ)`` of every task of the family's ``parts``, μ at the centre of each band: the training
+    layouts at the training bands; held out, the held-out layouts at the training bands and every layout at the
+    held-out bands (what ``eval=heldout`` plays)."""
+    distribution = task_distribution(settings)
+    centres = {part: [(low + high) / 2 for low, high in distribution.friction_bands(part)] for part in (TRAIN, HELDOUT)}
+    out = []
+    for part in parts:
+        for gap in settings.gaps:
+            if part == TRAIN:
+                out += [(part, gap, x, mu) for x in distribution.layouts(gap, TRAIN) for mu in centres[TRAIN]]
+            else:
+                out += [(part, gap, x, mu) for x in distribution.layouts(gap, HELDOUT) for mu in centres[TRAIN]]
+                out += [(part, gap, x, mu) for x in distribution.all_layouts(gap) for mu in centres[HELDOUT]]
+    return out
+
+
+class ExactJudge:
+    """The judge of a loop's reward, round after round, on a task family's tasks (a measurement only).
+
+    A linear reward's trees (features only) are walked once and kept (on disk too: :func:`cached_episode_tree`);
+    a reward that reads observations walks each task's tree again at each judgement, with its planes, and lets it
+    go (a tree's planes take 8 kB a node).
+
+    Args:
+        settings: the task family (both parts when it holds something out).
+        gamma: the agent's γ. tasks_per_part: judge at most this many tasks of each part, a fixed sample drawn by
+            ``seed`` (``None``: all of them).
+    """
+
+    def __init__(self, settings: TaskSettings, gamma: float, tasks_per_part: int | None = None, seed: int = 0):
+        parts = (TRAIN, HELDOUT) if task_distribution(settings).holds_out_anything() else (TRAIN,)
+        tasks = family_tasks(settings, parts)
+        if tasks_per_part is not None:
+            rng, kept = np.random.default_rng(seed), []
+            for part in parts:
+                mine = [t for t in tasks if t[0] == part]
+                keep = sorted(rng.choice(len(mine), size=min(tasks_per_part, len(mine)), replace=False))
+                kept += [mine[i] for i in keep]
+            tasks = kept
+        self.settings, self.gamma, self.tasks = settings, gamma, tasks
+        self.cache = StabilityCache()
+        self._trees: dict[tuple, EpisodeTree] = {}
+
+    def tree(self, gap: int, x: int, mu: float, observations: bool) -> EpisodeTree:
+        if observations:
+            return episode_tree(gap, self.settings, x, friction=mu, observations=True, cache=self.cache)
+        if (gap, x, mu) not in self._trees:
+            self._trees[gap, x, mu] = cached_episode_tree(gap, self.settings, x, friction=mu, cache=self.cache)
+        return self._trees[gap, x, mu]
+
+    def judge(self, ensemble) -> list[CellJudgement]:
+        """Every task's judgement of ``ensemble``'s mean reward (no gradient, no random draw of torch's)."""
+        observations = ensemble.needs_observations
+        out = []
+        for part, gap, x, mu in self.tasks:
+            tree = self.tree(gap, x, mu, observations)
+            rewards = node_rewards(ensemble, tree, ensemble.device, observations)
+            out.append(judge_tree(tree, rewards, self.gamma, part=part))
+        return out
+
+
+def judge_metrics(judgements: Sequence[CellJudgement], prefix: str = "reward_exact") -> dict[str, float]:
+    """``<prefix>/<part>_success_gap<g>`` (and regret, tau, accuracy) per gap, and per part the means over its
+    gaps: ``<prefix>/<part>_success``, ``<prefix>/<part>_regret``, ``<prefix>/<part>_tau``."""
+    summaries, out = summarise(judgements), {}
+    for s in summaries:
+        for name in ("success", "regret", "tau", "accuracy"):
+            out[f"{prefix}/{s.part}_{name}_gap{s.gap}"] = float(getattr(s, name))
+    for part in sorted({s.part for s in summaries}):
+        mine = [s for s in summaries if s.part == part]
+        for name in ("success", "regret", "tau"):
+            out[f"{prefix}/{part}_{name}"] = float(np.nanmean([getattr(s, name) for s in mine]))
+    return out

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import logging
 import time
 from pathlib import Path
@@ -25,6 +26,7 @@ from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
 from bridge.agents.evaluate import evaluate, gap_metrics, play_episodes, policy_logits
 from bridge.agents.sac import SACAgent
 from bridge.agents.training import ForwardTrainer, NullTracker, Progress, TrainConfig, Tracker, TrainingStopped
+from bridge.rlhf.judge import ExactJudge, judge_metrics
 from bridge.rlhf.loop_config import RLHFConfig, policy_schedule, round_seed
 from bridge.rlhf.teachers import FeedbackSource, heldout_pairs
 from bridge.rlhf.preferences import Comparison, PreferenceLog
@@ -139,6 +141,9 @@ class RLHFLoop:
                                 seed=round_seed(self.seed, k), stage=k, loss=loss)
         with self._timed("evaluation"):
             metrics = self.round_metrics(k, loss, n_answered=len(answered))
+        if self.cfg.judge:  # after the round's work: what it measures reaches nothing the loop decides
+            with self._timed("judge"):
+                metrics.update(judge_metrics(self.exact_judge.judge(self.ensemble)))
         metrics.update({f"time/{stage}_s": seconds for stage, seconds in self.seconds.items()})
         metrics["time/round_s"] = time.perf_counter() - start
         self.tracker.log_metrics(metrics, step=k)
@@ -283,6 +288,8 @@ class RLHFLoop:
             self.state.finished = True
             self.save_checkpoint()
         metrics.update({f"final/{k}": v for k, v in self.reward_metrics().items()})
+        if self.cfg.judge:
+            metrics.update(judge_metrics(self.exact_judge.judge(self.ensemble), prefix="final/reward_exact"))
         metrics.update({"final/frames": self.state.frames, "final/episodes": self.state.episodes,
                         "final/queries": len(self.preferences), "labels/used": self.labels_used,
                         "labels/missing": self.labels_missing})
@@ -290,6 +297,11 @@ class RLHFLoop:
         self.tracker.flush()
 
     # ------------------------------------------------------------------ measurements
+    @functools.cached_property
+    def exact_judge(self) -> ExactJudge:
+        """The exact judge of the task family's rewards, built at its first use (its trees are walked then)."""
+        return ExactJudge(self.settings, self.cfg.gamma, self.cfg.judge_tasks, seed=self.settings.split_seed)
+
     def reward_metrics(self) -> dict[str, float]:
         """Coefficients and their spread over members, cosine with θ* (plain and demeaned), held-out preference
         accuracy and, for an ensemble, the members' mean variance of P(σ¹ ≻ σ²) on the held-out pairs."""

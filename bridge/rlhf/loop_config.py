@@ -40,6 +40,9 @@ class RLHFConfig:
         eval_episodes: sampled episodes per gap in each round's evaluation.
         heldout_pairs: random-play pairs labelled by θ* on which preference accuracy is measured.
         gamma: discount of returns in preferences (the agent's γ).
+        judge: judge every round's reward exactly on the family's tasks (``reward_exact/*``,
+            :class:`bridge.rlhf.judge.ExactJudge`; a measurement only). judge_tasks: at most this many tasks of
+            each part, a fixed sample (``None``: every task).
     """
 
     policy_episodes: int = 1000
@@ -51,6 +54,8 @@ class RLHFConfig:
     eval_episodes: int = 20
     heldout_pairs: int = 200
     gamma: float = 0.9
+    judge: bool = True
+    judge_tasks: int | None = None
 
     def __post_init__(self):
         if self.final_policy not in STARTS:

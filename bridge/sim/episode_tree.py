@@ -15,9 +15,13 @@ The whole tree of gap 7 on the report's layout at μ 0.7 has 13 528 nodes (9 832
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import os
+import tempfile
 
 import numpy as np
 
+from bridge.sim.distribution import layout_cache_path
 from bridge.sim.observation import observation_planes
 from bridge.sim.settings import TaskSettings
 from bridge.sim.simulator import BridgeSim
@@ -124,3 +128,29 @@ def episode_tree(gap: int, settings: TaskSettings, right_support_x: int, frictio
         depth=np.asarray(depth, dtype=np.int16), features=np.asarray(features, dtype=np.float32).reshape(-1, 6),
         done=np.asarray(done, dtype=bool), success=np.asarray(success, dtype=bool),
         blocks=np.asarray(blocks, dtype=np.int16), observations=np.stack(planes) if planes else None)
+
+
+ARRAYS = ("parent", "direction", "depth", "features", "done", "success", "blocks")
+
+
+def cached_episode_tree(gap: int, settings: TaskSettings, right_support_x: int, friction: float | None = None,
+                        cache: StabilityCache | None = None) -> EpisodeTree:
+    """:func:`episode_tree` without observations, kept on disk beside the certified layouts
+    (``$BRIDGE_CACHE_DIR`` or the user's cache folder), keyed by what the tree depends on: a task is walked once
+    per machine."""
+    mu = float(settings.friction if friction is None else friction)
+    key = (f"grid {settings.grid_size}, max_blocks {settings.max_blocks}, backend {settings.backend}, "
+           f"solver {settings.solver}, gap {gap}, layout {right_support_x}, friction {mu!r}")
+    path = layout_cache_path().parent / "episode_trees" / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.npz"
+    try:
+        with np.load(path) as saved:
+            return EpisodeTree(gap=gap, right_support_x=right_support_x, friction=mu,
+                               **{name: saved[name] for name in ARRAYS})
+    except (OSError, KeyError, ValueError):
+        pass
+    tree = episode_tree(gap, settings, right_support_x, friction=mu, cache=cache)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as handle:
+        np.savez_compressed(handle, **{name: getattr(tree, name) for name in ARRAYS})
+    os.replace(handle.name, path)  # whole or not at all, with several processes writing the same tree
+    return tree
