@@ -63,7 +63,7 @@ def load_reward(cfg, run_dir: Path):
     return ensemble, "the reward of its last checkpoint (not finished)"
 
 
-def picture(tree, judged, settings, folder: Path) -> Path:
+def picture(judged, settings, folder: Path) -> Path:
     """The learned optimum above θ*'s optimum of one task, as a PNG."""
     from PIL import Image
 
@@ -71,16 +71,16 @@ def picture(tree, judged, settings, folder: Path) -> Path:
     from bridge.sim.render import render_structure
 
     images = []
-    task = settings.replace(gap_position="right", friction_range=None, friction=tree.friction)
+    task = settings.replace(gap_position="right", friction_range=None, friction=judged.friction)
     for title, directions in ((f"learned optimum ({'bridge' if judged.bridged else 'no bridge'}, "
                                f"{judged.blocks} blocks, θ* return {judged.optimum_return:.2f})", judged.directions),
                               (f"θ*'s optimum (θ* return {judged.best_return:.2f})", judged.best_directions)):
-        sim = BridgeSim(tree.gap, task, right_support_x=tree.right_support_x)
+        sim = BridgeSim(judged.gap, task, right_support_x=judged.right_support_x)
         for d in directions:
             sim.step(d)
         images.append(render_structure(sim, title=title, dpi=80))
     folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"gap{tree.gap}_x{tree.right_support_x}_mu{tree.friction:g}.png"
+    path = folder / f"gap{judged.gap}_x{judged.right_support_x}_mu{judged.friction:g}.png"
     Image.fromarray(np.concatenate(images, axis=0)).save(path)
     return path
 
@@ -99,10 +99,8 @@ def format_summaries(summaries) -> str:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     from bridge.experiment import task_settings
-    from bridge.rlhf.judge import family_tasks, judge_metrics, judge_tree, node_rewards, summarise
+    from bridge.rlhf.judge import ExactJudge, judge_metrics, summarise
     from bridge.sim.distribution import HELDOUT, PARTS, TRAIN, task_distribution
-    from bridge.sim.episode_tree import episode_tree
-    from bridge.sim.stability_cache import StabilityCache
     from bridge.tracking.run_folders import run_config
 
     torch.set_num_threads(args.threads)
@@ -120,20 +118,17 @@ def main(argv: list[str] | None = None) -> None:
     parts = PARTS if args.part == "all" and holds_out else (TRAIN,) if args.part == "all" else (args.part,)
     ensemble, which = load_reward(cfg, run_dir)
     ensemble.eval()
-    gamma, cache = float(cfg.rlhf.gamma), StabilityCache()
-    judged, trees = [], []
-    for part, gap, x, mu in family_tasks(settings, parts):
-        tree = episode_tree(gap, settings, x, friction=mu, observations=ensemble.needs_observations, cache=cache)
-        rewards = node_rewards(ensemble, tree, ensemble.device, ensemble.needs_observations)
-        judged.append(judge_tree(tree, rewards, gamma, part=part))
-        trees.append(tree)
+    gamma = float(cfg.rlhf.gamma)
+    judge, judged = ExactJudge(settings, gamma, parts=parts), []
+    for part, gap, x, mu in judge.tasks:
+        judged.append(judge.judge_task(ensemble, part, gap, x, mu))
         print(f"  gap {gap}, layout {x}, μ {mu:g} ({part}): {judged[-1].episodes} episodes, learned optimum "
               f"{'a bridge' if judged[-1].bridged else 'no bridge'}, regret {judged[-1].regret:.3f}", flush=True)
     summaries = summarise(judged)
     print(f"{run_dir.name}, {which}, judged on every episode of {len(judged)} tasks (γ {gamma:g}):\n"
           f"{format_summaries(summaries)}")
-    differing = [(t, j) for t, j in zip(trees, judged) if j.directions != j.best_directions][: args.pictures]
-    paths = [picture(t, j, settings, run_dir / "reward_exact") for t, j in differing]
+    differing = [j for j in judged if j.directions != j.best_directions][: args.pictures]
+    paths = [picture(j, settings, run_dir / "reward_exact") for j in differing]
     if args.no_mlflow:
         return
     from bridge.tracking import MlflowRun, resolve_tracking_uri

@@ -235,11 +235,14 @@ class ExactJudge:
     Args:
         settings: the task family (both parts when it holds something out).
         gamma: the agent's γ. tasks_per_part: judge at most this many tasks of each part, a fixed sample drawn by
-            ``seed`` (``None``: all of them).
+            ``seed`` (``None``: all of them). parts: the parts to judge (default: both where the family holds
+            something out, else the training part).
     """
 
-    def __init__(self, settings: TaskSettings, gamma: float, tasks_per_part: int | None = None, seed: int = 0):
-        parts = (TRAIN, HELDOUT) if task_distribution(settings).holds_out_anything() else (TRAIN,)
+    def __init__(self, settings: TaskSettings, gamma: float, tasks_per_part: int | None = None, seed: int = 0,
+                 parts: Sequence[str] | None = None):
+        if parts is None:
+            parts = (TRAIN, HELDOUT) if task_distribution(settings).holds_out_anything() else (TRAIN,)
         tasks = family_tasks(settings, parts)
         if tasks_per_part is not None:
             rng, kept = np.random.default_rng(seed), []
@@ -259,15 +262,15 @@ class ExactJudge:
             self._trees[gap, x, mu] = cached_episode_tree(gap, self.settings, x, friction=mu, cache=self.cache)
         return self._trees[gap, x, mu]
 
+    def judge_task(self, ensemble, part: str, gap: int, x: int, mu: float) -> CellJudgement:
+        """One task's judgement of ``ensemble``'s mean reward (no gradient, no random draw of torch's)."""
+        tree = self.tree(gap, x, mu, ensemble.needs_observations)
+        rewards = node_rewards(ensemble, tree, ensemble.device, ensemble.needs_observations)
+        return judge_tree(tree, rewards, self.gamma, part=part)
+
     def judge(self, ensemble) -> list[CellJudgement]:
-        """Every task's judgement of ``ensemble``'s mean reward (no gradient, no random draw of torch's)."""
-        observations = ensemble.needs_observations
-        out = []
-        for part, gap, x, mu in self.tasks:
-            tree = self.tree(gap, x, mu, observations)
-            rewards = node_rewards(ensemble, tree, ensemble.device, observations)
-            out.append(judge_tree(tree, rewards, self.gamma, part=part))
-        return out
+        """Every task's judgement (:meth:`judge_task`)."""
+        return [self.judge_task(ensemble, *task) for task in self.tasks]
 
 
 def judge_metrics(judgements: Sequence[CellJudgement], prefix: str = "reward_exact") -> dict[str, float]:
