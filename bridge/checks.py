@@ -223,8 +223,31 @@ def check_before_work(cfg: DictConfig, entry_point: str):
 
         with building("train", None):
             TrainConfig(**cfg.train)
+    if entry_point == "reward_only":
+        check_reward_only(cfg)
     check_contradictions(cfg, entry_point, settings)
     return settings
+
+
+def check_reward_only(cfg: DictConfig) -> None:
+    """The reward-only mode's blocks, and what it cannot do: a fit that forgets labels, a person to wait for."""
+    from bridge.rlhf.pool import PoolSettings
+    from bridge.rlhf.reward_only import RewardOnlyConfig
+
+    with building("reward_only", None):
+        settings = RewardOnlyConfig(**cfg.reward_only)
+    with building("pool", None):
+        PoolSettings(**cfg.pool)
+    buffer = cfg.reward_model.trainer.buffer
+    if buffer < settings.budgets[-1]:
+        raise ConfigError("reward_model.trainer.buffer", buffer,
+                          f"allowed: ≥ the last of reward_only.budgets ({settings.budgets[-1]}), so that the reward "
+                          f"judged at a budget is fitted on all its labels")
+    feedback = cfg.feedback.get("_target_", "").rsplit(".", 1)[-1]
+    if feedback == "HumanFeedback":
+        raise ConfigError("feedback", "human", "allowed: synthetic or person in the reward-only mode, which asks "
+                                               "between fits and waits for no one (launch/rlhf.py feedback=human "
+                                               "asks a person)")
 
 
 def refusing_bad_settings(main: Callable) -> Callable:

@@ -36,8 +36,11 @@ from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACConfig
 from bridge.agents.training import TrainConfig
 from bridge.rlhf.loop_config import RLHFConfig
-from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, InfoGainQuery, OutcomeQuery, RandomQuery
+from bridge.rlhf.pool import PoolSettings
+from bridge.rlhf.queries import (DisagreementQuery, EntropyQuery, IDRLQuery, InfoGainQuery, OutcomeQuery,
+                                  RandomQuery)
 from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel
+from bridge.rlhf.reward_only import RewardOnlyConfig
 from bridge.rlhf.reward_training import RewardTraining
 from bridge.rlhf.schedule import query_schedule
 from bridge.rlhf.teachers import HumanFeedback, PersonLikeTeacher, SyntheticTeacher
@@ -155,7 +158,7 @@ SCHEMAS: dict[str | None, dict[str, type]] = {
                      "cnn_schema": reward_model_schema(CNNRewardModel)},
     "query": {f"{name}_schema": target_schema(cls) for name, cls in (
         ("random", RandomQuery), ("outcomes", OutcomeQuery), ("disagreement", DisagreementQuery),
-        ("entropy", EntropyQuery), ("info_gain", InfoGainQuery))},
+        ("entropy", EntropyQuery), ("info_gain", InfoGainQuery), ("idrl", IDRLQuery))},
     "feedback": {f"{name}_schema": target_schema(cls) for name, cls in (
         ("synthetic", SyntheticTeacher), ("person", PersonLikeTeacher), ("human", HumanFeedback))},
     "eval": {f"{name}_schema": target_schema(cls) for name, cls in (
@@ -164,7 +167,8 @@ SCHEMAS: dict[str | None, dict[str, type]] = {
     "schedule": {"schedule_schema": target_schema(query_schedule, name="QuerySchedule")},
     # Blocks of the primary configs (rlhf.yaml: ``- rlhf_schema@rlhf``, ``- train_schema@final_train``).
     None: {"rlhf_schema": schema(RLHFConfig, exclude=("final",)), "train_schema": schema(TrainConfig),
-           "mlflow_schema": MlflowSchema},
+           "mlflow_schema": MlflowSchema, "reward_only_schema": schema(RewardOnlyConfig),
+           "pool_schema": schema(PoolSettings)},
 }
 for _group, _nodes in SCHEMAS.items():
     for _name, _node in _nodes.items():

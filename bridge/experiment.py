@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from bridge.rlhf.reward_training import RewardTrainer
 
 __all__ = ["task_settings", "make_agent", "make_env_factory", "ensemble_size", "make_ensemble",
-           "make_reward_trainer", "make_loop_config", "make_tracker", "make_protocols", "final_evaluation",
+           "make_reward_trainer", "make_loop_config", "make_pool", "make_tracker", "make_protocols", "final_evaluation",
            "summary_line", "log_pictures", "log_run_artifacts", "check_resumed_config", "config_tags"]
 
 
@@ -87,6 +87,36 @@ def make_loop_config(cfg: DictConfig):
     from bridge.rlhf.loop_config import RLHFConfig
 
     return RLHFConfig(**cfg.rlhf, final=TrainConfig(**cfg.final_train))
+
+
+def make_pool(cfg: DictConfig, settings, run_dir: Path) -> list:
+    """The reward-only run's pool of episodes (:func:`bridge.rlhf.pool.recorded_pool`): recorded in ``run_dir``,
+    else seed ``cfg.seed``'s from the disk cache, made there from random play and the sampled episodes of
+    ``cfg.agent`` trained on θ* to each of ``pool.policy_frames`` (once per machine)."""
+    from omegaconf import OmegaConf
+
+    from bridge.agents.evaluate import policy_logits
+    from bridge.agents.training import ForwardTrainer, TrainConfig
+    from bridge.envs import make_reward
+    from bridge.rlhf.pool import PoolSettings, policy_snapshots, recorded_pool
+
+    pool, make_env, theta = PoolSettings(**cfg.pool), make_env_factory(cfg), make_reward("linear")
+    agent_key = f"{OmegaConf.to_yaml(OmegaConf.to_container(cfg.agent, resolve=True))}envs {cfg.envs}"
+
+    def train(agent, frames: int, seed: int) -> None:  # whole collector batches: the budget rounded up to 64
+        schedule = TrainConfig(total_frames=-(-frames // 64) * 64, eval_every=0, checkpoint_every=10**9,
+                               stop_at_success=None)
+        ForwardTrainer(agent, lambda s: make_env(s, theta), schedule, settings, seed=seed).run(evaluate_at_end=False)
+
+    def policies() -> list:
+        out = []
+        for state in policy_snapshots(settings, pool, agent_key, lambda: make_agent(cfg), train):
+            agent = make_agent(cfg)
+            agent.actor.load_state_dict(state)
+            out.append(policy_logits(agent.actor))
+        return out
+
+    return recorded_pool(settings, pool, cfg.seed, run_dir, policies, agent_key)
 
 
 # Overrides that change where or how visibly a run goes, not what it computes: left out of the ``overrides`` tag.

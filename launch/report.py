@@ -12,7 +12,9 @@ seed are one configuration (``bridge.tracking.runs``), named after the report's 
 (``bridge.study.rows``). Runs that differ only in their query strategy, number of labels and seed, with one
 strategy at several numbers of labels (``+experiment=label_efficiency``), are a label-efficiency study instead:
 ``label_efficiency.png``, its table and ``label_efficiency.csv`` (``bridge.study.label_efficiency``,
-docs/results/label-efficiency.md); ``--points`` draws an earlier study's CSV beside them.
+docs/results/label-efficiency.md); ``--points`` draws an earlier study's CSV beside them. Runs of
+launch/reward_only.py are the reward study: ``reward_study.png``, its table and its paired tests per budget
+(``bridge.study.reward_study``).
 Argparse, not Hydra: the report reads runs and has no configuration of its own to compose or sweep.
 """
 
@@ -24,7 +26,7 @@ from pathlib import Path
 
 from bridge.tracking.runs import add_selection_arguments
 
-DEFAULT_EXPERIMENTS = ("bridge-forward-rl", "bridge-rlhf")
+DEFAULT_EXPERIMENTS = ("bridge-forward-rl", "bridge-rlhf", "bridge-reward-only")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

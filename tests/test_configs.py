@@ -13,6 +13,7 @@ from composing import job
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
+ENTRY_POINTS = ("rlhf", "train", "reward_only")  # the primary configs whose groups are checked here
 
 # Every group (and settings block) with a key misspelt in it: (entry point, the block's path, the misspelling).
 MISSPELT = [
@@ -36,6 +37,9 @@ MISSPELT = [
     ("train", "agent.sac", "warmpu"),
     ("train", "final_eval.report", "episodes_per_gapp"),
     ("train", "mlflow", "tracking_url"),
+    ("reward_only", "reward_only", "budget"),
+    ("reward_only", "pool", "random_episode"),
+    ("reward_only", "query", "oversamplng"),
 ]
 
 
@@ -76,7 +80,7 @@ def test_a_preset_with_right_keys_composes_from_the_same_search_path(tmp_path, c
 def entry_points_of(group: str) -> list[str]:
     """The primary configs whose defaults list selects ``group`` (``eval`` for ``eval@final_eval.report``)."""
     found = []
-    for entry_point in ("rlhf", "train"):
+    for entry_point in ENTRY_POINTS:
         for item in OmegaConf.load(CONF / f"{entry_point}.yaml").defaults:
             if not isinstance(item, str) and any(k.split("@", 1)[0] == group for k in item):
                 found.append(entry_point)
@@ -86,20 +90,23 @@ def entry_points_of(group: str) -> list[str]:
 
 def group_choices() -> list[tuple[str, str, str]]:
     """``(entry point, group, option)`` of every option of every group of ``conf/``, in each entry point that
-    selects the group; ``debug`` in the entry point it is named after; Hydra's launchers in both."""
+    selects the group; ``debug`` in the entry point it is named after; ``strategy`` (added, ``+strategy=``) in
+    both that select a query strategy; Hydra's launchers in all."""
     found = []
     for folder in sorted(p for p in CONF.iterdir() if p.is_dir() and p.name not in ("hydra", "experiment")):
         for option in sorted(folder.glob("*.yaml")):
-            users = [option.stem] if folder.name == "debug" else entry_points_of(folder.name)
-            assert users, f"conf/{folder.name}/ is selected by neither rlhf.yaml nor train.yaml"
+            users = {"debug": [option.stem], "strategy": entry_points_of("query")}.get(
+                folder.name, entry_points_of(folder.name))
+            assert users, f"conf/{folder.name}/ is selected by none of {', '.join(ENTRY_POINTS)}"
             found += [(entry_point, folder.name, option.stem) for entry_point in users]
     for option in sorted((CONF / "hydra" / "launcher").glob("*.yaml")):
-        found += [(entry_point, "hydra/launcher", option.stem) for entry_point in ("rlhf", "train")]
+        found += [(entry_point, "hydra/launcher", option.stem) for entry_point in ENTRY_POINTS]
     return found
 
 
 def choice_override(group: str, option: str) -> str:
-    return {"eval": f"+eval@final_eval.x={option}", "debug": f"+debug={option}"}.get(group, f"{group}={option}")
+    return {"eval": f"+eval@final_eval.x={option}", "debug": f"+debug={option}",
+            "strategy": f"+strategy={option}"}.get(group, f"{group}={option}")
 
 
 @pytest.mark.parametrize("entry_point, group, option", group_choices())

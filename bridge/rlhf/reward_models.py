@@ -219,6 +219,12 @@ class RewardEnsemble(nn.Module):
         first, second = first.to(self.device), second.to(self.device)
         return torch.stack([torch.sigmoid(m.returns(first) - m.returns(second)) for m in self.members]).cpu()
 
+    @torch.no_grad()
+    def member_returns(self, batch: EpisodeBatch) -> torch.Tensor:
+        """Every member's discounted return of every episode of ``batch``, shape ``(L, E)``, on the CPU."""
+        batch = batch.to(self.device)
+        return torch.stack([m.returns(batch) for m in self.members]).cpu()
+
     def preference_metrics(self, first: EpisodeBatch, second: EpisodeBatch, labels: torch.Tensor) -> dict[str, float]:
         """``accuracy``: how often the members' mean ``P(first ≻ second)`` is on the side of the hard ``labels``;
         for an ensemble, ``p_variance``: the mean over the pairs of the members' variance of that probability."""

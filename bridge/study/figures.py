@@ -105,3 +105,35 @@ def plot_label_efficiency(lines: Sequence[Line], path: Path) -> None:
     axes[0].legend(fontsize=8)
     fig.suptitle("Label efficiency: mean ± SE over seeds, per query strategy")
     fig.savefig(path, dpi=110)
+
+
+def plot_reward_study(studies: dict[str, Sequence], path: Path) -> None:
+    """The reward study (:mod:`bridge.study.reward_study`): held-out exact success and regret against the number
+    of labels on a log scale, a line per strategy with ±SE error bars over seeds, a row of panels per study."""
+    from bridge.study.reward_study import MEASURES as STUDY_MEASURES
+
+    shown = ("success", "regret")
+    fig = Figure(figsize=(5.2 * len(shown), 4.2 * len(studies)), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(studies), len(shown), squeeze=False)
+    for row, (name, curves) in zip(axes, studies.items()):
+        budgets = sorted({b for c in curves for b in c.budgets})
+        for ax, measure in zip(row, shown):
+            for i, curve in enumerate(curves):
+                nudge = 1.03 ** (i - (len(curves) - 1) / 2)
+                points = [(b, curve.estimate(measure, b)) for b in budgets if curve.values.get(measure, {}).get(b)]
+                if not points:
+                    continue
+                x = np.array([b for b, _ in points], dtype=float) * nudge
+                ax.errorbar(x, [e.mean for _, e in points], yerr=np.nan_to_num([e.se for _, e in points]), marker="o",
+                            markersize=4, capsize=3, label=f"{curve.strategy} (n = {len(curve.seeds)})")
+            ax.set_xscale("log")
+            ax.set_xticks(budgets, [str(b) for b in budgets])
+            ax.xaxis.set_minor_locator(NullLocator())
+            ax.set(xlabel="labels", title=STUDY_MEASURES[measure][1] + (f"\n{name}" if name else ""))
+            if measure == "success":
+                ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+        row[0].legend(fontsize=8)
+    fig.suptitle("The reward alone, judged exactly: mean ± SE over seeds, per query strategy")
+    fig.savefig(path, dpi=110)

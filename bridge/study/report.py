@@ -1,6 +1,7 @@
-"""The report's Table 2, Table 3, Figure 8 and Figure 9 regenerated from MLflow runs, mean ± SE over seeds, and
-the label-efficiency figure and table where the runs hold such a study: ``report.md`` and its PNGs, written to
-a folder and logged to the sweeps' parent runs."""
+"""The report's Table 2, Table 3, Figure 8 and Figure 9 regenerated from MLflow runs, mean ± SE over seeds, the
+label-efficiency figure and table where the runs hold such a study, and the reward study's figure, table and
+tests where they hold runs of launch/reward_only.py: ``report.md`` and its PNGs, written to a folder and logged to
+the sweeps' parent runs."""
 
 from __future__ import annotations
 
@@ -10,11 +11,12 @@ from pathlib import Path
 from typing import Sequence
 
 from bridge.study.curves import ROUND_METRIC, TRAINING_SUCCESS, Curve, logged_gaps, round_curves, training_curves
-from bridge.study.figures import plot_figure8, plot_figure9, plot_label_efficiency
+from bridge.study.figures import plot_figure8, plot_figure9, plot_label_efficiency, plot_reward_study
 from bridge.study.label_efficiency import (
     LABELS_KEY, POINTS_FILE, Line, label_efficiency, markdown_label_efficiency, merge_points, read_all_points,
     split_studies, write_points,
 )
+from bridge.study.reward_study import is_reward_only, markdown_study, markdown_tests, pair_tests, reward_studies
 from bridge.study.rows import PROJECT_ROOT, ReportConfiguration, report_configurations
 from bridge.study.tables import (
     RETURN, SUCCESS, GapSuccessTable, Table2Row, Table3Row, markdown_configurations, markdown_differences,
@@ -23,6 +25,7 @@ from bridge.study.tables import (
 from bridge.tracking.runs import ReportError, Selection, publishable_uri
 
 LABEL_EFFICIENCY_FIGURE = "label_efficiency.png"
+REWARD_STUDY_FIGURE = "reward_study.png"
 
 
 @dataclasses.dataclass
@@ -62,7 +65,8 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
     notes = list(selection.notes)
     params = {r.run_id: dict(client.get_run(r.run_id).data.params) for r in selection.runs}
     earlier = read_all_points(points)
-    studies, others = split_studies(selection.runs, params, earlier)
+    rewards = reward_studies(client, selection.runs, params, notes)
+    studies, others = split_studies([r for r in selection.runs if not is_reward_only(r)], params, earlier)
     lines = label_efficiency(studies, notes)
     if points:
         lines = merge_points(lines, earlier, notes, ", ".join(Path(p).name for p in points))
@@ -74,14 +78,16 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
     f8 = round_curves(client, configs, round_metric)
     gaps = logged_gaps(others)
     f9 = [(c.label, curves) for c in configs if (curves := training_curves(client, c, gaps))]
-    measured = any(v.n for line in lines for p in line.points for v in p.values.values())
+    measured = any(v.n for line in lines for p in line.points for v in p.values.values()) or any(
+        c.values for curves in rewards.values() for c in curves)
     if not (t2 or t3 or f8 or f9 or measured):
         raise ReportError(f"none of the {len(selection.runs)} runs logged {RETURN}, {SUCCESS}, final/w_*, "
                           f"{round_metric} or {TRAINING_SUCCESS}<gap>: are these runs of launch/train.py or "
                           "launch/rlhf.py, and did they get to their final evaluation?")
     # A published report names the store relative to the project, not by a path on the machine it was made on.
     store = publishable_uri(selection.tracking_uri, PROJECT_ROOT)
-    title = "Seed replication: the report's Table 2, Table 3, Figures 8 and 9" if others else "Label efficiency"
+    title = ("Seed replication: the report's Table 2, Table 3, Figures 8 and 9" if others else
+             "Label efficiency" if lines else "The reward study")
     sections = [
         f"# {title}",
         f"Runs: {len(selection.runs)} from {selection.source} at {store}"
@@ -95,6 +101,8 @@ def write_report(client, selection: Selection, out_dir: Path, round_metric: str 
         sections += _replication_sections(configs, t2, t3, per_gap, f8, f9, round_metric, out_dir, files)
     if lines:
         sections += _label_efficiency_sections(lines, out_dir, files)
+    if any(c.values for curves in rewards.values() for c in curves):
+        sections += _reward_study_sections(rewards, out_dir, files)
     if others:
         sections += ["## Configurations", markdown_configurations(configs)]
     if notes:
@@ -147,6 +155,24 @@ def _replication_sections(configs: list[ReportConfiguration], t2: list[Table2Row
                      "![Figure 9](figure9.png)"]
     else:
         sections += ["## Figure 9", f"No run logged {TRAINING_SUCCESS}<gap>."]
+    return sections
+
+
+def _reward_study_sections(studies: dict, out_dir: Path, files: list[Path]) -> list[str]:
+    """The reward study's figure (drawn into ``out_dir``, added to ``files``), its table and its tests."""
+    plot_reward_study(studies, out_dir / REWARD_STUDY_FIGURE)
+    files.append(out_dir / REWARD_STUDY_FIGURE)
+    sections = ["## The reward alone, judged exactly",
+                "Each strategy's reward learnt from its seed's recorded pool with no policy (launch/reward_only.py), "
+                "judged on every episode of every held-out task: the share of tasks whose learned optimum is a "
+                "bridge, and its regret under θ*. Mean ± SE over seeds; seeds share their pool across strategies, "
+                "so pairs are tested seed by seed (paired t-test, Holm-corrected over the pairs of a budget).",
+                f"![The reward study]({REWARD_STUDY_FIGURE})"]
+    for name, curves in studies.items():
+        sections += [f"### {name or 'reward study'}", markdown_study(curves),
+                     "Pairs whose held-out exact success differs (Holm-adjusted p < 0.05; in brackets the "
+                     "difference the study resolves, 2.8 × the median SE of the paired differences):",
+                     markdown_tests(pair_tests(curves))]
     return sections
 
 

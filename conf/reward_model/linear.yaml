@@ -4,7 +4,7 @@ defaults:
   - linear_schema
   - _self_
 
-ensemble_size: null       # reward models; null: what the query strategy needs (3 for disagreement, entropy, info_gain; else 1)
+ensemble_size: null       # reward models; null: what the query strategy needs (3 for disagreement, entropy, info_gain; 10 for idrl; else 1)
 model:
   _target_: bridge.rlhf.reward_models.LinearRewardModel
   normalisation: report   # report: zero mean, ‖w‖ = 5.40 | ball: ‖w‖ ≤ 5.40 (the original code) | none

@@ -1,0 +1,8 @@
+# @package _global_
+# A query strategy with the size of its ensemble, as one choice a sweep can vary: +strategy=disagreement
+defaults:
+  - override /query: disagreement
+  - _self_
+
+reward_model:
+  ensemble_size: 3
