@@ -16,7 +16,7 @@ from composing import job as job_of
 
 ROOT = Path(__file__).resolve().parents[1]
 STRATEGIES = ("random", "disagreement", "entropy", "info_gain")
-BUDGETS = (25, 50, 100, 200, 400)
+BUDGETS = (25, 100, 400)
 
 
 @pytest.fixture
@@ -47,7 +47,7 @@ def test_the_preset_sweeps_budgets_strategies_and_seeds_and_the_command_line_see
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
-def test_every_job_is_trained_like_general_with_one_ensemble_and_a_name_of_its_own(strategy, compose_job):
+def test_every_job_is_trained_like_general_with_one_ensemble_and_a_name_of_its_own(strategy, compose_job, compose):
     from hydra.utils import instantiate
 
     from bridge.experiment import ensemble_size, make_ensemble, make_loop_config, make_reward_trainer
@@ -63,9 +63,9 @@ def test_every_job_is_trained_like_general_with_one_ensemble_and_a_name_of_its_o
     assert cfg.reward_model.ensemble_size == 3 and cfg.reward_model.model._target_.endswith("LinearRewardModel")
     reward = make_reward_trainer(cfg, make_ensemble(cfg, ensemble_size(cfg, query)))
     assert reward.settings.buffer >= max(BUDGETS)  # every label is fitted on
-    loop = make_loop_config(cfg)
-    assert loop.policy_episodes < 1000 and loop.final.total_episodes < 20000  # the reduced budget, below the defaults
-    assert cfg.schedule.rounds == 6 and "report_row" not in cfg
+    loop, general = make_loop_config(cfg), make_loop_config(compose("rlhf", "+experiment=general"))
+    assert loop.policy_episodes == general.policy_episodes and loop.final == general.final  # the loop's full budget
+    assert cfg.agent.name == "egocentric" and "report_row" not in cfg
 
 
 # Fabricated runs: (strategy, budget) → per seed (heldout success, heldout return, heldout optimum, cosine).
