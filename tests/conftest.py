@@ -52,7 +52,7 @@ def recorder():
 # a few seconds on 2 cores is marked ``@pytest.mark.slow`` where it is defined.
 END_TO_END_FILES = {"test_slurm.py", "test_cluster_store.py", "test_mlflow_ui.py", "test_feedback_e2e.py",
                     "test_sweep_jobs.py", "test_train_launch.py", "test_rlhf_launch.py", "test_sweep.py",
-                    "test_judge_reward.py"}
+                    "test_judge_reward.py", "test_reward_only_launch.py"}
 
 
 def pytest_collection_modifyitems(config, items):
