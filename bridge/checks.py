@@ -198,8 +198,15 @@ def check_before_work(cfg: DictConfig, entry_point: str):
         if cfg.get("reward_model") is not None:
             from bridge.rlhf.queries import ensemble_size
 
-            with building("reward_model.ensemble_size", cfg.reward_model.get("ensemble_size")):
-                ensemble_size(cfg.reward_model.get("ensemble_size"), query)
+            requested = cfg.reward_model.get("ensemble_size")
+            with building("reward_model.ensemble_size", requested):
+                size = ensemble_size(requested, query)
+            bonus = OmegaConf.select(cfg, "rlhf.exploration_bonus", default=None)
+            if bonus is not None:  # RUNE's bonus is the members' disagreement
+                from bridge.rlhf.exploration import check_ensemble
+
+                with building("reward_model.ensemble_size", requested):
+                    check_ensemble(bonus, size, shown=None if requested is not None else "null")
     if cfg.get("reward_model") is not None and cfg.reward_model.get("trainer") is not None:
         from bridge.rlhf.reward_training import RewardTraining
 

@@ -247,7 +247,7 @@ RESUMABLE_CHANGES = ("progress", "threads", "device", "mlflow.", "report_row", "
 # Settings added after runs were started, with the value those runs had without the key: such a run goes on.
 ADDED_SETTINGS = {"reward_model.model.outcome": "joined", "reward_model.trainer.outcome_lr": "None",
                   "reward_model.trainer.init": "continue", "rlhf.final_policy": "continue",
-                  "feedback.wait_seconds": "None"}
+                  "feedback.wait_seconds": "None", "rlhf.exploration_bonus": "0.0", "rlhf.exploration_decay": "0.0001"}
 RUN_CONFIG = "run_config.yaml"
 
 

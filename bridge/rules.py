@@ -135,6 +135,8 @@ RULES: dict[str, Rule] = {
     "rlhf.policy_episodes": whole(0), "rlhf.relabel": boolean(), "rlhf.final_policy": choice("continue", "fresh"),
     "rlhf.checkpoint_every": COUNT, "rlhf.eval_episodes": EPISODES, "rlhf.heldout_pairs": whole(0), "rlhf.gamma": DISCOUNT,
     "rlhf.judge": boolean(), "rlhf.judge_tasks": whole(1, optional=True),
+    # β_0 (also against the ensemble's size: bridge.rlhf.exploration.check_ensemble) and its decay per transition.
+    "rlhf.exploration_bonus": number(0, 1000), "rlhf.exploration_decay": PROBABILITY,
     "agent.sac.gamma": SHARE, "agent.sac.batch_size": whole(1, 65536), "agent.sac.lr": RATE,
     "agent.sac.weight_decay": DECAY,
     "agent.sac.tau": SHARE, "agent.sac.alpha_init": number(0, 100, low_open=True), "agent.sac.alpha_lr": RATE,

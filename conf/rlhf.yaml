@@ -32,6 +32,8 @@ rlhf:
   heldout_pairs: 200          # random-play pairs labelled by θ*, for preference accuracy
   judge: true                 # each round's reward judged exactly on every episode of the tasks (reward_exact/*)
   judge_tasks: null           # ... on at most this many tasks of each part, a fixed sample (null: all)
+  exploration_bonus: 0.0      # RUNE's β_0: the policy is paid the members' mean + β·std (0: off; ≥ 2 members)
+  exploration_decay: 1.0e-4   # ρ: β = β_0·(1 − ρ)^t after t policy transitions
   gamma: ${agent.sac.gamma}
 
 final_train:                  # SAC on the final reward after the last round: the keys of train.* (conf/train.yaml)

@@ -2,7 +2,8 @@
 
 Per round: generate episodes with the sampled policy → pair them (query strategy) → label them (feedback
 source) → fit the reward models on the last N comparisons → relabel the replay buffer → improve the policy
-with SAC on the current reward. After the last round: train on the final reward and evaluate greedily
+with SAC on the current reward (with ``rlhf.exploration_bonus``, plus RUNE's bonus: the members' disagreement,
+:mod:`bridge.rlhf.exploration`). After the last round: train on the final reward and evaluate greedily
 (the evaluation protocols, run by the caller). Every round is seeded from ``(seed, round)`` and checkpointed at its end, so a killed run resumes
 at the start of the round it was in and ends as an uninterrupted run would. A run asked to stop (``should_stop``,
 a Slurm pre-emption) stops between SAC updates instead, checkpoints mid-round and, resumed, continues that
@@ -26,6 +27,7 @@ from bridge.agents.checkpoint import load_checkpoint, save_checkpoint
 from bridge.agents.evaluate import evaluate, gap_metrics, play_episodes, policy_logits
 from bridge.agents.sac import SACAgent
 from bridge.agents.training import ForwardTrainer, NullTracker, Progress, TrainConfig, Tracker, TrainingStopped
+from bridge.rlhf.exploration import ExplorationReward, check_ensemble, exploration_beta
 from bridge.rlhf.judge import ExactJudge, judge_metrics
 from bridge.rlhf.loop_config import RLHFConfig, policy_schedule, round_seed
 from bridge.rlhf.teachers import FeedbackSource, heldout_pairs
@@ -70,7 +72,8 @@ class RLHFLoop:
 
     Args:
         agent: the SAC learner, continued across rounds.
-        reward: the reward model(s) with their trainer (``reward.ensemble``: their mean rewards the policy).
+        reward: the reward model(s) with their trainer (``reward.ensemble``: their mean rewards the policy, plus
+            β times their standard deviation with ``cfg.exploration_bonus``: :attr:`policy_reward`).
         query: pairs episodes. feedback: labels pairs. counts: queries per round (the schedule).
         make_env: ``(seed, reward) -> BridgeEnv`` for policy training.
         cfg: the loop's settings. settings: the task (its gaps are drawn from and evaluated).
@@ -99,6 +102,11 @@ class RLHFLoop:
         self.heldout = heldout_pairs(settings, cfg.heldout_pairs, cfg.gamma, [seed, 999_999], self.cache,
                                      self.ensemble.needs_observations)
         self.seconds: dict[str, float] = {}  # the current round's wall-clock per stage (``time/<stage>_s``)
+        self.training: ForwardTrainer | None = None  # the SAC training in progress, if any
+        self.exploration: ExplorationReward | None = None  # RUNE's reward, with cfg.exploration_bonus
+        if cfg.exploration_bonus:
+            check_ensemble(cfg.exploration_bonus, len(self.ensemble.members))
+            self.exploration = ExplorationReward(self.ensemble, lambda: self.exploration_beta)
 
     @contextlib.contextmanager
     def _timed(self, stage: str):
@@ -193,7 +201,7 @@ class RLHFLoop:
             loss = self.reward.fit_round(self.preferences.comparisons, self.cfg.gamma, rng)
         with self._timed("relabel"):
             if self.cfg.relabel:
-                self.agent.relabel(self.ensemble)
+                self.agent.relabel(self.policy_reward)
             else:
                 self.agent.buffer.empty()
         return loss, answered
@@ -224,7 +232,7 @@ class RLHFLoop:
             self.save_checkpoint()
             log.info("checkpoint of %s at %d episodes", self._stage_name(stage), trainer.progress.episodes)
 
-        trainer = ForwardTrainer(self.agent, lambda s: self.make_env(s, self.ensemble), schedule, self.settings,
+        trainer = ForwardTrainer(self.agent, lambda s: self.make_env(s, self.policy_reward), schedule, self.settings,
                                  tracker=OffsetTracker(self.tracker, self.state.frames, self.state.episodes),
                                  seed=seed, should_stop=self.should_stop, save=save)
         if self._resuming(stage):
@@ -235,7 +243,11 @@ class RLHFLoop:
             torch.set_rng_state(stopped["torch_rng"])
             log.info("continuing the policy improvement of %s at %d episodes", self._stage_name(stage),
                      trainer.progress.episodes)
-        trainer.run(evaluate_at_end=schedule.stop_at_success is not None)  # stopped, it raises after its checkpoint
+        self.training = trainer
+        try:
+            trainer.run(evaluate_at_end=schedule.stop_at_success is not None)  # stopped, it raises after its checkpoint
+        finally:
+            self.training = None
         self.state.stopped = None
         self.state.frames += trainer.progress.frames
         self.state.episodes += trainer.progress.episodes
@@ -247,6 +259,29 @@ class RLHFLoop:
 
     def _stage_name(self, stage: int | None) -> str:
         return f"round {stage}" if stage is not None and stage < len(self.counts) else "the final training"
+
+    @property
+    def policy_frames(self) -> int:
+        """The policy's transitions so far: the finished trainings' (``state.frames``) and the current one's."""
+        return self.state.frames + (self.training.progress.frames if self.training is not None else 0)
+
+    @property
+    def exploration_beta(self) -> float:
+        """RUNE's β now, ``β_0 (1 − ρ)^t`` at ``t`` = :attr:`policy_frames` (0 without the bonus).
+
+        It depends on checkpointed counts only, so a resumed run goes on with the same β. A training reads it at
+        every environment step, so it is constant over a batch of collected transitions (``frames_per_batch``) and
+        decays from batch to batch; the relabelling after a fit reads it at the frames of that round's start, and
+        the transitions collected since keep the β of their collection until the next relabelling. The final
+        training goes on decaying it.
+        """
+        return exploration_beta(self.cfg.exploration_bonus, self.cfg.exploration_decay, self.policy_frames)
+
+    @property
+    def policy_reward(self):
+        """What the policy is trained on: the ensemble's mean reward, plus RUNE's bonus with
+        ``cfg.exploration_bonus`` (the preference fit, the queries and the judge see the mean alone)."""
+        return self.ensemble if self.exploration is None else self.exploration
 
     @property
     def labels_used(self) -> int:
@@ -264,9 +299,10 @@ class RLHFLoop:
         training's wall-clock (``time/final_policy_s``) and whether it stopped on a plateau (``final/plateaued``:
         1 when ``final_train.patience`` stopped it, 0 when it was solved or spent its budget).
 
-        Also logs ``labels/used`` (:attr:`labels_used`) and ``labels/missing`` (:attr:`labels_missing`), with a
-        warning when queries went unanswered, and a louder one when no label was used at all (the final reward
-        is then the reward models' initial one).
+        With the exploration bonus, that training goes on with it, decaying, and ``final/exploration_beta`` is its
+        β at the end. Also logs ``labels/used`` (:attr:`labels_used`) and ``labels/missing``
+        (:attr:`labels_missing`), with a warning when queries went unanswered, and a louder one when no label was
+        used at all (the final reward is then the reward models' initial one).
         """
         metrics = {}
         if not self.labels_used:
@@ -290,6 +326,8 @@ class RLHFLoop:
         metrics.update({f"final/{k}": v for k, v in self.reward_metrics().items()})
         if self.cfg.judge:
             metrics.update(judge_metrics(self.exact_judge.judge(self.ensemble), prefix="final/reward_exact"))
+        if self.exploration is not None:
+            metrics["final/exploration_beta"] = self.exploration_beta
         metrics.update({"final/frames": self.state.frames, "final/episodes": self.state.episodes,
                         "final/queries": len(self.preferences), "labels/used": self.labels_used,
                         "labels/missing": self.labels_missing})
@@ -312,7 +350,8 @@ class RLHFLoop:
 
     def round_metrics(self, k: int, loss: float, n_answered: int) -> dict[str, float]:
         """What MLflow shows per round: the reward's coefficients, spread and accuracy, queries (with what the
-        query strategy measured on its candidates), the policy per gap."""
+        query strategy measured on its candidates), the policy per gap; with the exploration bonus, its β at the
+        round's end (``policy/exploration_beta``, at ``policy/frames``)."""
         metrics = {f"reward/{name}": v for name, v in self.reward_metrics().items()}
         metrics["reward/loss"] = loss
         metrics.update({f"queries/{name}": v for name, v in self.query.statistics.items()})
@@ -320,6 +359,8 @@ class RLHFLoop:
                         "queries/pending": self.feedback.pending(), "policy/frames": self.state.frames})
         if self.agent.target_lower_bound is not None:
             metrics["policy/target_lower_bound"] = self.agent.target_lower_bound
+        if self.exploration is not None:  # at policy/frames: the β of the next round's relabelling
+            metrics["policy/exploration_beta"] = self.exploration_beta
         logits = policy_logits(self.agent.actor)
         for mode, greedy, episodes in (("sampled", False, self.cfg.eval_episodes), ("greedy", True, 1)):
             results = evaluate(logits, self.settings, episodes, greedy=greedy, seed=self.seed + k, gamma=self.cfg.gamma,

@@ -8,6 +8,7 @@ reward's fit is :class:`bridge.rlhf.reward_training.RewardTraining`'s and the qu
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from bridge.agents.training import TrainConfig
 
@@ -43,6 +44,13 @@ class RLHFConfig:
         judge: judge every round's reward exactly on the family's tasks (``reward_exact/*``,
             :class:`bridge.rlhf.judge.ExactJudge`; a measurement only). judge_tasks: at most this many tasks of
             each part, a fixed sample (``None``: every task).
+        exploration_bonus: RUNE's β_0 (Liang et al. 2022, :mod:`bridge.rlhf.exploration`): the policy is trained
+            on the members' mean reward plus β_t times their standard deviation, ``β_t = β_0 (1 − ρ)^t`` after
+            ``t`` policy transitions (the rounds' and the final training's). 0, the default, is off: the loop is
+            the report's, bit for bit. Needs an ensemble of two or more members. The paper's β_0: 0.05.
+        exploration_decay: ρ, per policy transition. The paper searched {1e-3, 1e-4, 1e-5} (its released code's
+            default is 1e-5, for runs of a million transitions); the default 1e-4 halves β every ln 2 / ρ ≈ 6 900
+            transitions, within a few rounds of this project's shorter runs.
     """
 
     policy_episodes: int = 1000
@@ -56,10 +64,16 @@ class RLHFConfig:
     gamma: float = 0.9
     judge: bool = True
     judge_tasks: int | None = None
+    exploration_bonus: float = 0.0
+    exploration_decay: float = 1e-4
 
     def __post_init__(self):
         if self.final_policy not in STARTS:
             raise ValueError(f"rlhf.final_policy={self.final_policy!r}: allowed are {', '.join(map(repr, STARTS))}")
+        if not (isinstance(self.exploration_bonus, (int, float)) and 0 <= self.exploration_bonus < math.inf):
+            raise ValueError(f"rlhf.exploration_bonus={self.exploration_bonus}: allowed: a number ≥ 0 (0: off)")
+        if not (isinstance(self.exploration_decay, (int, float)) and 0 <= self.exploration_decay <= 1):
+            raise ValueError(f"rlhf.exploration_decay={self.exploration_decay}: allowed: a number in [0, 1]")
 
 
 def policy_schedule(episodes: int, checkpoint_every: int) -> TrainConfig:

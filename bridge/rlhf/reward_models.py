@@ -210,8 +210,13 @@ class RewardEnsemble(nn.Module):
         return module_device(self)
 
     def forward(self, features: torch.Tensor, next_observation: torch.Tensor | None = None) -> torch.Tensor:
-        """The mean reward of the members (what the policy is trained on)."""
-        return torch.stack([m(features, next_observation) for m in self.members]).mean(0)
+        """The mean reward of the members (what the policy is trained on; with ``rlhf.exploration_bonus``, plus
+        their spread: :class:`bridge.rlhf.exploration.ExplorationReward`)."""
+        return self.member_rewards(features, next_observation).mean(0)
+
+    def member_rewards(self, features: torch.Tensor, next_observation: torch.Tensor | None = None) -> torch.Tensor:
+        """Every member's reward of each transition, shape ``(L, ...)``."""
+        return torch.stack([m(features, next_observation) for m in self.members])
 
     @torch.no_grad()
     def preference_probabilities(self, first: EpisodeBatch, second: EpisodeBatch) -> torch.Tensor:
