@@ -19,7 +19,8 @@ from bridge.rlhf.exploration import ExplorationReward, check_ensemble, explorati
 from bridge.rlhf.loop_config import RLHFConfig
 from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble
 from bridge.sim import NUM_FEATURES
-from composing import compose, job
+import composing
+from composing import job
 
 ROOT = Path(__file__).resolve().parents[1]
 # A loop of about a second: +debug=rlhf (3 rounds of 12 episodes), three members, no exact judge.
@@ -101,7 +102,7 @@ def tiny_loop(run_dir, *overrides, without_keys=False, should_stop=None, on_roun
                                    make_reward_trainer, task_settings)
     from bridge.rlhf.loop import RLHFLoop
 
-    cfg = compose("rlhf", *TINY, *overrides)
+    cfg = composing.compose("rlhf", *TINY, *overrides)
     torch.manual_seed(cfg.seed)  # as launch/rlhf.py, before the networks are drawn
     query = instantiate(cfg.query)
     reward = make_reward_trainer(cfg, make_ensemble(cfg, ensemble_size(cfg, query)))
@@ -193,8 +194,9 @@ def test_with_the_bonus_the_policy_is_paid_mean_plus_decaying_spread_and_trains_
     # a round too); the queries score the mean.
     assert on.paid_by and all(isinstance(r, ExplorationReward) and r.ensemble is on.ensemble for r in on.paid_by)
     assert on.paid_by[0].beta == on.exploration_beta == final
-    assert on.betas[0] == 0.5 and all(a >= b for a, b in zip(on.betas, on.betas[1:])) and on.betas[-1] < final * 1.1
-    assert len(set(on.betas)) > len(betas) + 1
+    assert on.betas[0] == 0.5 and all(a >= b for a, b in zip(on.betas, on.betas[1:]))
+    assert len(set(on.betas)) > len(betas) + 1  # more values than the rounds' and the final training's starts
+    assert on.betas[-1] == exploration_beta(0.5, 1e-3, on.state.frames - 64)  # the last batch of 64 transitions
     assert len(on.relabelled_by) == 3 and all(r is on.exploration for r in on.relabelled_by + on.paid_by)
     assert all(r is on.ensemble for r in on.scored)
     assert len(off.relabelled_by) == 3 and all(r is off.ensemble for r in off.paid_by + off.scored + off.relabelled_by)
@@ -273,7 +275,7 @@ def test_a_run_resumed_with_the_bonus_goes_on_with_the_same_beta(runs, tmp_path)
     (["reward_model.ensemble_size=1", "rlhf.exploration_bonus=0.1"], "reward_model.ensemble_size=1: "),
     (["rlhf.exploration_bonus=0.1"], "reward_model.ensemble_size=null (1 reward model): "),  # query=random's own
 ])
-def test_a_bonus_on_one_reward_model_is_refused_in_one_line_before_any_work(overrides, shown):
+def test_a_bonus_on_one_reward_model_is_refused_in_one_line_before_any_work(overrides, shown, compose):
     with pytest.raises(ConfigError) as caught:
         check_before_work(job(compose("rlhf", *overrides, hydra=True)), "rlhf")
     error = caught.value
@@ -287,7 +289,7 @@ def test_a_bonus_on_one_reward_model_is_refused_in_one_line_before_any_work(over
 
 @pytest.mark.parametrize("key, value", [("rlhf.exploration_bonus", "-0.1"), ("rlhf.exploration_bonus", "nan"),
                                         ("rlhf.exploration_decay", "-1e-4"), ("rlhf.exploration_decay", "1.5")])
-def test_a_negative_bonus_or_a_decay_outside_0_1_is_refused_naming_its_key(key, value):
+def test_a_negative_bonus_or_a_decay_outside_0_1_is_refused_naming_its_key(key, value, compose):
     with pytest.raises(ConfigError) as caught:
         check_before_work(job(compose("rlhf", "reward_model.ensemble_size=3", f"{key}={value}", hydra=True)), "rlhf")
     assert caught.value.key == key and "\n" not in str(caught.value)
