@@ -268,12 +268,13 @@ def log_run_artifacts(tracker: MlflowRun, run_dir: Path, files: Mapping[str, str
 
 
 # Settings a resumed run may change: display, threads, the device, how long forward RL goes on, how often to
-# checkpoint, how many episodes the RLHF final training's probe plays and how long it waits on a plateau (a run
+# checkpoint, how many episodes the RLHF final training's probe plays and how long it waits on a plateau, whether
+# and on how many tasks the exact judge measures the reward (rlhf.judge, rlhf.judge_tasks: a measurement only; a run
 # started before those keys existed goes on, with the current values), and the preset's guard on its entry point
 # (a run started before a preset had one goes on).
 RESUMABLE_CHANGES = ("progress", "threads", "device", "mlflow.", "report_row", "entry_point", "train.total_frames", "train.total_episodes",
                      "train.stop_at_success", "train.patience", "train.eval_every", "train.checkpoint_every",
-                     "rlhf.checkpoint_every", "final_train.eval_episodes", "final_train.patience")
+                     "rlhf.checkpoint_every", "final_train.eval_episodes", "final_train.patience", "rlhf.judge")
 # Settings added after runs were started, with the value those runs had without the key: such a run goes on.
 ADDED_SETTINGS = {"reward_model.model.outcome": "joined", "reward_model.trainer.outcome_lr": "None",
                   "reward_model.trainer.init": "continue", "rlhf.final_policy": "continue",

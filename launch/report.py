@@ -1,10 +1,10 @@
 """The report's Table 2, Table 3, Figures 8 and 9 from MLflow runs, mean ± standard error over seeds, and the
 label-efficiency figure where the runs hold such a study.
 
-    python launch/report.py                                         # every finished run of both experiments
+    python launch/report.py                                         # every finished run of the three experiments
     python launch/report.py --parent outputs/rlhf-sweeps/2026-01-31_10-00-00 --parent <run id>
     python launch/report.py --experiment bridge-rlhf --out docs/replication
-    python launch/report.py --parent <sweep of 50 labels> --points docs/results/label-efficiency/label_efficiency.csv
+    python launch/report.py --parent <sweep of 50 labels> --points <an earlier report>/label_efficiency.csv
 
 Writes ``report.md``, ``figure8.png`` and ``figure9.png`` into ``--out`` and, for each ``--parent`` (a sweep
 folder or a parent run id), as artifacts of that parent run (``report/``). Runs that differ only in their

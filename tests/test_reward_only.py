@@ -113,6 +113,7 @@ def test_labels_teach_the_reward_what_theta_star_prefers(tmp_path, pool, judge, 
     run.run()
     taus = {step: m["reward_exact/train_tau"] for step, m in recorder.logged if "reward_exact/train_tau" in m}
     assert sorted(taus) == [4, 60]
+    assert all(m["reward_exact/train_tasks"] == 2 for _, m in recorder.logged if "reward_exact/train_tau" in m)
     assert taus[60] > np.mean([j.tau for j in untrained]) + 0.2
     assert recorder.logged[-1][1]["labels/used"] == 60 and "final/reward_exact/train_success" in recorder.logged[-1][1]
 

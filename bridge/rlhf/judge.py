@@ -275,7 +275,8 @@ class ExactJudge:
 
 def judge_metrics(judgements: Sequence[CellJudgement], prefix: str = "reward_exact") -> dict[str, float]:
     """``<prefix>/<part>_success_gap<g>`` (and regret, tau, accuracy) per gap, and per part the means over its
-    gaps: ``<prefix>/<part>_success``, ``<prefix>/<part>_regret``, ``<prefix>/<part>_tau``."""
+    gaps: ``<prefix>/<part>_success``, ``<prefix>/<part>_regret``, ``<prefix>/<part>_tau``, with
+    ``<prefix>/<part>_tasks``, the tasks (with a bridge) those rest on."""
     summaries, out = summarise(judgements), {}
     for s in summaries:
         for name in ("success", "regret", "tau", "accuracy"):
@@ -284,4 +285,5 @@ def judge_metrics(judgements: Sequence[CellJudgement], prefix: str = "reward_exa
         mine = [s for s in summaries if s.part == part]
         for name in ("success", "regret", "tau"):
             out[f"{prefix}/{part}_{name}"] = float(np.nanmean([getattr(s, name) for s in mine]))
+        out[f"{prefix}/{part}_tasks"] = float(sum(s.cells for s in mine))
     return out

@@ -116,11 +116,11 @@ def plot_reward_study(studies: dict[str, Sequence], path: Path) -> None:
     fig = Figure(figsize=(5.2 * len(shown), 4.2 * len(studies)), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(studies), len(shown), squeeze=False)
-    for row, (name, curves) in zip(axes, studies.items()):
+    for i, (row, (name, curves)) in enumerate(zip(axes, studies.items())):
         budgets = sorted({b for c in curves for b in c.budgets})
         for ax, measure in zip(row, shown):
-            for i, curve in enumerate(curves):
-                nudge = 1.03 ** (i - (len(curves) - 1) / 2)
+            for k, curve in enumerate(curves):
+                nudge = 1.03 ** (k - (len(curves) - 1) / 2)
                 points = [(b, curve.estimate(measure, b)) for b in budgets if curve.values.get(measure, {}).get(b)]
                 if not points:
                     continue
@@ -130,10 +130,12 @@ def plot_reward_study(studies: dict[str, Sequence], path: Path) -> None:
             ax.set_xscale("log")
             ax.set_xticks(budgets, [str(b) for b in budgets])
             ax.xaxis.set_minor_locator(NullLocator())
-            ax.set(xlabel="labels", title=STUDY_MEASURES[measure][1] + (f"\n{name}" if name else ""))
+            ax.set(xlabel="labels", title=STUDY_MEASURES[measure][1] + (f" ({i + 1})" if len(studies) > 1 else ""))
             if measure == "success":
                 ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
         row[0].legend(fontsize=8)
-    fig.suptitle("The reward alone, judged exactly: mean ± SE over seeds, per query strategy")
+    names = [f"({i + 1}) {name}" if len(studies) > 1 else name for i, name in enumerate(studies)]
+    fig.suptitle("The reward alone, judged exactly: mean ± SE over seeds, per query strategy\n" + "; ".join(names),
+                 fontsize=10)
     fig.savefig(path, dpi=110)

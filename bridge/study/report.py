@@ -16,7 +16,8 @@ from bridge.study.label_efficiency import (
     LABELS_KEY, POINTS_FILE, Line, label_efficiency, markdown_label_efficiency, merge_points, read_all_points,
     split_studies, write_points,
 )
-from bridge.study.reward_study import is_reward_only, markdown_study, markdown_tests, pair_tests, reward_studies
+from bridge.study.reward_study import (is_reward_only, markdown_study, markdown_tests, pair_tests, rests_on,
+                                      reward_studies)
 from bridge.study.rows import PROJECT_ROOT, ReportConfiguration, report_configurations
 from bridge.study.tables import (
     RETURN, SUCCESS, GapSuccessTable, Table2Row, Table3Row, markdown_configurations, markdown_differences,
@@ -169,10 +170,11 @@ def _reward_study_sections(studies: dict, out_dir: Path, files: list[Path]) -> l
                 "so pairs are tested seed by seed (paired t-test, Holm-corrected over the pairs of a budget).",
                 f"![The reward study]({REWARD_STUDY_FIGURE})"]
     for name, curves in studies.items():
-        sections += [f"### {name or 'reward study'}", markdown_study(curves),
-                     "Pairs whose held-out exact success differs (Holm-adjusted p < 0.05; in brackets the "
-                     "difference the study resolves, 2.8 × the median SE of the paired differences):",
-                     markdown_tests(pair_tests(curves))]
+        sections += [f"### {name or 'reward study'}", f"Rests on: {rests_on(curves)}.", markdown_study(curves)]
+        for measure, title in (("success", "held-out exact success"), ("regret", "held-out regret")):
+            sections += [f"Pairs whose {title} differs (Holm-adjusted p < 0.05; in brackets the difference the study "
+                         "resolves, 2.8 × the median SE of the paired differences):",
+                         markdown_tests(pair_tests(curves, measure))]
     return sections
 
 

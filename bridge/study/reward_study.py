@@ -37,6 +37,7 @@ class StrategyCurve:
 
     strategy: str
     values: dict[str, dict[int, dict[str, float]]]
+    tasks: set[int] = dataclasses.field(default_factory=set)  # the held-out tasks a seed's judgement rests on
 
     def estimate(self, measure: str, budget: int) -> Estimate:
         return estimate(self.values[measure].get(budget, {}).values())
@@ -110,6 +111,8 @@ def reward_studies(client, runs: Sequence[RunRecord], params: Mapping[str, Mappi
         for run in sorted(members, key=lambda r: r.start_time):  # a later run of a seed replaces an earlier one
             curve = curves.setdefault(strategy_of(run, params.get(run.run_id, {})),
                                       StrategyCurve(strategy_of(run, params.get(run.run_id, {})), {}))
+            if "reward_exact/heldout_tasks" in run.metrics:
+                curve.tasks.add(int(run.metrics["reward_exact/heldout_tasks"]))
             for measure, (metric, _) in MEASURES.items():
                 for m in client.get_metric_history(run.run_id, metric):
                     curve.values.setdefault(measure, {}).setdefault(int(m.step), {})[run.seed] = float(m.value)
@@ -160,6 +163,14 @@ def resolution(tests: Sequence[PairTest]) -> float:
     return 2.8 * float(np.median(ses)) if ses else math.nan
 
 
+def rests_on(curves: Sequence[StrategyCurve]) -> str:
+    """What a point rests on: the seeds, and the held-out tasks each seed's judgement covers (where logged)."""
+    seeds = sorted({len(c.seeds) for c in curves})
+    tasks = sorted({t for c in curves for t in c.tasks})
+    told = f"{'–'.join(map(str, seeds))} seeds a point"
+    return told + (f", each judged on every episode of {', '.join(map(str, tasks))} held-out tasks" if tasks else "")
+
+
 def markdown_study(curves: Sequence[StrategyCurve]) -> str:
     """A row per strategy, a column per budget: held-out exact success and regret, mean ± SE over seeds."""
     budgets = sorted({b for c in curves for b in c.budgets})
@@ -174,14 +185,17 @@ def markdown_study(curves: Sequence[StrategyCurve]) -> str:
 
 
 def markdown_tests(tests: Sequence[PairTest]) -> str:
-    """Per budget: the pairs whose held-out exact success differs (Holm-adjusted p < 0.05), and how many do not."""
+    """Per budget: the pairs that differ (Holm-adjusted p < 0.05), and how many do not, with the difference the
+    study resolves there (or that every seed of every strategy scored the same)."""
     lines = []
     for budget in sorted({t.budget for t in tests}):
         mine = [t for t in tests if t.budget == budget]
         differ = [t for t in mine if t.differs]
         listed = "; ".join(f"{t.a} − {t.b} = {t.difference} (p {t.holm:.3f})" for t in differ)
+        same = all(t.difference.mean == 0 and t.difference.se == 0 for t in mine)
         lines.append(f"- {budget} labels: " + (f"{listed}; " if differ else "")
                      + (f"no difference shown between the other {len(mine) - len(differ)} pairs"
                         if differ else f"no difference shown between any of the {len(mine)} pairs")
-                     + f" (resolves ≈ {resolution(mine):.2f})")
+                     + (" (every seed of every strategy the same)" if same else
+                        f" (resolves ≈ {resolution(mine):.2f})"))
     return "\n".join(lines)
