@@ -146,3 +146,14 @@ def test_the_judge_measures_and_changes_nothing_the_reward_learns(tmp_path, pool
     assert [c.label for c in judged.preferences.comparisons] == [c.label for c in blind.preferences.comparisons]
     for x, y in zip(judged.ensemble.state_dict().values(), blind.ensemble.state_dict().values()):
         assert torch.equal(x, y)
+
+
+def test_the_rlhf_loop_asks_its_queries_with_idrl(tmp_path, recorder):
+    from test_rlhf import tiny_loop
+
+    loop = tiny_loop(tmp_path, rounds=2)
+    loop.query, loop.tracker = IDRLQuery(), recorder
+    loop.run()
+    rounds = [m for _, m in recorder.logged if "queries/plausible_optima" in m]
+    assert len(rounds) == 2 and all(m["queries/plausible_optima"] >= 1 for m in rounds)
+    assert len(loop.preferences) == 8 and len({(c.round, c.index) for c in loop.preferences.comparisons}) == 8
