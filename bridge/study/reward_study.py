@@ -26,7 +26,7 @@ ENTRY_POINT = "reward_only"
 MEASURES = {"success": ("reward_exact/heldout_success", "held-out exact success (mean over gaps)"),
             "regret": ("reward_exact/heldout_regret", "held-out regret under θ* (mean over gaps)"),
             "train_success": ("reward_exact/train_success", "training tasks' exact success")}
-STRATEGY_ORDER = ("random", "disagreement", "disagreement10", "entropy", "info_gain", "idrl")
+STRATEGY_ORDER = ("random", "random10", "disagreement", "disagreement10", "entropy", "info_gain", "idrl")
 ALPHA = 0.05
 _STRATEGY_KEYS = ("choice.strategy", "choice.query")
 
@@ -191,7 +191,7 @@ def markdown_tests(tests: Sequence[PairTest]) -> str:
     for budget in sorted({t.budget for t in tests}):
         mine = [t for t in tests if t.budget == budget]
         differ = [t for t in mine if t.differs]
-        listed = "; ".join(f"{t.a} − {t.b} = {t.difference} (p {t.holm:.3f})" for t in differ)
+        listed = "; ".join(f"{t.a} − {t.b} = {t.difference} (p {t.holm:.4f})" for t in differ)
         same = all(t.difference.mean == 0 and t.difference.se == 0 for t in mine)
         lines.append(f"- {budget} labels: " + (f"{listed}; " if differ else "")
                      + (f"no difference shown between the other {len(mine) - len(differ)} pairs"
