@@ -98,6 +98,25 @@ def test_returns_along_the_tree_are_the_reward_models_returns_of_the_episodes():
         node_rewards(ensemble, episode_tree(1, SMALL, 3), needs_observations=True)
 
 
+def test_a_cnn_reward_is_judged_on_planes_kept_from_its_first_judgement_within_their_budget(monkeypatch):
+    import bridge.rlhf.judge as judge_module
+
+    walks = []
+    walk = judge_module.episode_tree
+    monkeypatch.setattr(judge_module, "episode_tree", lambda *a, **k: walks.append(a) or walk(*a, **k))
+    cnn = CNNRewardModel(seed=0, grid_size=SMALL.grid_size,
+                         network=dict(conv_layers=1, channels=4, fc_layers=1, fc_width=8, batch_norm=False))
+    cnn.eval()
+    ensemble = RewardEnsemble([cnn])
+    judge = judge_module.ExactJudge(SMALL, GAMMA)
+    first = judge.judge(ensemble)
+    assert len(walks) == len(judge.tasks) == 3
+    assert judge.judge(ensemble) == first and len(walks) == 3  # the planes were kept: nothing walked again
+    monkeypatch.setattr(judge_module, "KEEP_PLANES_BYTES", 0)
+    tight = judge_module.ExactJudge(SMALL, GAMMA)
+    assert tight.judge(ensemble) == first and tight.judge(ensemble) == first and len(walks) == 3 + 6
+
+
 def _replay(tree, leaf: int) -> BridgeSim:
     sim = BridgeSim(tree.gap, SMALL.replace(gap_position="right"), right_support_x=tree.right_support_x)
     for d in tree.directions(leaf):

@@ -33,6 +33,8 @@ from bridge.sim.stability_cache import StabilityCache
 ACCURACY_PAIRS = 20_000
 # Nodes a reward sees in one pass.
 BATCH_NODES = 8192
+# The planes of the trees an ExactJudge keeps for a reward that reads observations (the rest are walked again).
+KEEP_PLANES_BYTES = 2 * 2**30
 
 Reward = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]
 
@@ -228,9 +230,10 @@ def family_tasks(settings: TaskSettings, parts: Sequence[str]) -> list[tuple[str
 class ExactJudge:
     """The judge of a loop's reward, round after round, on a task family's tasks (a measurement only).
 
-    A linear reward's trees (features only) are walked once and kept (on disk too: :func:`cached_episode_tree`);
-    a reward that reads observations walks each task's tree again at each judgement, with its planes, and lets it
-    go (a tree's planes take 8 kB a node).
+    A linear reward's trees (features only) are walked once and kept (on disk too: :func:`cached_episode_tree`).
+    A reward that reads observations needs each node's planes (8 kB a node, as float16): the trees walked with
+    them are kept in memory up to :data:`KEEP_PLANES_BYTES` in all, the first tasks first; a task beyond that is
+    walked again, with its planes, at each judgement and let go.
 
     Args:
         settings: the task family (both parts when it holds something out).
@@ -254,10 +257,17 @@ class ExactJudge:
         self.settings, self.gamma, self.tasks = settings, gamma, tasks
         self.cache = StabilityCache()
         self._trees: dict[tuple, EpisodeTree] = {}
+        self._planes: dict[tuple, EpisodeTree] = {}  # trees with their planes, within KEEP_PLANES_BYTES
 
     def tree(self, gap: int, x: int, mu: float, observations: bool) -> EpisodeTree:
         if observations:
-            return episode_tree(gap, self.settings, x, friction=mu, observations=True, cache=self.cache)
+            if (gap, x, mu) in self._planes:
+                return self._planes[gap, x, mu]
+            tree = episode_tree(gap, self.settings, x, friction=mu, observations=True, cache=self.cache)
+            kept = sum(t.observations.nbytes for t in self._planes.values())
+            if tree.observations is not None and kept + tree.observations.nbytes <= KEEP_PLANES_BYTES:
+                self._planes[gap, x, mu] = tree
+            return tree
         if (gap, x, mu) not in self._trees:
             self._trees[gap, x, mu] = cached_episode_tree(gap, self.settings, x, friction=mu, cache=self.cache)
         return self._trees[gap, x, mu]
