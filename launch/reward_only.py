@@ -52,8 +52,22 @@ def main(cfg: DictConfig) -> None:
         tracker.log_params(flatten_config(OmegaConf.to_container(cfg, resolve=True)))
         pool = make_pool(cfg, settings, run_dir)
         tracker.log_metrics(pool_statistics(pool), step=0)
-        study = RewardOnlyRun(pool, query, feedback, reward, RewardOnlyConfig(**cfg.reward_only), settings, run_dir,
-                              tracker=tracker, seed=cfg.seed, should_stop=preemption.stop_requested)
+        study_cfg = RewardOnlyConfig(**cfg.reward_only)
+        bar = None
+        if cfg.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=study_cfg.budgets[-1], unit="label", desc=cfg.name, dynamic_ncols=True)
+
+        def on_increment(k: int, metrics: dict) -> None:
+            if bar is not None:
+                bar.update(int(metrics["queries/total"]) - bar.n)
+                if "reward_exact/heldout_success" in metrics or "reward_exact/train_success" in metrics:
+                    part = "heldout" if "reward_exact/heldout_success" in metrics else "train"
+                    bar.set_postfix_str(f"{part} exact success {metrics[f'reward_exact/{part}_success']:.2f}")
+
+        study = RewardOnlyRun(pool, query, feedback, reward, study_cfg, settings, run_dir, tracker=tracker,
+                              seed=cfg.seed, should_stop=preemption.stop_requested, on_increment=on_increment)
         if study.load_checkpoint():
             log.info("resuming %s at increment %d (%d labels)", run_dir, study.next_increment, study.labels_used)
         try:
@@ -61,6 +75,9 @@ def main(cfg: DictConfig) -> None:
         except TrainingStopped:  # a Slurm pre-emption between increments, checkpointed: requeued, it resumes
             preemption.stopped(tracker, f"increment {study.next_increment}")
             return
+        finally:
+            if bar is not None:
+                bar.close()
         torch.save(reward.ensemble.state_dict(), run_dir / "reward_model.pt")
         log_run_artifacts(tracker, run_dir, {"reward_model.pt": "reward_model", "preferences.jsonl": "preferences",
                                              POOL_FILE: "pool"})

@@ -79,13 +79,15 @@ class RewardOnlyRun:
     Args:
         pool: the recorded episodes (training tasks only). run_dir: the preference log and the checkpoint.
         judge: the exact judge of the family's tasks (a measurement only). should_stop: asked between
-            increments; True checkpoints and raises :class:`TrainingStopped`.
+            increments; True checkpoints and raises :class:`TrainingStopped`. on_increment: called with the
+            increment and its metrics once it is checkpointed (a progress bar).
     """
 
     def __init__(self, pool: Sequence[Episode], query: QueryStrategy, feedback: FeedbackSource,
                  reward: RewardTrainer, cfg: RewardOnlyConfig, settings: TaskSettings, run_dir: Path,
                  judge: ExactJudge | None = None, tracker: Tracker | None = None, seed: int = 0,
-                 should_stop: Callable[[], bool] | None = None):
+                 should_stop: Callable[[], bool] | None = None,
+                 on_increment: Callable[[int, dict[str, float]], None] | None = None):
         self.pool, self.query, self.feedback, self.reward = list(pool), query, feedback, reward
         self.ensemble = reward.ensemble
         self.cfg, self.settings, self.run_dir, self.seed = cfg, settings, Path(run_dir), seed
@@ -93,6 +95,7 @@ class RewardOnlyRun:
                                                                 seed=settings.split_seed)
         self.tracker = tracker or NullTracker()
         self.should_stop = should_stop or (lambda: False)
+        self.on_increment = on_increment
         self.preferences = PreferenceLog(self.run_dir / "preferences.jsonl")
         self.counts = cfg.increments()
         self.next_increment = 0
@@ -152,6 +155,8 @@ class RewardOnlyRun:
         self.tracker.log_metrics(metrics, step=budget)
         self.next_increment = k + 1
         self.save_checkpoint()
+        if self.on_increment:
+            self.on_increment(k, metrics)
         return metrics
 
     def save_checkpoint(self) -> None:
