@@ -111,6 +111,7 @@ def plot_reward_study(studies: dict[str, Sequence], path: Path) -> None:
     """The reward study (:mod:`bridge.study.reward_study`): held-out exact success and regret against the number
     of labels on a log scale, a line per strategy with ±SE error bars over seeds, a row of panels per study."""
     from bridge.study.reward_study import MEASURES as STUDY_MEASURES
+    from bridge.study.reward_study import rests_on
 
     shown = ("success", "regret")
     fig = Figure(figsize=(5.2 * len(shown), 4.2 * len(studies)), layout="constrained")
@@ -135,7 +136,10 @@ def plot_reward_study(studies: dict[str, Sequence], path: Path) -> None:
                 ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
         row[0].legend(fontsize=8)
-    names = [f"({i + 1}) {name}" if len(studies) > 1 else name for i, name in enumerate(studies)]
-    fig.suptitle("The reward alone, judged exactly: mean ± SE over seeds, per query strategy\n" + "; ".join(names),
-                 fontsize=10)
+    names = [(f"({i + 1}) {name}" if len(studies) > 1 else name) + f" — {rests_on(curves)}"
+             for i, (name, curves) in enumerate(studies.items())]
+    import textwrap
+
+    fig.suptitle("The reward alone, judged exactly: mean ± SE over seeds, per query strategy\n"
+                 + "\n".join(textwrap.wrap("; ".join(names), 110)), fontsize=10)
     fig.savefig(path, dpi=110)
