@@ -406,6 +406,20 @@ def test_table2_shows_the_exact_optimum_and_the_heldout_protocol_beside_the_repo
     assert "| forward RL (θ*) | 2 | 6.05 ± 0.05 | 6.03 | 1.00 ± 0.00 | 1.00 | – | – |" in text
 
 
+def test_table2_shows_the_final_rewards_exact_success_beside_the_policys_where_runs_logged_it():
+    from bridge.study.estimates import estimate
+    from bridge.study.tables import Table2Row, markdown_table2
+
+    cnn = Table2Row("RLHF CNN", estimate([3.0, 6.1]), estimate([0.43, 1.0]), (6.06, 1.0),
+                    reward_exact=estimate([0.43, 1.0]))
+    linear = Table2Row("RLHF linear", estimate([6.1, 6.1]), estimate([1.0, 1.0]), None)
+    text = markdown_table2([cnn, linear])
+    assert "| greedy success rate | report | the reward's exact success |" in text and "held-out" not in text
+    assert "| RLHF CNN | 2 | 4.55 ± 1.55 | 6.06 | 0.71 ± 0.28 | 1.00 | 0.71 ± 0.28 |" in text
+    assert "| RLHF linear | 2 | 6.10 ± 0.00 | – | 1.00 ± 0.00 | – | – |" in text
+    assert "exact success" not in markdown_table2([linear])
+
+
 def test_success_per_gap_is_a_table_per_protocol_with_what_each_rate_rests_on(tmp_path):
     from bridge.study.rows import ReportConfiguration
     from bridge.study.tables import markdown_success_per_gap, success_per_gap

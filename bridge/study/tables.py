@@ -18,6 +18,7 @@ RETURN, SUCCESS = "final/return_mean", "final/success_mean"
 # Beside the report's protocol, where the runs have them: the exact limit of the return on the same tasks,
 # and the success on what training never saw (the heldout protocol, bridge/agents/eval_protocols.py).
 OPTIMUM, HELDOUT_SUCCESS = "final/optimum_mean", "final/heldout/success_mean"
+REWARD_EXACT = "final/reward_exact/train_success"  # the exact judge's: is the final reward's optimum a bridge?
 WEIGHT_PREFIX, COSINE = "final/w_", "final/cosine_theta"
 INITIAL_PREFIX, INITIAL_COSINE = "initial/w_", "initial/cosine_theta"  # logged before round 0's fit
 DAGGER = " †"
@@ -39,6 +40,7 @@ class Table2Row:
     modified: bool = False
     optimum: Estimate = Estimate(float("nan"), float("nan"), 0)
     heldout: Estimate = Estimate(float("nan"), float("nan"), 0)
+    reward_exact: Estimate = Estimate(float("nan"), float("nan"), 0)  # the final reward's exact success, training tasks
 
 
 class Table3Row(NamedTuple):
@@ -146,7 +148,8 @@ def table2(configs: Sequence[ReportConfiguration], notes: list[str]) -> list[Tab
     for c in configs:
         ret, success = estimate(_values(c, RETURN, missing)), estimate(_values(c, SUCCESS, missing))
         if ret.n or success.n:
-            optional = [estimate(r.metrics[m] for r in c.runs if m in r.metrics) for m in (OPTIMUM, HELDOUT_SUCCESS)]
+            optional = [estimate(r.metrics[m] for r in c.runs if m in r.metrics)
+                        for m in (OPTIMUM, HELDOUT_SUCCESS, REWARD_EXACT)]
             rows.append(Table2Row(c.label, ret, success, PUBLISHED_TABLE2.get(c.row), c.modified, *optional))
     _missing_note("Table 2", missing, notes)
     return rows
@@ -176,16 +179,20 @@ def _published(value: float | None) -> str:
 
 def markdown_table2(rows: Sequence[Table2Row]) -> str:
     """Table 2 in Markdown, the report's single runs beside each estimate; † marks a modified configuration.
-    Where runs logged them, the exact optimum of the return and the held-out protocol's success follow."""
+    Where runs logged them, the exact optimum of the return and the held-out protocol's success follow, and the
+    final reward's exact success (the share of training tasks whose learned optimum is a bridge, with no policy in
+    it: beside the policy's success, whose failure it is)."""
     extra = any(r.optimum.n or r.heldout.n for r in rows)  # columns only where some run logged them
+    judged = any(r.reward_exact.n for r in rows)
     lines = ["| configuration | seeds | average return under θ* | report | greedy success rate | report |"
-             + (" exact optimum under θ* | held-out success |" if extra else ""),
-             "|---|---|---|---|---|---|" + ("---|---|" if extra else "")]
+             + (" exact optimum under θ* | held-out success |" if extra else "")
+             + (" the reward's exact success |" if judged else ""),
+             "|---|---|---|---|---|---|" + ("---|---|" if extra else "") + ("---|" if judged else "")]
     for r in rows:
         ret, success = r.published or (None, None)
         lines.append(f"| {r.label}{DAGGER if r.modified else ''} | {max(r.ret.n, r.success.n)} | {r.ret} "
                      f"| {_published(ret)} | {r.success} | {_published(success)} |"
-                     + (f" {r.optimum} | {r.heldout} |" if extra else ""))
+                     + (f" {r.optimum} | {r.heldout} |" if extra else "") + (f" {r.reward_exact} |" if judged else ""))
     if any(r.modified for r in rows):
         lines.append(f"\n{DAGGER.strip()} not the report's settings (see Settings off the report's).")
     return "\n".join(lines)
