@@ -27,6 +27,7 @@ reward_only:
   labels_per_fit: 10          # queries between two fits of the reward models
   gamma: ${agent.sac.gamma}   # discount of returns in preferences and in the judge
   judge_tasks: null           # judge at most this many tasks of each part, a fixed sample (null: all)
+  judge_parts: null           # [heldout]: judge the held-out part only (null: both where the task holds something out)
 
 pool:                         # what the queries are drawn from, per seed (made once per machine, recorded per run)
   random_episodes: 1000       # uniformly random play on training tasks

@@ -25,6 +25,9 @@ def test_increments_reach_every_budget_exactly_and_bad_budgets_are_refused():
     for budgets in ((), (10, 10), (25, 10), (0, 5)):
         with pytest.raises(ValueError, match="reward_only.budgets"):
             RewardOnlyConfig(budgets=budgets)
+    with pytest.raises(ValueError, match="reward_only.judge_parts"):
+        RewardOnlyConfig(judge_parts=("test",))
+    assert RewardOnlyConfig(judge_parts=["heldout"]).judge_parts == ("heldout",)
     with pytest.raises(ValueError, match="pool.policy_frames"):
         PoolSettings(policy_frames=(500, 200))
 

@@ -32,6 +32,7 @@ from bridge.rlhf.queries import QueryStrategy
 from bridge.rlhf.reward_training import RewardTrainer
 from bridge.rlhf.teachers import FeedbackSource
 from bridge.sim import TaskSettings
+from bridge.sim.distribution import HELDOUT, TRAIN
 from bridge.sim.episode import Episode
 
 log = logging.getLogger(__name__)
@@ -49,12 +50,16 @@ class RewardOnlyConfig:
             budget is always reached exactly.
         gamma: discount of returns in preferences and in the judge (the agent's γ).
         judge_tasks: judge at most this many tasks of each part, a fixed sample (``None``: every task).
+        judge_parts: the parts judged, ``"train"`` and/or ``"heldout"`` (``None``: both where the family holds
+            something out, else the training part); a CNN reward is judged on the planes of every node, so a study
+            of the held-out part judges that alone.
     """
 
     budgets: tuple[int, ...] = (10, 25, 50, 100, 200, 400)
     labels_per_fit: int = 10
     gamma: float = 0.9
     judge_tasks: int | None = None
+    judge_parts: tuple[str, ...] | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "budgets", tuple(int(b) for b in self.budgets))
@@ -62,6 +67,11 @@ class RewardOnlyConfig:
             raise ValueError(f"reward_only.budgets={list(self.budgets)}: allowed: increasing numbers of labels > 0")
         if self.labels_per_fit < 1:
             raise ValueError(f"reward_only.labels_per_fit={self.labels_per_fit}: allowed: ≥ 1")
+        if self.judge_parts is not None:
+            object.__setattr__(self, "judge_parts", tuple(self.judge_parts))
+            if not self.judge_parts or not set(self.judge_parts) <= {TRAIN, HELDOUT}:
+                raise ValueError(f"reward_only.judge_parts={list(self.judge_parts)}: allowed: train and/or heldout, "
+                                 f"or null (both where the task holds something out)")
 
     def increments(self) -> list[int]:
         """The queries of every increment: ``labels_per_fit`` at a time, cut at every budget."""
@@ -92,7 +102,7 @@ class RewardOnlyRun:
         self.ensemble = reward.ensemble
         self.cfg, self.settings, self.run_dir, self.seed = cfg, settings, Path(run_dir), seed
         self.judge = judge if judge is not None else ExactJudge(settings, cfg.gamma, cfg.judge_tasks,
-                                                                seed=settings.split_seed)
+                                                                seed=settings.split_seed, parts=cfg.judge_parts)
         self.tracker = tracker or NullTracker()
         self.should_stop = should_stop or (lambda: False)
         self.on_increment = on_increment
