@@ -231,14 +231,16 @@ def named(error: ConfigError, key: str, aliases: frozenset[str]) -> bool:
 
 @functools.lru_cache(maxsize=None)
 def aliases(entry_point: str, overrides: tuple[str, ...], key: str) -> frozenset[str]:
-    """The keys whose value is ``${key}`` (directly or through another such key): they take the drawn value."""
+    """The keys whose value is ``${key}``, or ``${oc.select:key,…}`` (directly or through another such key): they
+    take the drawn value."""
     values = OmegaConf.to_container(job_config(entry_point, overrides), resolve=False)
     raw = {k: v for k, v in flat_items(values) if not k.startswith("hydra.")}
     found, grew = {key}, True
     while grew:
         grew = False
         for k, v in raw.items():
-            if k not in found and isinstance(v, str) and any(v == "${" + f + "}" for f in found):
+            if k not in found and isinstance(v, str) and any(
+                    v == "${" + f + "}" or v.startswith("${oc.select:" + f + ",") for f in found):
                 found.add(k)
                 grew = True
     return frozenset(found - {key})
