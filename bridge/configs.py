@@ -37,8 +37,8 @@ from bridge.agents.sac import SACConfig
 from bridge.agents.training import TrainConfig
 from bridge.rlhf.loop_config import RLHFConfig
 from bridge.rlhf.pool import PoolSettings
-from bridge.rlhf.queries import (DisagreementQuery, EntropyQuery, IDRLQuery, InfoGainQuery, OutcomeQuery,
-                                  RandomQuery)
+from bridge.rlhf.idrl import IDRLQuery
+from bridge.rlhf.queries import DisagreementQuery, EntropyQuery, InfoGainQuery, OutcomeQuery, RandomQuery
 from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel
 from bridge.rlhf.reward_only import RewardOnlyConfig
 from bridge.rlhf.reward_training import RewardTraining

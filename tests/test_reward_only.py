@@ -7,7 +7,8 @@ import torch
 
 from bridge.rlhf.judge import ExactJudge
 from bridge.rlhf.pool import POOL_FILE, PoolSettings, build_pool, load_pool, recorded_pool, save_pool
-from bridge.rlhf.queries import DisagreementQuery, IDRLQuery, RandomQuery, information_directed
+from bridge.rlhf.idrl import IDRLQuery, information_directed
+from bridge.rlhf.queries import DisagreementQuery, RandomQuery
 from bridge.rlhf.reward_models import LinearRewardModel, RewardEnsemble
 from bridge.rlhf.reward_only import RewardOnlyConfig, RewardOnlyRun
 from bridge.rlhf.reward_training import RewardTrainer, RewardTraining
