@@ -221,8 +221,7 @@ class RewardEnsemble(nn.Module):
     @torch.no_grad()
     def preference_probabilities(self, first: EpisodeBatch, second: EpisodeBatch) -> torch.Tensor:
         """``P_i(first ≻ second)`` per member, shape ``(L, E)``, on the CPU."""
-        first, second = first.to(self.device), second.to(self.device)
-        return torch.stack([torch.sigmoid(m.returns(first) - m.returns(second)) for m in self.members]).cpu()
+        return torch.sigmoid(self.member_returns(first) - self.member_returns(second))
 
     @torch.no_grad()
     def member_returns(self, batch: EpisodeBatch) -> torch.Tensor:

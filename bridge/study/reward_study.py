@@ -109,8 +109,8 @@ def reward_studies(client, runs: Sequence[RunRecord], params: Mapping[str, Mappi
     for family, members in families.items():
         curves: dict[str, StrategyCurve] = {}
         for run in sorted(members, key=lambda r: r.start_time):  # a later run of a seed replaces an earlier one
-            curve = curves.setdefault(strategy_of(run, params.get(run.run_id, {})),
-                                      StrategyCurve(strategy_of(run, params.get(run.run_id, {})), {}))
+            strategy = strategy_of(run, params.get(run.run_id, {}))
+            curve = curves.setdefault(strategy, StrategyCurve(strategy, {}))
             if "reward_exact/heldout_tasks" in run.metrics:
                 curve.tasks.add(int(run.metrics["reward_exact/heldout_tasks"]))
             for measure, (metric, _) in MEASURES.items():
