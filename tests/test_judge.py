@@ -12,6 +12,7 @@ from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardE
 from bridge.sim import THETA_STAR, BridgeSim, Feature, TaskSettings
 from bridge.sim.episode import Episode
 from bridge.sim.episode_tree import episode_tree
+from bridge.sim.observation import observation_planes
 
 SMALL = TaskSettings(grid_size=7, max_blocks=6, gaps=(1, 2, 3))
 GAMMA = 0.9
@@ -98,28 +99,51 @@ def test_returns_along_the_tree_are_the_reward_models_returns_of_the_episodes():
         node_rewards(ensemble, episode_tree(1, SMALL, 3), needs_observations=True)
 
 
-def test_a_cnn_reward_is_judged_on_planes_kept_from_its_first_judgement_within_their_budget(monkeypatch):
+def test_a_cnn_reward_is_judged_on_planes_walked_once_per_machine_and_kept_within_their_budget(monkeypatch, tmp_path):
     import bridge.rlhf.judge as judge_module
+    import bridge.sim.episode_tree as tree_module
 
-    walks = []
-    walk = judge_module.episode_tree
-    monkeypatch.setattr(judge_module, "episode_tree", lambda *a, **k: walks.append(a) or walk(*a, **k))
+    monkeypatch.setenv("BRIDGE_CACHE_DIR", str(tmp_path))
+    walks, reads = [], []
+    walk, read = tree_module.episode_tree, tree_module._read
+    monkeypatch.setattr(tree_module, "episode_tree", lambda *a, **k: walks.append(k) or walk(*a, **k))
+    monkeypatch.setattr(tree_module, "_read", lambda path, names: reads.append(path.name) or read(path, names))
     cnn = CNNRewardModel(seed=0, grid_size=SMALL.grid_size,
                          network=dict(conv_layers=1, channels=4, fc_layers=1, fc_width=8, batch_norm=False))
     cnn.eval()
     ensemble = RewardEnsemble([cnn])
     judge = judge_module.ExactJudge(SMALL, GAMMA)
     first = judge.judge(ensemble)
-    assert len(walks) == len(judge.tasks) == 3
-    assert judge.judge(ensemble) == first and len(walks) == 3  # the planes were kept: nothing walked again
+    assert len(walks) == len(judge.tasks) == 3 and all(k["observations"] for k in walks)
+    reads.clear()
+    assert judge.judge(ensemble) == first and len(walks) == 3 and not reads  # kept in memory: not even read
+    # Another process (a new judge) reads the planes from disk: nothing walked again, the same judgement.
+    assert judge_module.ExactJudge(SMALL, GAMMA).judge(ensemble) == first and len(walks) == 3
+    assert sum(name.endswith("-observations.npz") for name in reads) == 3
     monkeypatch.setattr(judge_module, "KEEP_PLANES_BYTES", 0)
+    reads.clear()
     tight = judge_module.ExactJudge(SMALL, GAMMA)
-    assert tight.judge(ensemble) == first and tight.judge(ensemble) == first and len(walks) == 3 + 6
+    assert tight.judge(ensemble) == first and tight.judge(ensemble) == first and len(walks) == 3
+    assert sum(name.endswith("-observations.npz") for name in reads) == 6  # no room: read again each time
 
 
-def _replay(tree, leaf: int) -> BridgeSim:
+def test_a_tree_keeps_each_distinct_step_once_and_every_node_reads_its_own():
+    tree = episode_tree(2, SMALL, 5, observations=True)
+    nodes = tree.node_observations()
+    assert len(tree.observations) < len(tree)  # the same blocks in another order: steps that look alike
+    first = tree.row_nodes()
+    assert np.array_equal(tree.observation_row[first], np.arange(len(tree.observations)))
+    # Every node's planes are the ones a replay of its episode sees; nodes that share a row share features too.
+    for node in np.random.default_rng(0).choice(len(tree), size=40, replace=False):
+        sim = _replay(tree, int(node))
+        np.testing.assert_array_equal(nodes[node], observation_planes(sim).astype(np.float16))
+        np.testing.assert_array_equal(tree.features[node], tree.features[first[tree.observation_row[node]]])
+
+
+def _replay(tree, node: int) -> BridgeSim:
+    """The simulator after the actions from the root to ``node``."""
     sim = BridgeSim(tree.gap, SMALL.replace(gap_position="right"), right_support_x=tree.right_support_x)
-    for d in tree.directions(leaf):
+    for d in tree.directions(node):
         sim.step(d)
     return sim
 

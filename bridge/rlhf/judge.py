@@ -26,14 +26,15 @@ import torch
 
 from bridge.sim import THETA_STAR, TaskSettings
 from bridge.sim.distribution import HELDOUT, TRAIN, task_distribution
-from bridge.sim.episode_tree import EpisodeTree, cached_episode_tree, episode_tree
+from bridge.sim.episode_tree import EpisodeTree, cached_episode_tree
 from bridge.sim.stability_cache import StabilityCache
 
 # Pairs of episodes of one task on which the preference accuracy is measured (all of them when fewer exist).
 ACCURACY_PAIRS = 20_000
 # Nodes a reward sees in one pass.
 BATCH_NODES = 8192
-# The planes of the trees an ExactJudge keeps for a reward that reads observations (the rest are walked again).
+# The planes of the trees an ExactJudge keeps in memory for a reward that reads observations (the rest are read
+# from disk again at each judgement).
 KEEP_PLANES_BYTES = 2 * 2**30
 
 Reward = Callable[[torch.Tensor, "torch.Tensor | None"], torch.Tensor]
@@ -76,23 +77,24 @@ class CellJudgement:
 
 def node_rewards(reward: Reward, tree: EpisodeTree, device: torch.device | str = "cpu",
                  needs_observations: bool = False) -> np.ndarray:
-    """``reward(features, next_observation)`` on every node of ``tree``, in batches of :data:`BATCH_NODES`.
+    """``reward(features, next_observation)`` on every node of ``tree``, in batches of :data:`BATCH_NODES`; a reward
+    that reads observations is evaluated once on each of the tree's distinct steps (:attr:`EpisodeTree.observation_row`).
 
     Raises:
         ValueError: when the reward reads observations and the tree has none.
     """
     if needs_observations and tree.observations is None:
         raise ValueError("this reward reads the observation after each step: build the tree with observations=True")
-    out = np.empty(len(tree), dtype=np.float64)
+    features = tree.features[tree.row_nodes()] if needs_observations else tree.features
+    out = np.empty(len(features), dtype=np.float64)
     with torch.no_grad():
-        for start in range(0, len(tree), BATCH_NODES):
+        for start in range(0, len(features), BATCH_NODES):
             part = slice(start, start + BATCH_NODES)
-            features = torch.from_numpy(tree.features[part]).to(device)
             observations = None
             if needs_observations:
                 observations = torch.from_numpy(tree.observations[part].astype(np.float32)).to(device)
-            out[part] = reward(features, observations).double().cpu().numpy()
-    return out
+            out[part] = reward(torch.from_numpy(features[part]).to(device), observations).double().cpu().numpy()
+    return out[tree.observation_row] if needs_observations else out
 
 
 def judge_tree(tree: EpisodeTree, rewards: np.ndarray, gamma: float, part: str = "", seed: int = 0,
@@ -230,10 +232,10 @@ def family_tasks(settings: TaskSettings, parts: Sequence[str]) -> list[tuple[str
 class ExactJudge:
     """The judge of a loop's reward, round after round, on a task family's tasks (a measurement only).
 
-    A linear reward's trees (features only) are walked once and kept (on disk too: :func:`cached_episode_tree`).
-    A reward that reads observations needs each node's planes (8 kB a node, as float16): the trees walked with
-    them are kept in memory up to :data:`KEEP_PLANES_BYTES` in all, the first tasks first; a task beyond that is
-    walked again, with its planes, at each judgement and let go.
+    The trees are walked once per machine and kept on disk (:func:`cached_episode_tree`), and in memory here: a
+    linear reward's (features only) all of them; a reward that reads observations needs each distinct step's
+    planes too (7.7 kB a step, as float16, about half as many steps as nodes), kept up to :data:`KEEP_PLANES_BYTES`
+    in all, the first tasks first; a task beyond that is read from disk again at each judgement and let go.
 
     Args:
         settings: the task family (both parts when it holds something out).
@@ -263,7 +265,7 @@ class ExactJudge:
         if observations:
             if (gap, x, mu) in self._planes:
                 return self._planes[gap, x, mu]
-            tree = episode_tree(gap, self.settings, x, friction=mu, observations=True, cache=self.cache)
+            tree = cached_episode_tree(gap, self.settings, x, friction=mu, cache=self.cache, observations=True)
             kept = sum(t.observations.nbytes for t in self._planes.values())
             if tree.observations is not None and kept + tree.observations.nbytes <= KEEP_PLANES_BYTES:
                 self._planes[gap, x, mu] = tree

@@ -10,6 +10,11 @@ exactly once), and the discounted return of every episode is a sum along the tre
 
 The whole tree of gap 7 on the report's layout at μ 0.7 has 13 528 nodes (9 832 episodes); every layout of gaps
 1–7 at μ 0.7 together, 823 028 nodes (577 100 episodes), where the search, which prunes, visits 172 903.
+
+Many nodes look alike: the same blocks placed in another order, held alike, with the same step features. A tree
+walked with its observations keeps each distinct step (observation and features) once, and every node its row
+(:attr:`EpisodeTree.observation_row`): about half the nodes, and a reward that reads observations is evaluated on
+those rows only.
 """
 
 from __future__ import annotations
@@ -43,8 +48,10 @@ class EpisodeTree:
         features: ``(N, 6)`` the transition's features φ.
         done, success: ``(N,)`` whether the episode ends at the node, and whether in success.
         blocks: ``(N,)`` the hexagons placed after the action.
-        observations: ``(N, 16, H, W)`` float16, the observation after each action (what a CNN reward reads),
-            or ``None`` when not asked for.
+        observations: ``(U, 15, H, W)`` float16, the distinct observations after an action (what a CNN reward
+            reads), or ``None`` when not asked for. observation_row: ``(N,)`` each node's row of ``observations``;
+            two nodes share a row when their observations and their features are equal (so a reward of the
+            two reads the same input).
     """
 
     gap: int
@@ -58,9 +65,22 @@ class EpisodeTree:
     success: np.ndarray
     blocks: np.ndarray
     observations: np.ndarray | None = None
+    observation_row: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.parent)
+
+    def node_observations(self) -> np.ndarray:
+        """``(N, 15, H, W)``: the observation after every node's action (a copy; the tree keeps the distinct ones)."""
+        if self.observations is None:
+            raise ValueError("the tree was walked without observations (observations=True)")
+        return self.observations[self.observation_row]
+
+    def row_nodes(self) -> np.ndarray:
+        """``(U,)``: the first node of each row of :attr:`observations` (its features are every such node's)."""
+        first = np.empty(len(self.observations), dtype=np.int64)
+        first[self.observation_row[::-1]] = np.arange(len(self) - 1, -1, -1)
+        return first
 
     @property
     def leaves(self) -> np.ndarray:
@@ -93,7 +113,8 @@ def episode_tree(gap: int, settings: TaskSettings, right_support_x: int, frictio
 
     Args:
         settings: grid, block cap and solver path; μ is ``friction`` when given, else ``settings.friction``.
-        observations: also record the observation after every action (16 planes a node, as float16).
+        observations: also record the observation after every action (15 planes, as float16), each distinct step
+            once (:attr:`EpisodeTree.observation_row`).
         cache: the stability verdicts to share (a new cache by default).
         max_nodes: refuse a larger tree.
 
@@ -105,7 +126,8 @@ def episode_tree(gap: int, settings: TaskSettings, right_support_x: int, frictio
         changes["friction"] = float(friction)
     task = settings.replace(**changes)
     root = BridgeSim(gap, task, cache=cache if cache is not None else StabilityCache(), right_support_x=right_support_x)
-    parent, direction, depth, features, done, success, blocks, planes = [], [], [], [], [], [], [], []
+    parent, direction, depth, features, done, success, blocks, planes, rows = [], [], [], [], [], [], [], [], []
+    seen: dict[bytes, int] = {}  # a distinct step's bytes (planes, features) → its row
     stack = [(root, -1)]
     while stack:
         sim, above = stack.pop()
@@ -119,7 +141,12 @@ def episode_tree(gap: int, settings: TaskSettings, right_support_x: int, frictio
             features.append(step.features), done.append(child.done), success.append(child.success)
             blocks.append(child.num_blocks)
             if observations:
-                planes.append(observation_planes(child).astype(np.float16))
+                view = observation_planes(child).astype(np.float16)
+                row = seen.setdefault(view.tobytes() + np.asarray(step.features, dtype=np.float32).tobytes(),
+                                      len(seen))
+                if row == len(planes):
+                    planes.append(view)
+                rows.append(row)
             if not child.done:
                 stack.append((child, len(parent) - 1))
     return EpisodeTree(
@@ -127,30 +154,47 @@ def episode_tree(gap: int, settings: TaskSettings, right_support_x: int, frictio
         parent=np.asarray(parent, dtype=np.int64), direction=np.asarray(direction, dtype=np.int8),
         depth=np.asarray(depth, dtype=np.int16), features=np.asarray(features, dtype=np.float32).reshape(-1, 6),
         done=np.asarray(done, dtype=bool), success=np.asarray(success, dtype=bool),
-        blocks=np.asarray(blocks, dtype=np.int16), observations=np.stack(planes) if planes else None)
+        blocks=np.asarray(blocks, dtype=np.int16), observations=np.stack(planes) if planes else None,
+        observation_row=np.asarray(rows, dtype=np.int32) if planes else None)
 
 
 ARRAYS = ("parent", "direction", "depth", "features", "done", "success", "blocks")
+OBSERVATION_ARRAYS = ("observations", "observation_row")
 
 
 def cached_episode_tree(gap: int, settings: TaskSettings, right_support_x: int, friction: float | None = None,
-                        cache: StabilityCache | None = None) -> EpisodeTree:
-    """:func:`episode_tree` without observations, kept on disk beside the certified layouts
-    (``$BRIDGE_CACHE_DIR`` or the user's cache folder), keyed by what the tree depends on: a task is walked once
-    per machine."""
+                        cache: StabilityCache | None = None, observations: bool = False) -> EpisodeTree:
+    """:func:`episode_tree`, kept on disk beside the certified layouts (``$BRIDGE_CACHE_DIR`` or the user's cache
+    folder), keyed by what the tree depends on: a task is walked once per machine, and once more the first time its
+    observations are asked for (they are kept in a second file, compressed: about 0.1 kB a node)."""
     mu = float(settings.friction if friction is None else friction)
     key = (f"grid {settings.grid_size}, max_blocks {settings.max_blocks}, backend {settings.backend}, "
            f"solver {settings.solver}, gap {gap}, layout {right_support_x}, friction {mu!r}")
     path = layout_cache_path().parent / "episode_trees" / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.npz"
+    planes_path = path.with_name(path.stem + "-observations.npz")
+    arrays = _read(path, ARRAYS)
+    if arrays is not None and observations:
+        seen = _read(planes_path, OBSERVATION_ARRAYS)
+        arrays = None if seen is None else {**arrays, **seen}
+    if arrays is not None:
+        return EpisodeTree(gap=gap, right_support_x=right_support_x, friction=mu, **arrays)
+    tree = episode_tree(gap, settings, right_support_x, friction=mu, cache=cache, observations=observations)
+    _write(path, {name: getattr(tree, name) for name in ARRAYS})
+    if observations:
+        _write(planes_path, {name: getattr(tree, name) for name in OBSERVATION_ARRAYS})
+    return tree
+
+
+def _read(path, names) -> dict[str, np.ndarray] | None:
     try:
         with np.load(path) as saved:
-            return EpisodeTree(gap=gap, right_support_x=right_support_x, friction=mu,
-                               **{name: saved[name] for name in ARRAYS})
-    except (OSError, KeyError, ValueError):
-        pass
-    tree = episode_tree(gap, settings, right_support_x, friction=mu, cache=cache)
+            return {name: saved[name] for name in names}
+    except (OSError, KeyError, ValueError, EOFError):
+        return None
+
+
+def _write(path, arrays: dict[str, np.ndarray]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as handle:
-        np.savez_compressed(handle, **{name: getattr(tree, name) for name in ARRAYS})
+        np.savez_compressed(handle, **arrays)
     os.replace(handle.name, path)  # whole or not at all, with several processes writing the same tree
-    return tree
