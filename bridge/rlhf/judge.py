@@ -234,7 +234,7 @@ class ExactJudge:
 
     The trees are walked once per machine and kept on disk (:func:`cached_episode_tree`), and in memory here: a
     linear reward's (features only) all of them; a reward that reads observations needs each distinct step's
-    planes too (7.7 kB a step, as float16, about half as many steps as nodes), kept up to :data:`KEEP_PLANES_BYTES`
+    planes too (8 kB a step, as float16, about half as many steps as nodes), kept up to :data:`KEEP_PLANES_BYTES`
     in all, the first tasks first; a task beyond that is read from disk again at each judgement and let go.
 
     Args:

@@ -48,7 +48,7 @@ class EpisodeTree:
         features: ``(N, 6)`` the transition's features φ.
         done, success: ``(N,)`` whether the episode ends at the node, and whether in success.
         blocks: ``(N,)`` the hexagons placed after the action.
-        observations: ``(U, 15, H, W)`` float16, the distinct observations after an action (what a CNN reward
+        observations: ``(U, 16, H, W)`` float16, the distinct observations after an action (what a CNN reward
             reads), or ``None`` when not asked for. observation_row: ``(N,)`` each node's row of ``observations``;
             two nodes share a row when their observations and their features are equal (so a reward of the
             two reads the same input).
@@ -71,7 +71,7 @@ class EpisodeTree:
         return len(self.parent)
 
     def node_observations(self) -> np.ndarray:
-        """``(N, 15, H, W)``: the observation after every node's action (a copy; the tree keeps the distinct ones)."""
+        """``(N, 16, H, W)``: the observation after every node's action (a copy; the tree keeps the distinct ones)."""
         if self.observations is None:
             raise ValueError("the tree was walked without observations (observations=True)")
         return self.observations[self.observation_row]
@@ -113,7 +113,7 @@ def episode_tree(gap: int, settings: TaskSettings, right_support_x: int, frictio
 
     Args:
         settings: grid, block cap and solver path; μ is ``friction`` when given, else ``settings.friction``.
-        observations: also record the observation after every action (15 planes, as float16), each distinct step
+        observations: also record the observation after every action (16 planes, as float16), each distinct step
             once (:attr:`EpisodeTree.observation_row`).
         cache: the stability verdicts to share (a new cache by default).
         max_nodes: refuse a larger tree.

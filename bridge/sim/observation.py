@@ -78,14 +78,14 @@ def _side_indices(size: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def observation_planes(sim: BridgeSim, out: np.ndarray | None = None) -> np.ndarray:
-    """The 15 observation planes of the simulator's current state.
+    """The 16 observation planes of the simulator's current state.
 
     Args:
         sim: the episode to look at (not modified).
-        out: optional float32 array of shape ``(15, N+1, N+1)`` to write into (saves an allocation).
+        out: optional float32 array of shape ``(16, N+1, N+1)`` to write into (saves an allocation).
 
     Returns:
-        float32 array of shape ``(15, N+1, N+1)``, indexed ``[plane, x, y]`` (see the module docstring).
+        float32 array of shape ``(16, N+1, N+1)``, indexed ``[plane, x, y]`` (see the module docstring).
     """
     owner = sim.body_grid  # (N+1, N+1, 2)
     size = owner.shape[0]
