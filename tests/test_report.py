@@ -420,6 +420,29 @@ def test_table2_shows_the_final_rewards_exact_success_beside_the_policys_where_r
     assert "exact success" not in markdown_table2([linear])
 
 
+def test_whose_failure_puts_each_gap_the_policy_fails_on_the_reward_or_the_policy():
+    from bridge.study.rows import ReportConfiguration
+    from bridge.study.tables import markdown_whose_failures, whose_failures
+    from bridge.tracking.runs import RunRecord
+
+    def run(seed, policy, reward):
+        metrics = {f"final/success_gap{g}": p for g, p in enumerate(policy, 1)}
+        metrics.update({f"final/reward_exact/train_success_gap{g}": r for g, r in enumerate(reward, 1)})
+        return RunRecord(f"id{seed}", f"cnn-seed{seed}", "FINISHED", seed, {"seed": str(seed)}, metrics)
+
+    cnn = ReportConfiguration({}, [run(1, [1, 0, 0], [1, 1, 0]), run(0, [1, 1, 0], [0, 1, 0.5])], label="RLHF CNN")
+    unjudged = ReportConfiguration({}, [RunRecord("x", "x", "FINISHED", 0, {"seed": "0"}, {"final/success_gap1": 0})],
+                                   label="linear")
+    rows = whose_failures([cnn, unjudged])
+    assert [(r.label, r.seed) for r in rows] == [("RLHF CNN", "0"), ("RLHF CNN", "1")]  # seed order; unjudged out
+    assert rows[0].reward_failures == [3] and rows[0].policy_failures == [] and rows[0].beyond_reward == [1]
+    assert rows[1].reward_failures == [3] and rows[1].policy_failures == [2]
+    text = markdown_whose_failures(rows)
+    assert "| RLHF CNN | 0 | 1 1 0 | 0 1 0.50 | 3 | – |" in text and "| RLHF CNN | 1 | 1 0 0 | 1 1 0 | 3 | 2 |" in text
+    assert "(2 seeds, 6 (seed, gap) cells): 3 failed, 2 the reward's" in text and "1 the policy's" in text
+    assert "on 1 the policy bridges where the reward's optimum does not" in text
+
+
 def test_success_per_gap_is_a_table_per_protocol_with_what_each_rate_rests_on(tmp_path):
     from bridge.study.rows import ReportConfiguration
     from bridge.study.tables import markdown_success_per_gap, success_per_gap

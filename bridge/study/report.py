@@ -21,7 +21,8 @@ from bridge.study.reward_study import (is_reward_only, markdown_study, markdown_
 from bridge.study.rows import PROJECT_ROOT, ReportConfiguration, report_configurations
 from bridge.study.tables import (
     RETURN, SUCCESS, GapSuccessTable, Table2Row, Table3Row, markdown_configurations, markdown_differences,
-    markdown_success_per_gap, markdown_table2, markdown_table3, success_per_gap, table2, table3,
+    markdown_success_per_gap, markdown_table2, markdown_table3, markdown_whose_failures, success_per_gap, table2,
+    table3, whose_failures,
 )
 from bridge.tracking.runs import ReportError, Selection, publishable_uri
 
@@ -133,6 +134,14 @@ def _replication_sections(configs: list[ReportConfiguration], t2: list[Table2Row
         sections += [f"### Success per gap under {name}",
                      f"Success rate of the final evaluation ({actions} actions), mean ± SE over seeds{rests_on}.",
                      markdown_success_per_gap(table)]
+    if failures := whose_failures(configs):
+        sections += ["### Whose failure: the reward's or the policy's",
+                     "Per seed and gap, the final policy's greedy success under the report's protocol beside the final "
+                     "reward's exact success on the same gap's training tasks: is the episode a perfect optimiser of "
+                     "the learned reward would build a bridge (`launch/judge_reward.py`; no policy in it)? A gap the "
+                     "policy fails is the reward's failure when the reward's optimum is no bridge either, and the "
+                     "policy's when it is one. (A gap of several tasks shows its shares; below 1 counts as failed.)",
+                     markdown_whose_failures(failures)]
     sections += [
         "## Table 3: learned linear coefficients",
         markdown_table3(t3, {c.label: c.row for c in configs}) if t3 else "No run logged final/w_* (no linear reward).",

@@ -19,6 +19,7 @@ RETURN, SUCCESS = "final/return_mean", "final/success_mean"
 # and the success on what training never saw (the heldout protocol, bridge/agents/eval_protocols.py).
 OPTIMUM, HELDOUT_SUCCESS = "final/optimum_mean", "final/heldout/success_mean"
 REWARD_EXACT = "final/reward_exact/train_success"  # the exact judge's: is the final reward's optimum a bridge?
+REWARD_EXACT_GAP = "final/reward_exact/train_success_gap{gap}"  # ... on one gap's training tasks
 WEIGHT_PREFIX, COSINE = "final/w_", "final/cosine_theta"
 INITIAL_PREFIX, INITIAL_COSINE = "initial/w_", "initial/cosine_theta"  # logged before round 0's fit
 DAGGER = " †"
@@ -195,6 +196,82 @@ def markdown_table2(rows: Sequence[Table2Row]) -> str:
                      + (f" {r.optimum} | {r.heldout} |" if extra else "") + (f" {r.reward_exact} |" if judged else ""))
     if any(r.modified for r in rows):
         lines.append(f"\n{DAGGER.strip()} not the report's settings (see Settings off the report's).")
+    return "\n".join(lines)
+
+
+@dataclasses.dataclass
+class FailureRow:
+    """One seed's final policy beside its final reward, per gap: the policy's greedy success under the report's
+    protocol and the reward's exact success on the same gaps' training tasks (the share whose learned optimum, what a
+    perfect optimiser of the reward would build, is a bridge)."""
+
+    label: str
+    seed: str
+    policy: dict[int, float]
+    reward: dict[int, float]
+
+    @property
+    def reward_failures(self) -> list[int]:
+        """Gaps the policy fails where the reward's optimum is no bridge either: the reward's failures."""
+        return [g for g in self.policy if self.policy[g] < 1 and self.reward[g] < 1]
+
+    @property
+    def policy_failures(self) -> list[int]:
+        """Gaps the policy fails although the reward's optimum is a bridge: the policy's failures."""
+        return [g for g in self.policy if self.policy[g] < 1 and self.reward[g] == 1]
+
+    @property
+    def beyond_reward(self) -> list[int]:
+        """Gaps the policy bridges although the reward's optimum is no bridge."""
+        return [g for g in self.policy if self.policy[g] == 1 and self.reward[g] < 1]
+
+
+def whose_failures(configs: Sequence[ReportConfiguration]) -> list[FailureRow]:
+    """A row per run that logged both its policy's success per gap (``final/success_gap<g>``) and its final reward's
+    exact success per gap (``final/reward_exact/train_success_gap<g>``), on the gaps that have both."""
+    rows = []
+    for c in configs:
+        for r in sorted(c.runs, key=lambda r: (len(r.seed), r.seed)):
+            gaps = sorted(int(m["gap"]) for metric in r.metrics if (m := GAP_SUCCESS.match(metric))
+                          and m["protocol"] is None and REWARD_EXACT_GAP.format(gap=m["gap"]) in r.metrics)
+            if gaps:
+                rows.append(FailureRow(c.label, r.seed, {g: r.metrics[f"final/success_gap{g}"] for g in gaps},
+                                       {g: r.metrics[REWARD_EXACT_GAP.format(gap=g)] for g in gaps}))
+    return rows
+
+
+def markdown_whose_failures(rows: Sequence[FailureRow]) -> str:
+    """The rows as a table (a share of 1 or 0 as ``1``/``0``; a gap of several tasks as its share), then per
+    configuration how many of its failed (seed, gap) cells were the reward's and how many the policy's."""
+    gaps = sorted({g for r in rows for g in r.policy})
+
+    def shares(values: Mapping[int, float]) -> str:
+        return " ".join("·" if g not in values else f"{values[g]:.0f}" if values[g] in (0, 1) else f"{values[g]:.2f}"
+                        for g in gaps)
+
+    def listed(found: Sequence[int]) -> str:
+        return ", ".join(map(str, found)) or "–"
+
+    span = f"gaps {gaps[0]}–{gaps[-1]}" if len(gaps) > 1 else f"gap {gaps[0]}"
+    lines = [f"| configuration | seed | the policy's greedy success, {span} | the reward's exact success, {span} "
+             "| the reward's failures (gaps) | the policy's failures (gaps) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r.label} | {r.seed} | {shares(r.policy)} | {shares(r.reward)} | "
+                     f"{listed(r.reward_failures)} | {listed(r.policy_failures)} |")
+    lines.append("")
+    for label in dict.fromkeys(r.label for r in rows):
+        mine = [r for r in rows if r.label == label]
+        failed = sum(len(r.reward_failures) + len(r.policy_failures) for r in mine)
+        reward, policy = sum(len(r.reward_failures) for r in mine), sum(len(r.policy_failures) for r in mine)
+        beyond = sum(len(r.beyond_reward) for r in mine)
+        cells = sum(len(r.policy) for r in mine)
+        text = (f"- **{label}** ({len(mine)} seeds, {cells} (seed, gap) cells): "
+                + (f"{failed} failed, {reward} the reward's (its optimum is no bridge: a perfect optimiser of it "
+                   f"fails too) and {policy} the policy's (the reward's optimum bridges; the policy did not build it)"
+                   if failed else "the policy fails no gap"))
+        if beyond:
+            text += f"; on {beyond} the policy bridges where the reward's optimum does not"
+        lines.append(text + ".")
     return "\n".join(lines)
 
 
