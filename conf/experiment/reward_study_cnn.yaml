@@ -9,6 +9,7 @@ defaults:
   - override /reward_model: cnn
   - _self_
 
+entry_point: reward_only
 reward_model:
   trainer:
     epochs: 50
