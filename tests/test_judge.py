@@ -99,6 +99,45 @@ def test_returns_along_the_tree_are_the_reward_models_returns_of_the_episodes():
         node_rewards(ensemble, episode_tree(1, SMALL, 3), needs_observations=True)
 
 
+@pytest.mark.parametrize("network", [dict(conv_layers=1, channels=4, fc_layers=1, fc_width=8, batch_norm=False),
+                                     dict(conv_layers=2, channels=4, fc_layers=1, fc_width=8, batch_norm=True),
+                                     dict(conv_layers=1, channels=4, fc_layers=1, fc_width=8, batch_norm=False,
+                                          view_radius=4)], ids=["plain", "batch_norm", "egocentric"])
+def test_the_members_evaluated_in_one_batched_pass_give_the_ensembles_mean(network, monkeypatch):
+    tree = episode_tree(2, SMALL, 5, observations=True)
+    members = [CNNRewardModel(seed=s, grid_size=SMALL.grid_size, network=network, step_features=["success", "failure"],
+                              outcome="added") for s in range(3)]
+    ensemble = RewardEnsemble(members)
+    for m in members:  # weights apart from their initial ones, and batch norm's statistics moved off 0 and 1
+        m.train()
+        with torch.no_grad():
+            m(torch.from_numpy(tree.features[tree.row_nodes()[:64]]),
+              torch.from_numpy(tree.observations[:64].astype(np.float32)))
+            for p in m.parameters():
+                p.add_(0.1 * torch.randn_like(p))
+        m.eval()
+    one_by_one = node_rewards(ensemble, tree, needs_observations=True)
+    batched = node_rewards(ensemble.stacked_mean, tree, needs_observations=True)
+    np.testing.assert_allclose(batched, one_by_one, rtol=1e-5, atol=1e-5)
+    import bridge.rlhf.reward_models as reward_models
+
+    monkeypatch.setattr(reward_models, "STACKED_ROWS", 10)  # chunks of 3 rows × 3 members: the same numbers
+    np.testing.assert_allclose(node_rewards(ensemble.stacked_mean, tree, needs_observations=True), batched,
+                               rtol=1e-6, atol=1e-6)
+    calls = []
+    for m in members:
+        m.register_forward_hook(lambda *_: calls.append(1))
+    node_rewards(ensemble.stacked_mean, tree, needs_observations=True)
+    assert not calls  # one batched pass: no member was called on its own
+    node_rewards(ensemble, tree, needs_observations=True)
+    assert calls
+    assert np.ptp(one_by_one) > 0.1  # a reward that tells steps apart
+    # A lone member, or members in training mode, take the plain path: the same numbers bit for bit.
+    alone = RewardEnsemble(members[:1])
+    assert np.array_equal(node_rewards(alone.stacked_mean, tree, needs_observations=True),
+                          node_rewards(alone, tree, needs_observations=True))
+
+
 def test_a_cnn_reward_is_judged_on_planes_walked_once_per_machine_and_kept_within_their_budget(monkeypatch, tmp_path):
     import bridge.rlhf.judge as judge_module
     import bridge.sim.episode_tree as tree_module

@@ -277,7 +277,7 @@ class ExactJudge:
     def judge_task(self, ensemble, part: str, gap: int, x: int, mu: float) -> CellJudgement:
         """One task's judgement of ``ensemble``'s mean reward (no gradient, no random draw of torch's)."""
         tree = self.tree(gap, x, mu, ensemble.needs_observations)
-        rewards = node_rewards(ensemble, tree, ensemble.device, ensemble.needs_observations)
+        rewards = node_rewards(ensemble.stacked_mean, tree, ensemble.device, ensemble.needs_observations)
         return judge_tree(tree, rewards, self.gamma, part=part)
 
     def judge(self, ensemble) -> list[CellJudgement]:

@@ -13,6 +13,7 @@ own bootstrap resample of the comparisons (Christiano et al. 2017; B-Pref).
 
 from __future__ import annotations
 
+import copy
 from typing import Sequence
 
 import numpy as np
@@ -186,6 +187,10 @@ class CNNRewardModel(RewardModel):
         return [{"params": network}, {"params": [self.outcome_weight], "lr": outcome_lr}]
 
 
+# Rows × members that RewardEnsemble.stacked_mean evaluates in one pass (its activations are held at once).
+STACKED_ROWS = 8192
+
+
 class RewardEnsemble(nn.Module):
     """L reward models with their own initialisation; their mean is the reward (fitted by
     :class:`bridge.rlhf.reward_training.RewardTrainer`).
@@ -217,6 +222,35 @@ class RewardEnsemble(nn.Module):
     def member_rewards(self, features: torch.Tensor, next_observation: torch.Tensor | None = None) -> torch.Tensor:
         """Every member's reward of each transition, shape ``(L, ...)``."""
         return torch.stack([m(features, next_observation) for m in self.members])
+
+    @torch.no_grad()
+    def stacked_mean(self, features: torch.Tensor, next_observation: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`forward`'s mean reward with the members evaluated in one batched pass (``torch.func.vmap`` over
+        their stacked parameters), where they are alike (CNNs of one kind and shape, in eval mode); equal up to the
+        order of float sums. Without gradients: for measuring a reward (the exact judge), not for training on it."""
+        if len(self.members) < 2 or not self._members_alike():
+            return self(features, next_observation)
+        params, buffers = torch.func.stack_module_state(list(self.members))
+        if self._skeleton is None:  # the members' structure, without their numbers, for functional_call
+            self.__dict__["_skeleton"] = copy.deepcopy(self.members[0]).to("meta")
+
+        def mean(rows: slice) -> torch.Tensor:
+            def one(p, b):
+                return torch.func.functional_call(self._skeleton, (p, b), (features[rows], next_observation[rows]))
+
+            return torch.func.vmap(one)(params, buffers).mean(0)
+
+        # The members' activations of a chunk are held at once: at most STACKED_ROWS rows × members of them.
+        step = max(1, STACKED_ROWS // len(self.members))
+        return torch.cat([mean(slice(start, start + step)) for start in range(0, len(features), step)])
+
+    _skeleton = None
+
+    def _members_alike(self) -> bool:
+        first = self.members[0]
+        shapes = [(name, tuple(t.shape)) for name, t in first.state_dict().items()]
+        return first.needs_observations and all(type(m) is type(first) and not m.training for m in self.members) and all(
+            [(name, tuple(t.shape)) for name, t in m.state_dict().items()] == shapes for m in self.members[1:])
 
     @torch.no_grad()
     def preference_probabilities(self, first: EpisodeBatch, second: EpisodeBatch) -> torch.Tensor:
