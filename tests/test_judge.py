@@ -213,3 +213,20 @@ def test_the_judge_measures_every_round_and_changes_nothing_the_loop_trains(tmp_
     for a, b in zip(judged.agent.actor.parameters(), plain.agent.actor.parameters()):
         assert torch.equal(a, b)
     assert judged.state.frames == plain.state.frames
+
+
+def test_the_judges_benchmark_prints_both_ways_and_their_ratio(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, str(root / "benchmarks" / "bench_judge.py"), "--gap", "1", "--layout", "2",
+                          "--members", "2"], capture_output=True, text=True, timeout=600, cwd=root,
+                         env={**os.environ, "BRIDGE_CACHE_DIR": str(tmp_path)})
+    assert out.returncode == 0, out.stderr
+    assert "gap 1, layout 2:" in out.stdout and "distinct steps" in out.stdout
+    rows = [line.split() for line in out.stdout.splitlines() if line.startswith("cnn_")]
+    assert [r[:2] for r in rows] == [["cnn_small", "2"], ["cnn_egocentric", "2"]]
+    assert all(float(r[-1]) < 1e-4 and float(r[-2]) > 0 for r in rows)  # the same rewards; a ratio
