@@ -1,7 +1,7 @@
 """Benchmark of the exact judge's evaluation of a CNN reward ensemble: its members one after another beside one
 batched pass (:meth:`RewardEnsemble.stacked_mean`), in one command.
 
-    python benchmarks/bench_judge.py                       # gap 7, layout 10, cnn_small and cnn_egocentric, 3 and 10 members
+    python benchmarks/bench_judge.py             # gap 7, layout 10: cnn_small and cnn_egocentric, 3 and 10 members
     python benchmarks/bench_judge.py --gap 5 --layout 8 --members 3 --threads 2
 
 The task's tree is read from the cache of episode trees (walked with its planes the first time, minutes). For each

@@ -77,8 +77,9 @@ class CellJudgement:
 
 def node_rewards(reward: Reward, tree: EpisodeTree, device: torch.device | str = "cpu",
                  needs_observations: bool = False) -> np.ndarray:
-    """``reward(features, next_observation)`` on every node of ``tree``, in batches of :data:`BATCH_NODES`; a reward
-    that reads observations is evaluated once on each of the tree's distinct steps (:attr:`EpisodeTree.observation_row`).
+    """``reward(features, next_observation)`` on every node of ``tree``, in batches of :data:`BATCH_NODES`; a
+    reward that reads observations is evaluated once on each of the tree's distinct steps
+    (:attr:`EpisodeTree.observation_row`).
 
     Raises:
         ValueError: when the reward reads observations and the tree has none.

@@ -199,6 +199,8 @@ class RewardEnsemble(nn.Module):
         members: the models (at least one, all of the same kind).
     """
 
+    _skeleton = None  # stacked_mean's meta copy of a member (kept out of the module's state: set in __dict__)
+
     def __init__(self, members: Sequence[RewardModel]):
         super().__init__()
         if not members:
@@ -244,12 +246,11 @@ class RewardEnsemble(nn.Module):
         step = max(1, STACKED_ROWS // len(self.members))
         return torch.cat([mean(slice(start, start + step)) for start in range(0, len(features), step)])
 
-    _skeleton = None
-
     def _members_alike(self) -> bool:
         first = self.members[0]
         shapes = [(name, tuple(t.shape)) for name, t in first.state_dict().items()]
-        return first.needs_observations and all(type(m) is type(first) and not m.training for m in self.members) and all(
+        alike = all(type(m) is type(first) and not m.training for m in self.members)
+        return first.needs_observations and alike and all(
             [(name, tuple(t.shape)) for name, t in m.state_dict().items()] == shapes for m in self.members[1:])
 
     @torch.no_grad()

@@ -51,8 +51,8 @@ class RewardOnlyConfig:
         gamma: discount of returns in preferences and in the judge (the agent's γ).
         judge_tasks: judge at most this many tasks of each part, a fixed sample (``None``: every task).
         judge_parts: the parts judged, ``"train"`` and/or ``"heldout"`` (``None``: both where the family holds
-            something out, else the training part); a CNN reward is judged on the planes of every distinct step, so a study
-            of the held-out part judges that alone.
+            something out, else the training part); a CNN reward is judged on the planes of every distinct step,
+            so a study of the held-out part judges that alone.
     """
 
     budgets: tuple[int, ...] = (10, 25, 50, 100, 200, 400)
