@@ -7,6 +7,7 @@ Drawn with matplotlib's object API (:class:`~matplotlib.figure.Figure` on an Agg
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Sequence
 
@@ -138,8 +139,6 @@ def plot_reward_study(studies: dict[str, Sequence], path: Path) -> None:
         row[0].legend(fontsize=8)
     names = [(f"({i + 1}) {name}" if len(studies) > 1 else name) + f" — {rests_on(curves)}"
              for i, (name, curves) in enumerate(studies.items())]
-    import textwrap
-
     fig.suptitle("The reward alone, judged exactly: mean ± SE over seeds, per query strategy\n"
                  + "\n".join(textwrap.wrap("; ".join(names), 110)), fontsize=10)
     fig.savefig(path, dpi=110)
