@@ -255,6 +255,21 @@ def test_channels_last_first_convolution_computes_the_plain_convolution():
         torch.testing.assert_close(*weights, rtol=1e-4, atol=1e-4)  # float32 sums over 32 × 14 × 14 in two orders
 
 
+def test_copies_of_a_network_vmapped_over_their_own_planes_compute_each_copys_output():
+    # Stacked copies, each on its own batch (seeds' networks together): the first convolution cannot ask vmap's
+    # batched planes for channels-last memory and convolves them in the plain layout, to the same numbers.
+    import copy
+
+    spec = NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=32, batch_norm=False)
+    torch.manual_seed(0)
+    nets = [QNet(NUM_PLANES, 16, spec) for _ in range(3)]
+    planes = (torch.rand(3, 20, NUM_PLANES, 16, 16) > 0.7).float()
+    params, buffers = torch.func.stack_module_state(nets)
+    skeleton = copy.deepcopy(nets[0]).to("meta")
+    out = torch.func.vmap(lambda p, b, x: torch.func.functional_call(skeleton, (p, b), (x,)))(params, buffers, planes)
+    torch.testing.assert_close(out, torch.stack([net(x) for net, x in zip(nets, planes)]), rtol=1e-5, atol=1e-5)
+
+
 def test_a_buffer_saved_with_planes_first_loads_as_it_was(tmp_path):
     agent = tiny_agent()
     agent.store(random_transitions())

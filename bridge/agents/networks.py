@@ -122,12 +122,17 @@ class ChannelsLastConv2d(nn.Conv2d):
     that follow (also under the critics' ``vmap``) run on plain memory. An input already channels-last, as the
     replay buffer's batches are (``bridge.agents.replay.expand``), is not copied. The parameters are ``nn.Conv2d``'s,
     so checkpoints are unchanged. The convolutions after it stay ``nn.Conv2d``: under the critics' ``vmap`` their
-    input is batched, and ``vmap`` cannot ask a batched tensor for another memory format.
+    input is batched, and ``vmap`` cannot ask a batched tensor for another memory format; nor can it this one's
+    when the planes themselves are batched (copies of a network vmapped over their own inputs,
+    ``benchmarks/bench_stacked.py``): it then convolves them in the plain layout.
     """
 
     def forward(self, planes: torch.Tensor) -> torch.Tensor:
-        return self._conv_forward(planes.contiguous(memory_format=torch.channels_last), self.weight,
-                                  self.bias).contiguous()
+        try:
+            planes = planes.contiguous(memory_format=torch.channels_last)
+        except RuntimeError:  # under vmap, a batched input cannot be asked for another layout: the plain one
+            return self._conv_forward(planes, self.weight, self.bias)
+        return self._conv_forward(planes, self.weight, self.bias).contiguous()
 
 
 def make_encoder(in_planes: int, grid: int, spec: NetworkSpec) -> tuple[nn.Module, int]:
