@@ -1,5 +1,6 @@
 """An RLHF run round by round from MLflow: labels, comparisons, the reward's cosine and held-out accuracy, the
-sampled return, and per gap the greedy and sampled success and the labelled bridges, a row per round.
+sampled return, and per gap the greedy and sampled success and the labelled bridges, a row per round; below it,
+per gap, the first round whose sampled episodes held a bridge and the first whose greedy success reached 1.00.
 
     python launch/rounds.py person_cnn_towers-seed0                 # a run's name (its latest run) or id
     python launch/rounds.py <run id> --metric reward/loss --metric time/round_s
@@ -28,7 +29,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     """Print the table; a :class:`ReportError` is printed as one line and exits with status 2."""
     args = parse_args(argv)
-    from bridge.study.rounds import find_run, round_table
+    from bridge.study.rounds import find_run, first_rounds, round_table
     from bridge.tracking import resolve_tracking_uri
     from bridge.tracking.runs import ReportError, open_client
 
@@ -40,6 +41,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rounds.py: error: {error}", file=sys.stderr)
         return 2
     print(f"# {client.get_run(run_id).info.run_name} ({run_id})\n\n{table}")
+    for title, prefix, reached in (("a bridge in the sampled episodes", "policy/sampled_success_gap", None),
+                                   ("greedy success 1.00", "policy/greedy_success_gap", 1.0)):
+        try:
+            first = first_rounds(client, run_id, prefix, reached)
+        except ReportError:  # a run that logged no such metric: no line
+            continue
+        print(f"\nfirst round with {title}, gaps {min(first)}–{max(first)}: "
+              + " ".join("–" if r is None else str(r) for r in first.values()))
     return 0
 
 

@@ -66,3 +66,22 @@ def test_an_unknown_run_or_metric_is_one_line_naming_it(store, capsys):
     assert "| 0 | 99 |" in capsys.readouterr().out
     assert cli().main(["Anna's run", "--tracking-uri", store["uri"]]) == 0  # a quote in the name
     assert "| 0 | 7 |" in capsys.readouterr().out
+
+
+def test_the_first_round_each_gap_was_reached_is_printed_below_the_table(store, capsys):
+    from mlflow.tracking import MlflowClient
+
+    from bridge.study.rounds import first_rounds
+    from bridge.tracking.runs import ReportError
+
+    client = MlflowClient(store["uri"])
+    # Gap 1 at 1.00 from round 0; gap 2 above 0 from round 1, at 1.00 from round 2.
+    assert first_rounds(client, store["run"], "policy/greedy_success_gap") == {1: 0, 2: 1}
+    assert first_rounds(client, store["run"], "policy/greedy_success_gap", reached=1.0) == {1: 0, 2: 2}
+    assert first_rounds(client, store["run"], "policy/greedy_success_gap", reached=1.5) == {1: None, 2: None}
+    with pytest.raises(ReportError, match="logged no metric policy/sampled_success_gap<gap>"):
+        first_rounds(client, store["run"])
+    assert cli().main([store["run"], "--tracking-uri", store["uri"]]) == 0
+    out = capsys.readouterr().out
+    assert "first round with greedy success 1.00, gaps 1–2: 0 2" in out
+    assert "a bridge in the sampled episodes" not in out  # the run logged no sampled success: no line

@@ -1,5 +1,6 @@
 """One RLHF run round by round, from its MLflow metrics: a Markdown table with a row per round (the MLflow step
-of a round's metrics) for reading a run in a terminal, while it runs or after (``launch/rounds.py``).
+of a round's metrics) for reading a run in a terminal, while it runs or after (``launch/rounds.py``), and per gap
+the first round at which a per-gap metric rose above 0 (:func:`first_rounds`: when the policy first bridged it).
 
 The scalar columns are the ones the run logged of :data:`COLUMNS` (a CNN reward logs no cosine, say); each
 per-gap column is one cell per round with a value per gap, gap 1 first, as the final evaluation prints them.
@@ -94,3 +95,23 @@ def round_table(client, run_id: str, extra: Sequence[str] = ()) -> str:
         cells += [" ".join(_format(values[f"{c.metric}{g}"].get(step), c.digits) for g in gaps) for c in per_gap]
         rows.append("| " + " | ".join(cells) + " |")
     return "\n".join(rows)
+
+
+def first_rounds(client, run_id: str, prefix: str = "policy/sampled_success_gap",
+                 reached: float | None = None) -> dict[int, int | None]:
+    """Per gap, the first round whose ``<prefix><gap>`` is above 0, or at least ``reached`` (``None`` for a gap no
+    round has reached yet); by default the first round whose sampled evaluation holds a bridge of the gap.
+
+    Raises:
+        ReportError: when the run logged no ``<prefix><gap>`` at all.
+    """
+    logged = client.get_run(run_id).data.metrics
+    gaps = sorted(int(m.group(1)) for key in logged if (m := re.fullmatch(re.escape(prefix) + r"(\d+)", key)))
+    if not gaps:
+        raise ReportError(f"the run {run_id} logged no metric {prefix}<gap>")
+
+    def hit(value: float) -> bool:
+        return value > 0 if reached is None else value >= reached
+
+    return {gap: next((step for step, value in metric_history(client, run_id, f"{prefix}{gap}") if hit(value)), None)
+            for gap in gaps}

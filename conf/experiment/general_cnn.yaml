@@ -20,6 +20,8 @@ reward_model:
     epochs: 250
 rlhf:
   final_policy: fresh         # the final training from a new agent on the final reward (the report's: continue)
+  judge_tasks: 14             # each round's exact judge: every held-out task (14) and a fixed 14 of the 42 training
+                              # ones (every task of the family, each step's planes through the CNN, would outlast a round)
 final_train:
   eval_episodes: 20           # the probe: 20 training layouts a gap, not 1
 agent:
