@@ -5,9 +5,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow  # a subprocess that builds and times the networks: ~15 s
 def test_the_stacked_benchmark_times_both_passes_and_their_gradients_agree():
     out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_stacked.py"), "--copies", "2",
                           "--repeats", "1", "--rows", "24", "--rewards", "cnn"],
