@@ -312,13 +312,15 @@ def test_checkpoint_round_trip_continues_the_counts(tmp_path):
 @pytest.mark.slow
 def test_training_on_gap_one_beats_random_play():
     torch.manual_seed(0)
-    agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=2, channels=16, fc_layers=2, fc_width=64, batch_norm=False),
+    # The default agent's network (one convolution of 8 channels, one hidden layer of 32): on seeds 0–2 it bridges
+    # gap 1 greedily after 1 500 transitions and samples a bridge in 0.96–0.99 of its episodes.
+    agent = SACAgent(NUM_PLANES, 16, NetworkSpec(conv_layers=1, channels=8, fc_layers=1, fc_width=32, batch_norm=False),
                      SACConfig(batch_size=64, warmup=256, buffer_capacity=20000, lr=1e-3, tau=0.01, updates_per_step=0.5))
     logits = policy_logits(agent.actor)
     before = evaluate(logits, GAP_1, episodes_per_gap=200, greedy=False, seed=1)[1].success_rate
     trainer = ForwardTrainer(
         agent, lambda s: BridgeEnv(batch_size=(8,), settings=GAP_1, seed=s),
-        TrainConfig(total_frames=2500, frames_per_batch=32, eval_every=0, eval_episodes=1, stop_at_success=None),
+        TrainConfig(total_frames=1500, frames_per_batch=32, eval_every=0, eval_episodes=1, stop_at_success=None),
         GAP_1, seed=0,
     )
     trainer.run()
