@@ -7,6 +7,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["+debug=rlhf"]  # conf/debug/rlhf.yaml: a run of seconds (after any +experiment=..., so that it shrinks it)
 
@@ -103,7 +105,7 @@ def test_a_run_started_before_a_setting_existed_goes_on_with_the_value_it_had(tm
         check_resumed_config(OmegaConf.merge(before, {"reward_model": {"model": {"outcome": "added"}}}), tmp_path)
 
 
-def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(tmp_path):
+def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(tmp_path, capsys):
     out, env = run(tmp_path, "feedback=person", "sim.gap_position=random", "sim.heldout_fraction=0.25",
                    "+eval@final_eval.heldout=heldout", "name=person")
     assert out.returncode == 0, out.stderr[-3000:]
@@ -144,12 +146,24 @@ def test_rlhf_with_the_person_like_teacher_and_random_layouts_logs_its_metrics(t
     assert "its learned reward; the policy a new agent (seed 0) learned from it alone: " in fresh.stdout
     probes = [line for line in fresh.stdout.splitlines() if line.startswith("  new policy, probe at ")]
     assert probes and len(fresh.stdout.splitlines()) == len(lines) + len(probes)  # a line per probe, then the audit
+    # Bad input, in this process (the same main as the command line; a process each would only add start-ups).
+    import importlib.util
+
+    import torch
+
+    spec = importlib.util.spec_from_file_location("audit_reward_cli", ROOT / "launch" / "audit_reward.py")
+    audit_cli = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(audit_cli)
+    threads = torch.get_num_threads()
     for bad, message in ((["--refit", "first:8", "reward_model.model.nope=1"], "the run's config has no reward_model.model.nope"),
                          (["reward_model.trainer.epochs=5"], "overrides change a refit or a new policy's training: add --refit"),
                          (["--refit", "first:99"], "--refit first:99, but the run has 12 labels"),
                          (["--refit", "middle:3"], "expected first:N, last:N or all")):
-        out = subprocess.run(script + bad, capture_output=True, text=True, timeout=600, cwd=ROOT)
-        assert out.returncode != 0 and message in out.stderr, (bad, out.stderr[-2000:])
+        with pytest.raises(SystemExit) as stopped:
+            audit_cli.main([str(tmp_path / "run"), *bad])
+        said = capsys.readouterr().err + (stopped.value.code if isinstance(stopped.value.code, str) else "")
+        assert stopped.value.code != 0 and message in said, (bad, said[-2000:])
+    torch.set_num_threads(threads)
 
 
 def test_the_audit_names_where_an_unfinished_runs_checkpoint_stands():
