@@ -46,8 +46,8 @@ THRESHOLD = 3.0
 
 
 class UpdateNetworks(nn.Module):
-    """The actor and twin critics of one SAC update, as one module: ``forward`` returns the sum of their outputs
-    on the observations (with a gradient) and adds the next observations' pass under ``no_grad``."""
+    """The actor and twin critics of one SAC update, as one module: ``forward`` passes them over the next
+    observations without a gradient (the targets' part), and returns the sum of their outputs on the observations."""
 
     def __init__(self, in_planes: int, grid: int, spec, seed: int):
         super().__init__()
@@ -58,10 +58,8 @@ class UpdateNetworks(nn.Module):
 
     def forward(self, observation: torch.Tensor, mask: torch.Tensor, next_observation: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
-            targets = self.actor(next_observation, mask)[0].sum() + self.q1(next_observation).sum() + self.q2(
-                next_observation).sum()
-        return self.actor(observation, mask)[0].sum() + self.q1(observation).sum() + self.q2(observation).sum() + \
-            0.0 * targets
+            self.actor(next_observation, mask), self.q1(next_observation), self.q2(next_observation)
+        return self.actor(observation, mask)[0].sum() + self.q1(observation).sum() + self.q2(observation).sum()
 
 
 def observations(rows: int) -> tuple[torch.Tensor, torch.Tensor]:
