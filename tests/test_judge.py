@@ -230,3 +230,21 @@ def test_the_judges_benchmark_prints_both_ways_and_their_ratio(tmp_path):
     rows = [line.split() for line in out.stdout.splitlines() if line.startswith("cnn_")]
     assert [r[:2] for r in rows] == [["cnn_small", "2"], ["cnn_egocentric", "2"]]
     assert all(float(r[-1]) < 1e-4 and float(r[-2]) > 0 for r in rows)  # the same rewards; a ratio
+
+
+@pytest.mark.parametrize("preset", ["general_cnn", "person_cnn"])
+def test_the_cnn_presets_judge_every_held_out_task_and_a_fixed_sample_of_training_ones(compose, preset):
+    from bridge.configs import task_settings
+    from bridge.rlhf.judge import ExactJudge, family_tasks
+    from bridge.sim.distribution import HELDOUT, TRAIN
+
+    cfg = compose("rlhf", f"+experiment={preset}")
+    settings = task_settings(cfg.sim)
+    tasks = family_tasks(settings, (TRAIN, HELDOUT))
+    judged = ExactJudge(settings, cfg.rlhf.gamma, cfg.rlhf.judge_tasks, seed=settings.split_seed).tasks
+    held_out = [t for t in tasks if t[0] == HELDOUT]
+    assert [t for t in judged if t[0] == HELDOUT] == held_out and len(held_out) <= cfg.rlhf.judge_tasks
+    training = [t for t in judged if t[0] == TRAIN]
+    assert len(training) == cfg.rlhf.judge_tasks < len([t for t in tasks if t[0] == TRAIN])
+    again = ExactJudge(settings, cfg.rlhf.gamma, cfg.rlhf.judge_tasks, seed=settings.split_seed).tasks
+    assert again == judged  # the same sample every round and every run of the family
