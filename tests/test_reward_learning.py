@@ -15,7 +15,7 @@ from bridge.envs import BridgeEnv
 from bridge.agents.training import TrainConfig
 from bridge.rlhf.teachers import SyntheticTeacher
 from bridge.rlhf.loop import RLHFConfig, RLHFLoop
-from bridge.rlhf.preferences import Comparison, EpisodeBatch
+from bridge.rlhf.preferences import Comparison, EpisodeBatch, bradley_terry_loss
 from bridge.rlhf.queries import (DisagreementQuery, EntropyQuery, InfoGainQuery, OutcomeQuery, RandomQuery,
                                  ensemble_size)
 from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble, RewardModel, preference_variance
@@ -428,6 +428,10 @@ def test_bootstrap_on_one_model_is_ignored_with_a_warning(comparisons):
      r"step_features: unknown feature\(s\) 'win'; allowed: action, closer"),
     (lambda: CNNRewardModel(network=TINY_CNN, outcome="sum"), r"outcome: 'sum' is not one of joined, added"),
     (lambda: DisagreementQuery(oversampling=0.5), r"query\.oversampling must be ≥ 1"),
+    (lambda: RewardTraining(validation=1.0), r"reward_model\.trainer\.validation=1\.0: allowed: a share in \[0, 1\)"),
+    (lambda: RewardTraining(patience=5), r"reward_model\.trainer\.patience=5: allowed: null, or ≥ 1 epochs with "
+                                         r"reward_model\.trainer\.validation > 0"),
+    (lambda: RewardTraining(validation=0.2, patience=0), r"reward_model\.trainer\.patience=0: allowed"),
 ])
 def test_bad_reward_settings_name_the_key_and_what_is_allowed(make, match):
     with pytest.raises(ValueError, match=match):
@@ -611,3 +615,53 @@ def test_cnn_members_with_batch_norm_keep_their_two_passes_and_their_numbers():
     assert fast_rows == plain_rows and fast_loss == plain_loss  # every real step, each side its own pass
     for a, b in zip(fast.ensemble.state_dict().values(), plain.ensemble.state_dict().values()):  # with batch norm's running stats
         torch.testing.assert_close(a, b, atol=0, rtol=0)
+
+
+# ------------------------------------------------------------------ a fit that stops on held-back labels
+def held_back_loss(ensemble, comparisons, held):
+    """Each member's Bradley–Terry loss on the comparisons at ``held``."""
+    first, second = (EpisodeBatch.of([getattr(comparisons[i], side) for i in held], 0.9, False)
+                     for side in ("first", "second"))
+    labels = torch.tensor([comparisons[i].label for i in held], dtype=torch.float32)
+    with torch.no_grad():
+        return [float(bradley_terry_loss(m.returns(first), m.returns(second), labels)) for m in ensemble.members]
+
+
+def test_a_fit_with_held_back_labels_stops_at_its_best_epoch_on_them(comparisons):
+    trainer = linear_members(n=2, lr=0.1, epochs=300, validation=0.3, patience=5)
+    held = trainer._held_back(len(comparisons), np.random.default_rng(3))  # the fit's first draw, replayed
+    before = held_back_loss(trainer.ensemble, comparisons, held)
+    trainer.fit(comparisons, 0.9, np.random.default_rng(3))
+    assert len(held) == 30 and all(1 <= e < 300 for e in trainer.epochs_run)  # stopped early
+    after = held_back_loss(trainer.ensemble, comparisons, held)
+    np.testing.assert_allclose(after, trainer.validation_losses, rtol=1e-5)  # its best epoch's parameters
+    assert all(a < b for a, b in zip(after, before))  # learning lowered the loss on labels it never fitted
+    metrics = trainer.fit_metrics()
+    assert set(metrics) == {"validation_loss", "fit_epochs"} and metrics["fit_epochs"] < 300
+    plain = linear_members(n=2, lr=0.1, epochs=300)
+    plain.fit(comparisons, 0.9, np.random.default_rng(3))
+    assert plain.fit_metrics() == {} and not plain.epochs_run
+
+
+def test_without_held_back_labels_a_fit_draws_nothing_more(comparisons):
+    # validation=0 is the fit as it was: the same draws of the generator, the same coefficients.
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    a, b = linear_members(epochs=20), linear_members(epochs=20, validation=0.0)
+    a.fit(comparisons, 0.9, rng_a)
+    b.fit(comparisons, 0.9, rng_b)
+    np.testing.assert_array_equal(a.ensemble.coefficients, b.ensemble.coefficients)
+    assert rng_a.integers(1 << 30) == rng_b.integers(1 << 30)
+
+
+def test_cnn_members_fit_on_the_labels_not_held_back_and_end_at_their_best_epoch(comparisons):
+    few = comparisons[:24]
+    trainer = cnn_trainer(*(CNNRewardModel(seed=i, network=TINY_CNN) for i in range(2)), lr=3e-3, epochs=40,
+                          batch_size=8, validation=0.25, patience=3)
+    held = trainer._held_back(len(few), np.random.default_rng(5))
+    first, second = (EpisodeBatch.of([getattr(few[i], side) for i in held], 0.9, True) for side in ("first", "second"))
+    labels = torch.tensor([few[i].label for i in held], dtype=torch.float32)
+    trainer.fit(few, 0.9, np.random.default_rng(5))
+    with torch.no_grad():
+        after = [float(bradley_terry_loss(m.returns(first), m.returns(second), labels)) for m in trainer.ensemble.members]
+    np.testing.assert_allclose(after, trainer.validation_losses, rtol=1e-5)
+    assert len(held) == 6 and all(1 <= e <= 40 for e in trainer.epochs_run)

@@ -354,6 +354,7 @@ class RLHFLoop:
         round's end (``policy/exploration_beta``, at ``policy/frames``)."""
         metrics = {f"reward/{name}": v for name, v in self.reward_metrics().items()}
         metrics["reward/loss"] = loss
+        metrics.update({f"reward/{name}": v for name, v in self.reward.fit_metrics().items()})
         metrics.update({f"queries/{name}": v for name, v in self.query.statistics.items()})
         metrics.update({"queries/total": len(self.preferences), "queries/round": n_answered,
                         "queries/pending": self.feedback.pending(), "policy/frames": self.state.frames})

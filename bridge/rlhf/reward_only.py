@@ -153,6 +153,7 @@ class RewardOnlyRun:
         with timed("reward_fit"):
             loss = self.reward.fit_round(self.preferences.comparisons, self.cfg.gamma, rng)
         metrics = {"reward/loss": loss, "queries/total": float(self.labels_used)}
+        metrics.update({f"reward/{name}": v for name, v in self.reward.fit_metrics().items()})
         metrics.update({f"reward/{name}": v for name, v in self.ensemble.coefficient_metrics().items()})
         metrics.update({f"queries/{name}": v for name, v in self.query.statistics.items()})
         budget = sum(self.counts[: k + 1])

@@ -43,6 +43,11 @@ class RewardTraining:
         bootstrap: fit each member on its own resample, with replacement, of the comparisons (drawn anew at every
             fit); ``None``: on for an ensemble of two or more members, off for one model. On a single model it
             would only throw comparisons away, so ``True`` there is ignored with a warning.
+        validation: the share of a fit's comparisons held back from it, drawn anew at every fit (0: none, every
+            comparison fitted). Each member's Bradley–Terry loss on them is measured after every epoch, and the
+            member ends the fit at the parameters of its epoch with the lowest. Labels only: θ* never enters.
+        patience: with ``validation``, stop a member's fit once this many epochs have passed without a lower
+            validation loss (``None``: every one of ``epochs``).
     """
 
     epochs: int = 1000
@@ -54,12 +59,20 @@ class RewardTraining:
     weight_decay: float = 0.0
     outcome_lr: float | None = None
     bootstrap: bool | None = None
+    validation: float = 0.0
+    patience: int | None = None
 
     def __post_init__(self):
         for key, allowed in (("init", STARTS), ("optimizer", tuple(OPTIMIZERS))):
             if getattr(self, key) not in allowed:
                 raise ValueError(f"reward_model.trainer.{key}={getattr(self, key)!r}: allowed are "
                                  f"{', '.join(map(repr, allowed))}")
+        if not 0 <= self.validation < 1:
+            raise ValueError(f"reward_model.trainer.validation={self.validation}: allowed: a share in [0, 1) of a "
+                             f"fit's comparisons to hold back (0: none)")
+        if self.patience is not None and (self.patience < 1 or not self.validation):
+            raise ValueError(f"reward_model.trainer.patience={self.patience}: allowed: null, or ≥ 1 epochs with "
+                             f"reward_model.trainer.validation > 0 (it stops on the held-back comparisons' loss)")
 
 
 def make_optimizer(model: RewardModel, settings: RewardTraining) -> torch.optim.Optimizer:
@@ -84,6 +97,8 @@ class RewardTrainer:
                           "1): it would fit the one model on a resample and lose about a third of the comparisons",
                           UserWarning, stacklevel=2)
         self.bootstrap = len(members) > 1 and self.settings.bootstrap is not False
+        self.epochs_run: list[int] = []  # with validation: per member, the epochs of its last fit and its best
+        self.validation_losses: list[float] = []  # loss on the held-back comparisons (fit_metrics)
         self.optimizers = [make_optimizer(m, self.settings) for m in members]
         self._initial = copy.deepcopy(ensemble.state_dict())  # what reset() goes back to
 
@@ -105,6 +120,8 @@ class RewardTrainer:
         ``settings.batch_size``); returns the last epoch's mean loss.
 
         Each member draws its bootstrap resample (if :attr:`bootstrap`) and sees it in its own shuffled order.
+        With ``settings.validation``, a share of the comparisons is held back and each member ends at its best
+        epoch on them (:meth:`_fit_validated`); without it, no draw is added and the fit is as it was.
 
         Args:
             dedupe: CNN members read their mini-batches from a :class:`StepTable` built once per fit. Without
@@ -123,6 +140,9 @@ class RewardTrainer:
                          .to(device).precomputed() for side in ("first", "second"))
         labels = torch.tensor([c.label for c in comparisons], dtype=torch.float32, device=device)
         n = len(comparisons)
+        held = self._held_back(n, rng)
+        if len(held):
+            return self._fit_validated(first, second, labels, held, rng, tables={} if dedupe else None)
         batches = max(1, math.ceil(n / batch_size))
         if self._fits_linear_in_closed_form():
             orders = []  # the generator is drawn in the order of the general path below: the same batches
@@ -148,6 +168,65 @@ class RewardTrainer:
             last.append(sum(float(loss) for loss in losses) / len(losses))
             member.eval()
         return float(np.mean(last))
+
+    def _held_back(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """The comparisons a fit holds back (``validation``), at least one and at least one fitted; none without
+        ``validation`` (and then no draw from ``rng``: the fit is the one it was without the setting)."""
+        if not self.settings.validation or n < 2:
+            return np.array([], dtype=np.int64)
+        size = min(n - 1, max(1, round(self.settings.validation * n)))
+        return np.sort(rng.permutation(n)[:size])
+
+    def _fit_validated(self, first: EpisodeBatch, second: EpisodeBatch, labels: torch.Tensor, held: np.ndarray,
+                       rng: np.random.Generator, tables: dict | None) -> float:
+        """:meth:`fit` on the comparisons not ``held`` back; each member measured on the held-back ones after every
+        epoch, ending at its best epoch's parameters (stopped after ``patience`` epochs without a better one).
+        Records the epochs each member ran and its best validation loss (:meth:`fit_metrics`). Returns, as
+        :meth:`fit` does, the members' mean training loss over their last epoch."""
+        epochs, patience = self.settings.epochs, self.settings.patience
+        pool = np.setdiff1d(np.arange(len(labels)), held)
+        m = len(pool)
+        batches = max(1, math.ceil(m / self.settings.batch_size))
+        held_index = torch.from_numpy(held)
+        held_first, held_second, held_labels = first.subset(held_index), second.subset(held_index), labels[held_index]
+        last, self.validation_losses, self.epochs_run = [], [], []
+        for member, optimizer in zip(self.ensemble.members, self.optimizers):
+            sample = pool[rng.integers(0, m, size=m)] if self.bootstrap else pool
+            batch_loss = _batch_loss(member, first, second, labels, tables)
+            best, best_state, since, epoch = math.inf, None, 0, 0
+            for epoch in range(1, epochs + 1):
+                member.train()
+                losses = []
+                for index in np.array_split(sample[rng.permutation(m)], batches):
+                    loss = batch_loss(torch.from_numpy(index))
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    optimizer.step()
+                    member.after_step()
+                    losses.append(loss.detach())
+                member.eval()
+                with torch.no_grad():
+                    loss = float(bradley_terry_loss(member.returns(held_first), member.returns(held_second),
+                                                    held_labels))
+                if loss < best:
+                    best, since = loss, 0
+                    best_state = {k: v.detach().clone() for k, v in member.state_dict().items()}
+                else:
+                    since += 1
+                    if patience is not None and since >= patience:
+                        break
+            member.load_state_dict(best_state)
+            last.append(sum(float(loss) for loss in losses) / len(losses))
+            self.validation_losses.append(best)
+            self.epochs_run.append(epoch)
+        return float(np.mean(last))
+
+    def fit_metrics(self) -> dict[str, float]:
+        """What the last fit measured beyond its loss: with ``validation``, the members' mean best loss on the
+        held-back comparisons (``validation_loss``) and the mean epochs they ran (``fit_epochs``); else nothing."""
+        if not self.epochs_run:
+            return {}
+        return {"validation_loss": float(np.mean(self.validation_losses)), "fit_epochs": float(np.mean(self.epochs_run))}
 
     def _fits_linear_in_closed_form(self) -> bool:
         """True for linear members under plain Adam: :meth:`_fit_linear` then does their whole fit at once."""
