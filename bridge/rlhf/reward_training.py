@@ -157,15 +157,8 @@ class RewardTrainer:
             batch_loss = _batch_loss(member, first, second, labels, tables if dedupe else None)
             member.train()
             for _ in range(epochs):
-                losses = []
-                for index in np.array_split(sample[rng.permutation(n)], batches):
-                    loss = batch_loss(torch.from_numpy(index))
-                    optimizer.zero_grad(set_to_none=True)
-                    loss.backward()
-                    optimizer.step()
-                    member.after_step()
-                    losses.append(loss.detach())  # read once the epoch is over: no device sync per step
-            last.append(sum(float(loss) for loss in losses) / len(losses))
+                losses = _epoch(member, optimizer, batch_loss, np.array_split(sample[rng.permutation(n)], batches))
+            last.append(_mean(losses))
             member.eval()
         return float(np.mean(last))
 
@@ -196,14 +189,7 @@ class RewardTrainer:
             best, best_state, since, epoch = math.inf, None, 0, 0
             for epoch in range(1, epochs + 1):
                 member.train()
-                losses = []
-                for index in np.array_split(sample[rng.permutation(m)], batches):
-                    loss = batch_loss(torch.from_numpy(index))
-                    optimizer.zero_grad(set_to_none=True)
-                    loss.backward()
-                    optimizer.step()
-                    member.after_step()
-                    losses.append(loss.detach())
+                losses = _epoch(member, optimizer, batch_loss, np.array_split(sample[rng.permutation(m)], batches))
                 member.eval()
                 with torch.no_grad():
                     loss = float(bradley_terry_loss(member.returns(held_first), member.returns(held_second),
@@ -216,7 +202,7 @@ class RewardTrainer:
                     if patience is not None and since >= patience:
                         break
             member.load_state_dict(best_state)
-            last.append(sum(float(loss) for loss in losses) / len(losses))
+            last.append(_mean(losses))
             self.validation_losses.append(best)
             self.epochs_run.append(epoch)
         return float(np.mean(last))
@@ -360,6 +346,24 @@ class StepTable:
             rewards = [model(self.features[r], self.planes(r)) for r in rows]
         first, second = (discounted_returns(*args) for args in zip(rewards, masks, self.discounts))
         return first, second
+
+
+def _epoch(member: RewardModel, optimizer: torch.optim.Optimizer, batch_loss: Callable[[torch.Tensor], torch.Tensor],
+           parts: Sequence[np.ndarray]) -> list[torch.Tensor]:
+    """One pass of a member's fit: an optimiser step per mini-batch of comparison indices; their losses."""
+    losses = []
+    for index in parts:
+        loss = batch_loss(torch.from_numpy(index))
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        member.after_step()
+        losses.append(loss.detach())  # read once the fit is over (_mean): no device sync per step
+    return losses
+
+
+def _mean(losses: Sequence[torch.Tensor]) -> float:
+    return sum(float(loss) for loss in losses) / len(losses)
 
 
 def _batch_loss(member: RewardModel, first: EpisodeBatch, second: EpisodeBatch, labels: torch.Tensor,
