@@ -8,7 +8,7 @@
 Both fits are ``RewardTrainer.fit`` as a round calls it (``reward_model.trainer.epochs`` epochs over the last
 ``reward_model.trainer.buffer`` comparisons in batches of ``reward_model.trainer.batch_size``), from the same initialisation and
 the same generator, once with ``dedupe=False`` (every mini-batch as two ``returns`` of its episodes) and once
-with the default path (:class:`bridge.rlhf.reward_training.StepTable`). It prints how many of the steps are
+with the default path (:class:`bridge.rlhf.step_table.StepTable`). It prints how many of the steps are
 distinct, over the whole fit and per mini-batch, the seconds of each fit and their ratio, and how far apart
 the two fits' parameters, losses and preference probabilities on the comparisons end up. The two paths add
 the same terms in another order; over thousands of Adam steps such rounding differences grow (a ReLU crossed
@@ -33,7 +33,8 @@ from bridge.experiment import ensemble_size, make_ensemble, make_reward_trainer
 from bridge.rlhf.teachers import SyntheticTeacher
 from bridge.rlhf.preferences import Comparison, EpisodeBatch, PreferenceLog
 from bridge.rlhf.reward_models import CNNRewardModel
-from bridge.rlhf.reward_training import RewardTrainer, StepTable
+from bridge.rlhf.reward_training import RewardTrainer
+from bridge.rlhf.step_table import StepTable
 from bridge.sim import StabilityCache, play_random_episode
 from bridge.sim.distribution import draw_episode
 from bridge.sim.episode import Episode

@@ -19,7 +19,8 @@ from bridge.rlhf.preferences import Comparison, EpisodeBatch, bradley_terry_loss
 from bridge.rlhf.queries import (DisagreementQuery, EntropyQuery, InfoGainQuery, OutcomeQuery, RandomQuery,
                                  ensemble_size)
 from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble, RewardModel, preference_variance
-from bridge.rlhf.reward_training import RewardTrainer, RewardTraining, StepTable, make_optimizer
+from bridge.rlhf.reward_training import RewardTrainer, RewardTraining, make_optimizer
+from bridge.rlhf.step_table import StepTable
 from bridge.sim import FEATURE_NAMES, BridgeSim, Feature, StabilityCache, TaskSettings, play_random_episode
 from bridge.sim.episode import Episode
 from bridge.sim.observation import NUM_PLANES
