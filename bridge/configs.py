@@ -28,7 +28,7 @@ import typing
 from typing import Any, Callable, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 
 from bridge.agents.eval_protocols import (FrictionProtocol, HeldoutProtocol, LayoutsProtocol, ReportProtocol,
                                           SampledProtocol)
@@ -150,6 +150,15 @@ class MlflowSchema:
     tracking_uri: Optional[str] = None
 
 
+@dataclasses.dataclass
+class SuiteSchema:
+    """The ``suite`` block a tier of the benchmark suite sets (``conf/suite/``): its name, recorded with the run,
+    and the groups of gaps its held-out figures are pooled over (the protocols read them)."""
+
+    name: str = MISSING
+    gap_groups: Any = MISSING
+
+
 # group → schema name → node; each YAML of the group names one in its defaults list.
 SCHEMAS: dict[str | None, dict[str, type]] = {
     "sim": {"task_settings_schema": schema(TaskSettings)},
@@ -168,7 +177,7 @@ SCHEMAS: dict[str | None, dict[str, type]] = {
     # Blocks of the primary configs (rlhf.yaml: ``- rlhf_schema@rlhf``, ``- train_schema@final_train``).
     None: {"rlhf_schema": schema(RLHFConfig, exclude=("final",)), "train_schema": schema(TrainConfig),
            "mlflow_schema": MlflowSchema, "reward_only_schema": schema(RewardOnlyConfig),
-           "pool_schema": schema(PoolSettings)},
+           "pool_schema": schema(PoolSettings), "suite_schema": SuiteSchema},
 }
 for _group, _nodes in SCHEMAS.items():
     for _name, _node in _nodes.items():

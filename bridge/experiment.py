@@ -169,8 +169,11 @@ def make_tracker(cfg: DictConfig, run_dir: Path, entry_point: str) -> MlflowRun:
     written = {k: v for k, v in tags.items() if not (k == "overrides" and not v)}
     # Resolved once, here: a sweep's job goes to its parent's store, whatever the process's environment says by now.
     tracking_uri = sweep_store or resolve_tracking_uri(cfg.mlflow.tracking_uri)
-    tracker = MlflowRun(cfg.mlflow.experiment, run_dir, tracking_uri,
-                        run_name=job_run_name(cfg.name, swept_values(HydraConfig.get().overrides.task, swept)),
+    values = swept_values(HydraConfig.get().overrides.task, swept)
+    suite = OmegaConf.select(cfg, "suite.name")  # a tier of the benchmark suite is part of every run's name
+    if suite and not any(v.partition("=")[0].lstrip("+") == "suite" for v in values):
+        values = [f"suite={suite}", *values]
+    tracker = MlflowRun(cfg.mlflow.experiment, run_dir, tracking_uri, run_name=job_run_name(cfg.name, values),
                         tags=written, parent_run_id=parent, system_metrics=True)
     tracker.summary = configuration_summary(entry_point, tags, OmegaConf.to_container(cfg, resolve=True))
     existing = tracker.client.get_run(tracker.run_id).data.tags if tracker.resumed else {}
@@ -235,8 +238,8 @@ def final_evaluation(actor, protocols: Mapping, settings, seed: int, gamma: floa
     everything = {}
     for name, protocol in protocols.items():
         results = protocol.run(policy_logits(actor), settings, seed, gamma)
-        tracker.log_metrics(protocol_metrics(name, results), step=step)
-        print(format_results(name, results))
+        tracker.log_metrics(protocol_metrics(name, results, protocol.gap_groups), step=step)
+        print(format_results(name, results, protocol.gap_groups))
         log_evaluation(tracker, name, results, folder, greedy=protocol.greedy)
         log_success_by_gap(tracker, name, results)
         for condition, per_gap in results.items():

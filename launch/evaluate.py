@@ -55,7 +55,7 @@ def main(cfg: DictConfig) -> None:
         results = protocol.run(policy_logits(agent.actor), settings, seed, agent.cfg.gamma)
     except ValueError as err:  # e.g. eval=heldout on a task that holds nothing out
         sys.exit(f"error: {err}")
-    print(f"{run_dir.name}, {agent.num_updates} updates:\n{format_results(name, results)}")
+    print(f"{run_dir.name}, {agent.num_updates} updates:\n{format_results(name, results, protocol.gap_groups)}")
     folder = run_dir / "evaluation" / name
     if not cfg.mlflow:
         for condition, per_gap in results.items():
@@ -63,7 +63,7 @@ def main(cfg: DictConfig) -> None:
         return
     tracker = MlflowRun(run_cfg.mlflow.experiment, run_dir, resolve_tracking_uri(run_cfg.mlflow.tracking_uri))
     status = tracker.previous_status
-    tracker.log_metrics(protocol_metrics(name, results), step=step)
+    tracker.log_metrics(protocol_metrics(name, results, protocol.gap_groups), step=step)
     for condition, per_gap in results.items():
         _pictures(per_gap, tracker, folder, name, condition)
     # Put the run back as it was: a finished run stays finished, one still training stays running.

@@ -91,11 +91,11 @@ def entry_points_of(group: str) -> list[str]:
 def group_choices() -> list[tuple[str, str, str]]:
     """``(entry point, group, option)`` of every option of every group of ``conf/``, in each entry point that
     selects the group; ``debug`` in the entry point it is named after; ``strategy`` (added, ``+strategy=``) in
-    both that select a query strategy; Hydra's launchers in all."""
+    both that select a query strategy; ``suite`` (added, ``+suite=``) and Hydra's launchers in all."""
     found = []
     for folder in sorted(p for p in CONF.iterdir() if p.is_dir() and p.name not in ("hydra", "experiment")):
         for option in sorted(folder.glob("*.yaml")):
-            users = {"debug": [option.stem], "strategy": entry_points_of("query")}.get(
+            users = {"debug": [option.stem], "strategy": entry_points_of("query"), "suite": list(ENTRY_POINTS)}.get(
                 folder.name, entry_points_of(folder.name))
             assert users, f"conf/{folder.name}/ is selected by none of {', '.join(ENTRY_POINTS)}"
             found += [(entry_point, folder.name, option.stem) for entry_point in users]
@@ -106,7 +106,7 @@ def group_choices() -> list[tuple[str, str, str]]:
 
 def choice_override(group: str, option: str) -> str:
     return {"eval": f"+eval@final_eval.x={option}", "debug": f"+debug={option}",
-            "strategy": f"+strategy={option}"}.get(group, f"{group}={option}")
+            "strategy": f"+strategy={option}", "suite": f"+suite={option}"}.get(group, f"{group}={option}")
 
 
 @pytest.mark.parametrize("entry_point, group, option", group_choices())

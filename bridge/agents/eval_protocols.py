@@ -16,14 +16,15 @@ seed stream, apart from the streams of training episodes and of the probe that s
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Sequence
 
 import numpy as np
 
-from bridge.agents.evaluate import GapEvaluation, LogitsFn, gap_metrics, play_episodes, stream_seed, summarize
+from bridge.agents.evaluate import (GapEvaluation, LogitsFn, check_gap_groups, gap_metrics, group_results, play_episodes,
+                                   stream_seed, summarize)
 from bridge.sim import TaskSettings
+from bridge.sim.certificates import task_solution
 from bridge.sim.distribution import HELDOUT, TRAIN, TaskDistribution, TaskDraw, task_distribution
 from bridge.sim.stability_cache import StabilityCache
 
@@ -40,6 +41,7 @@ class Protocol:
 
     greedy = True
     planner = True
+    gap_groups: tuple[tuple[int, ...], ...] | None = None  # gaps pooled in the figures (a suite tier's groups)
 
     def tasks(self, distribution: TaskDistribution, rng: np.random.Generator) -> dict[str, list[TaskDraw]]:
         """The tasks to play, per condition."""
@@ -62,31 +64,42 @@ class Protocol:
 
 
 def _add_planner_baseline(per_gap: dict[int, GapEvaluation], tasks: Sequence[TaskDraw], settings: TaskSettings):
-    """Each gap's mean, over its distinct tasks, of the search's fewest blocks and of the best return under θ*."""
+    """Each gap's mean, over its distinct tasks, of the search's fewest blocks and of the best return under θ*
+    (certified answers are read, not searched again: :mod:`bridge.sim.certificates`)."""
     for gap, result in per_gap.items():
-        solutions = [_solution(settings, t) for t in sorted({t for t in tasks if t.gap == gap},
-                                                           key=lambda t: (t.right_support_x, t.friction))]
-        result.optimum = float(np.mean([s.optimum for s in solutions]))
-        solved = [s.fewest_blocks for s in solutions if s.fewest_blocks is not None]
+        solutions = [task_solution(settings, t.gap, t.right_support_x, t.friction)
+                     for t in sorted({t for t in tasks if t.gap == gap}, key=lambda t: (t.right_support_x, t.friction))]
+        optima = [s["optimum"] for s in solutions]
+        result.optimum = math.nan if None in optima else float(np.mean(optima))
+        solved = [s["fewest_blocks"] for s in solutions if s["fewest_blocks"] is not None]
         result.fewest_blocks = float(np.mean(solved)) if solved else math.nan
 
 
-@functools.lru_cache(maxsize=4096)
-def _solution(settings: TaskSettings, task: TaskDraw):
-    from bridge.sim.search import solve_layout
+class _Grouped(Protocol):
+    """A protocol whose figures are also pooled over groups of gaps (``gap_groups``: a suite tier's, e.g.
+    ``[[1, 2, 3], [4, 5]]``; each gap of the task in exactly one; checked against the task with its tasks)."""
 
-    return solve_layout(task.gap, settings, task.right_support_x, friction=task.friction)
-
-
-class _EpisodesOfTheTrainingTask(Protocol):
-    """``episodes_per_gap`` episodes per gap, tasks drawn from the training part."""
-
-    def __init__(self, episodes_per_gap: int = 100):
-        if episodes_per_gap < 1:
-            raise ValueError(f"episodes_per_gap must be ≥ 1, got {episodes_per_gap}")
-        self.episodes_per_gap = episodes_per_gap
+    def __init__(self, gap_groups: Sequence[Sequence[int]] | None = None):
+        self.gap_groups = None if gap_groups is None else tuple(tuple(int(g) for g in group) for group in gap_groups)
 
     def tasks(self, distribution, rng):
+        check_gap_groups(self.gap_groups, distribution.settings.gaps)
+        return self._tasks(distribution, rng)
+
+    def _tasks(self, distribution, rng) -> dict[str, list[TaskDraw]]:
+        raise NotImplementedError
+
+
+class _EpisodesOfTheTrainingTask(_Grouped):
+    """``episodes_per_gap`` episodes per gap, tasks drawn from the training part."""
+
+    def __init__(self, episodes_per_gap: int = 100, gap_groups: Sequence[Sequence[int]] | None = None):
+        if episodes_per_gap < 1:
+            raise ValueError(f"episodes_per_gap must be ≥ 1, got {episodes_per_gap}")
+        super().__init__(gap_groups)
+        self.episodes_per_gap = episodes_per_gap
+
+    def _tasks(self, distribution, rng):
         return {"": [distribution.draw(rng, TRAIN, gap=g) for g in distribution.settings.gaps
                      for _ in range(self.episodes_per_gap)]}
 
@@ -101,30 +114,43 @@ class SampledProtocol(_EpisodesOfTheTrainingTask):
     greedy = False
 
 
-class LayoutsProtocol(Protocol):
+class LayoutsProtocol(_Grouped):
     """Greedy on every training layout of each gap, at the centre of every training friction band."""
 
-    def tasks(self, distribution, rng):
+    def _tasks(self, distribution, rng):
         return {"": [TaskDraw(g, x, _centre(band)) for g in distribution.settings.gaps
                      for x in distribution.layouts(g, TRAIN) for band in distribution.friction_bands(TRAIN)]}
 
 
-class HeldoutProtocol(Protocol):
-    """Greedy on what training never saw: held-out layouts (at training μ), and every layout at held-out μ.
+HELDOUT_MU = ("drawn", "centres")
+
+
+class HeldoutProtocol(_Grouped):
+    """Greedy on what training never saw: held-out layouts (at the centre of every training μ band), and every
+    layout at μ from each held-out band: drawn in the band (``heldout_mu="drawn"``, on the protocol's seed
+    stream) or its centre (``"centres"``: the same tasks in every run, which the search certifies once,
+    ``launch/certify.py``).
 
     Raises:
-        ValueError: if the task holds nothing out.
+        ValueError: if the task holds nothing out, or for an unknown ``heldout_mu``.
     """
 
-    def tasks(self, distribution, rng):
+    def __init__(self, heldout_mu: str = "drawn", gap_groups: Sequence[Sequence[int]] | None = None):
+        if heldout_mu not in HELDOUT_MU:
+            raise ValueError(f"heldout_mu must be one of {', '.join(HELDOUT_MU)}; got {heldout_mu!r}")
+        super().__init__(gap_groups)
+        self.heldout_mu = heldout_mu
+
+    def _tasks(self, distribution, rng):
         if not distribution.holds_out_anything():
             raise ValueError("eval=heldout needs a task with a held-out part: set sim.heldout_fraction > 0 with "
                              "sim.gap_position=random and/or a sim.friction_range")
+        mu = _centre if self.heldout_mu == "centres" else (lambda band: float(rng.uniform(*band)))
         tasks = []
         for g in distribution.settings.gaps:
             tasks += [TaskDraw(g, x, _centre(band)) for x in distribution.layouts(g, HELDOUT)
                       for band in distribution.friction_bands(TRAIN)]
-            tasks += [TaskDraw(g, x, float(rng.uniform(*band))) for x in distribution.all_layouts(g)
+            tasks += [TaskDraw(g, x, mu(band)) for x in distribution.all_layouts(g)
                       for band in distribution.friction_bands(HELDOUT)]
         return {"": tasks}
 
@@ -152,18 +178,26 @@ def _centre(band: tuple[float, float]) -> float:
     return 0.5 * (band[0] + band[1])
 
 
-def protocol_metrics(name: str, results: Results) -> dict[str, float]:
+def protocol_metrics(name: str, results: Results, gap_groups: Sequence[Sequence[int]] | None = None) -> dict[str, float]:
     """MLflow metrics of a protocol's results: ``final/<name>/[<condition>/]…`` (``final/…`` for ``report``,
-    the report's Table 2 names), with the distinct constructions and interval of every gap."""
+    the report's Table 2 names), with the distinct constructions and interval of every gap; with ``gap_groups``,
+    also each group's pooled success and what it rests on (``…success_gaps1-3``, ``…independent_gaps1-3``) and
+    the mean over groups (``…success_groups_mean``)."""
     metrics = {}
     for condition, per_gap in results.items():
-        prefix = "final/" if name == "report" else f"final/{name}/"
-        metrics.update(gap_metrics(per_gap, prefix + (f"{condition}/" if condition else ""), detail=True))
+        prefix = ("final/" if name == "report" else f"final/{name}/") + (f"{condition}/" if condition else "")
+        metrics.update(gap_metrics(per_gap, prefix, detail=True))
+        if gap_groups:
+            pooled = group_results(per_gap, gap_groups)
+            for group in pooled:
+                metrics[f"{prefix}success_gaps{group.label}"] = group.success_rate
+                metrics[f"{prefix}independent_gaps{group.label}"] = group.independent
+            metrics[f"{prefix}success_groups_mean"] = float(np.mean([group.success_rate for group in pooled]))
     return metrics
 
 
-def format_results(name: str, results: Results) -> str:
-    """A per-gap table of a protocol's results, for the terminal."""
+def format_results(name: str, results: Results, gap_groups: Sequence[Sequence[int]] | None = None) -> str:
+    """A per-gap table of a protocol's results, for the terminal (and a line per group of gaps, if given)."""
     lines = [f"{name}: gap  success [95 % interval]  distinct / independent / episodes  blocks (fewest)"
              f"  return under θ* (optimum)  layouts without a bridge, left out  successes with a tower first"]
     for condition, per_gap in results.items():
@@ -172,4 +206,7 @@ def format_results(name: str, results: Results) -> str:
                          f"  {r.distinct:>8} / {r.independent:>4} / {r.episodes:>4}"
                          f"  {r.mean_blocks:6.1f} ({r.fewest_blocks:4.1f})  {r.mean_return:6.2f} ({r.optimum:5.2f})"
                          f"  {r.excluded_layouts:>3}  {r.tower_first:5.2f}")
+        for group in group_results(per_gap, gap_groups or ()):
+            lines.append(f"{condition:>8} gaps {group.label}: {group.success_rate:5.2f} [{group.interval[0]:.2f}, "
+                         f"{group.interval[1]:.2f}] over {group.independent} independent episodes")
     return "\n".join(lines)

@@ -183,6 +183,55 @@ def wilson_interval(successes: float, n: int, z: float = WILSON_Z) -> tuple[floa
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+@dataclasses.dataclass(frozen=True)
+class GroupEvaluation:
+    """Gaps pooled: what a success rate of a group of gaps rests on (a suite tier's gap groups).
+
+    Attributes:
+        gaps: the group's gaps. independent: the independent episodes pooled (distinct tasks when greedy).
+        successes: how many of them succeeded. success_rate: their share. interval: its 95 % Wilson interval.
+    """
+
+    gaps: tuple[int, ...]
+    independent: int
+    successes: float
+    success_rate: float
+    interval: tuple[float, float]
+
+    @property
+    def label(self) -> str:
+        """``"3"`` or ``"1-3"``: the group's name in metric names."""
+        return str(self.gaps[0]) if len(self.gaps) == 1 else f"{self.gaps[0]}-{self.gaps[-1]}"
+
+
+def group_results(per_gap: dict[int, GapEvaluation], groups: Sequence[Sequence[int]]) -> list[GroupEvaluation]:
+    """Each group's gaps pooled: successes and independent episodes summed over its gaps that were played (a
+    group none of whose gaps was played is left out)."""
+    pooled = []
+    for group in groups:
+        played = [per_gap[g] for g in group if g in per_gap]
+        if not played:
+            continue
+        independent = sum(r.independent for r in played)
+        successes = float(sum(round(r.success_rate * r.independent, 9) for r in played))
+        rate = successes / independent
+        pooled.append(GroupEvaluation(tuple(int(g) for g in group), independent, successes, rate,
+                                      wilson_interval(successes, independent)))
+    return pooled
+
+
+def check_gap_groups(groups: Sequence[Sequence[int]] | None, gaps: Sequence[int]) -> None:
+    """Raise ``ValueError`` unless ``groups`` (if given) are non-empty lists of increasing gaps, no gap in two,
+    and every one of ``gaps`` in one (a group may name gaps the task does not have: they are not played)."""
+    if groups is None:
+        return
+    flat = [g for group in groups for g in group]
+    if any(not group for group in groups) or len(set(flat)) != len(flat) or not set(gaps) <= set(flat) or \
+            any(list(group) != sorted(group) for group in groups):
+        raise ValueError(f"gap_groups must put each of the task's gaps {list(gaps)} in exactly one group of "
+                         f"increasing gaps; got {[list(group) for group in groups]}")
+
+
 def evaluate(
     logits_fn: LogitsFn,
     settings: TaskSettings | None = None,

@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
-import os
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 
+from bridge.sim.certificates import LAYOUTS, layouts_key
 from bridge.sim.settings import TaskSettings
 
 TRAIN, HELDOUT = "train", "heldout"
@@ -176,15 +175,14 @@ def candidate_layouts(settings: TaskSettings) -> dict[int, tuple[int, ...]]:
             for g in settings.gaps}
 
 
-# Certified by `python launch/solve.py` for the tasks the presets use (grid 15, 15 blocks, μ 0.7 and 0.5);
-# tests/test_search.py checks entries of it against the search.
-SHIPPED_LAYOUTS = Path(__file__).with_name("solvable_layouts.json")
+# Certified by `python launch/solve.py` and `launch/certify.py` for the tasks the presets use; tests/test_search.py
+# checks entries of it against the search.
+SHIPPED_LAYOUTS = LAYOUTS.shipped
 
 
 def layout_cache_path() -> Path:
     """Where certified layouts are kept between processes: ``$BRIDGE_CACHE_DIR`` or the user's cache folder."""
-    root = os.environ.get("BRIDGE_CACHE_DIR") or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return Path(root) / ("" if os.environ.get("BRIDGE_CACHE_DIR") else "bridge-rlhf") / "solvable_layouts.json"
+    return LAYOUTS.machine
 
 
 @functools.lru_cache(maxsize=256)
@@ -192,34 +190,15 @@ def _solvable_layouts(grid_size: int, friction: float, max_blocks: int, gap: int
     """The layouts of ``gap`` that the exact search bridges (a verdict depends on these settings only).
 
     Certifying a layout without a bridge walks its whole tree (seconds), so answers are kept on disk, keyed
-    by the settings, and computed once per machine rather than once per process.
+    by the settings (:mod:`bridge.sim.certificates`), and computed once per machine rather than once per process.
     """
-    key = f"grid {grid_size}, friction {friction!r}, max_blocks {max_blocks}, gap {gap}"
-    path = layout_cache_path()
-    for source in (SHIPPED_LAYOUTS, path):  # the tasks the project ships certified, then this machine's
-        try:
-            known = json.loads(source.read_text())
-        except (OSError, ValueError):
-            continue
-        if key in known:
-            return tuple(int(x) for x in known[key])
-    from bridge.sim.solvable_layouts import solvable_layouts  # the search imports the simulator: only when needed
+    def search() -> list[int]:
+        from bridge.sim.solvable_layouts import solvable_layouts  # the search imports the simulator: only when needed
 
-    task = TaskSettings(grid_size=grid_size, friction=friction, max_blocks=max_blocks, gaps=(gap,))
-    layouts = tuple(solvable_layouts(task)[gap])
-    try:  # best effort: a read-only home only costs the search again next time
-        path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            known = json.loads(path.read_text())
-        except (OSError, ValueError):
-            known = {}
-        known[key] = list(layouts)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(known, indent=1, sort_keys=True))
-        tmp.replace(path)
-    except OSError:
-        pass
-    return layouts
+        task = TaskSettings(grid_size=grid_size, friction=friction, max_blocks=max_blocks, gaps=(gap,))
+        return list(solvable_layouts(task)[gap])
+
+    return tuple(int(x) for x in LAYOUTS.answer(layouts_key(grid_size, friction, max_blocks, gap), search))
 
 
 def _held_out(layouts: tuple[int, ...], fraction: float, seed) -> tuple[int, ...]:

@@ -26,7 +26,7 @@ import tempfile
 
 import numpy as np
 
-from bridge.sim.distribution import layout_cache_path
+from bridge.sim.certificates import cache_folder
 from bridge.sim.observation import observation_planes
 from bridge.sim.settings import TaskSettings
 from bridge.sim.simulator import BridgeSim
@@ -170,7 +170,7 @@ def cached_episode_tree(gap: int, settings: TaskSettings, right_support_x: int, 
     mu = float(settings.friction if friction is None else friction)
     key = (f"grid {settings.grid_size}, max_blocks {settings.max_blocks}, backend {settings.backend}, "
            f"solver {settings.solver}, gap {gap}, layout {right_support_x}, friction {mu!r}")
-    path = layout_cache_path().parent / "episode_trees" / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.npz"
+    path = cache_folder() / "episode_trees" / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.npz"
     planes_path = path.with_name(path.stem + "-observations.npz")
     arrays = _read(path, ARRAYS)
     if arrays is not None and observations:
