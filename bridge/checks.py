@@ -136,6 +136,11 @@ def check_contradictions(cfg: DictConfig, entry_point: str, settings=None) -> No
                               f"+eval@final_eval.{name}=<protocol>, or none, without the preset's settings of it")
         with building(f"final_eval.{name}", spec.get("_target_", "").rsplit(".", 1)[-1]):
             protocol = instantiate(spec)
+            judged = protocol.judged_settings(settings)
+        if judged.grid_size != settings.grid_size and OmegaConf.select(cfg, "agent.network.view_radius") is None:
+            raise ConfigError(f"final_eval.{name}.grid_size", judged.grid_size,
+                              f"allowed: the training grid, sim.grid_size={settings.grid_size}, for a network that "
+                              f"reads the whole grid; another grid needs agent=egocentric (agent.network.view_radius)")
         try:
             protocol.tasks(distribution, np.random.default_rng(0))
         except ValueError as error:

@@ -30,7 +30,7 @@ from typing import Any, Callable, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from bridge.agents.eval_protocols import (FrictionProtocol, HeldoutProtocol, LayoutsProtocol, ReportProtocol,
+from bridge.agents.eval_protocols import (BeyondProtocol, FrictionProtocol, HeldoutProtocol, LayoutsProtocol, ReportProtocol,
                                           SampledProtocol)
 from bridge.agents.networks import NetworkSpec
 from bridge.agents.sac import SACConfig
@@ -172,7 +172,7 @@ SCHEMAS: dict[str | None, dict[str, type]] = {
         ("synthetic", SyntheticTeacher), ("person", PersonLikeTeacher), ("human", HumanFeedback))},
     "eval": {f"{name}_schema": target_schema(cls) for name, cls in (
         ("report", ReportProtocol), ("sampled", SampledProtocol), ("heldout", HeldoutProtocol),
-        ("layouts", LayoutsProtocol), ("friction", FrictionProtocol))},
+        ("layouts", LayoutsProtocol), ("friction", FrictionProtocol), ("beyond", BeyondProtocol))},
     "schedule": {"schedule_schema": target_schema(query_schedule, name="QuerySchedule")},
     # Blocks of the primary configs (rlhf.yaml: ``- rlhf_schema@rlhf``, ``- train_schema@final_train``).
     None: {"rlhf_schema": schema(RLHFConfig, exclude=("final",)), "train_schema": schema(TrainConfig),

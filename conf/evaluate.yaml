@@ -1,4 +1,4 @@
-# python launch/evaluate.py run_dir=outputs/<train|rlhf>/<name> [eval=heldout|layouts|report|sampled|friction]
+# python launch/evaluate.py run_dir=outputs/<train|rlhf>/<name> [eval=heldout|layouts|report|sampled|friction|beyond]
 # Evaluates a finished or checkpointed run's policy on the run's own task (its sim settings) with one protocol
 # (conf/eval/), prints a per-gap table, logs into the run's MLflow run and saves pictures of failures.
 defaults:

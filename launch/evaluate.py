@@ -3,6 +3,7 @@
     python launch/evaluate.py run_dir=outputs/train/<name>                 # eval=heldout (the default)
     python launch/evaluate.py run_dir=outputs/rlhf/<name> eval=layouts
     python launch/evaluate.py run_dir=... eval=friction eval.frictions=[0.3,0.4,0.5]
+    python launch/evaluate.py run_dir=... eval=beyond eval.grid_size=25 eval.gaps=[11,12]   # wider than training
 
 Prints a per-gap table (success with its 95 % interval, distinct constructions, blocks, return), logs the same
 figures into the run's MLflow run (``final/<protocol>/...``) and pictures of one success and one failure per
@@ -44,12 +45,19 @@ def main(cfg: DictConfig) -> None:
 
     torch.set_num_threads(cfg.threads)
     settings = task_settings(run_cfg.sim)
+    name = HydraConfig.get().runtime.choices["eval"]
+    protocol = instantiate(cfg.eval)
+    try:
+        judged = protocol.judged_settings(settings).grid_size
+    except ValueError as err:  # e.g. eval=beyond with a gap that does not fit its grid
+        sys.exit(f"error: eval: {err}")
+    if judged != settings.grid_size and OmegaConf.select(run_cfg, "agent.network.view_radius") is None:
+        sys.exit(f"error: eval.grid_size={judged}: allowed: the run's grid, {settings.grid_size}; its agent reads the "
+                 f"whole grid (only an egocentric agent, agent.network.view_radius, plays another)")
     agent = make_agent(run_cfg, device=cfg.device)
     state = load_checkpoint(run_dir / "checkpoint", agent)
     # Log at the run's last step so that these figures are what the run shows now (forward RL, RLHF).
     step = int((state.get("progress") or state.get("loop") or {}).get("frames", 0))
-    name = HydraConfig.get().runtime.choices["eval"]
-    protocol = instantiate(cfg.eval)
     seed = run_cfg.seed if cfg.seed is None else cfg.seed
     try:
         results = protocol.run(policy_logits(agent.actor), settings, seed, agent.cfg.gamma)

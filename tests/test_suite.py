@@ -212,3 +212,32 @@ def test_a_tiny_run_of_every_tier_finishes_and_logs_its_gap_groups(tmp_path):
         assert pooled in run.data.metrics, (tier, sorted(run.data.metrics)[:20])
     assert runs["wide"].data.params["sim.grid_size"] == "21"
     assert "final/heldout/independent_gaps1-4" in runs["wide"].data.metrics
+
+
+def test_beyond_plays_an_egocentric_policy_on_wider_gaps_of_a_larger_grid(tier_config):
+    from bridge.agents.eval_protocols import BeyondProtocol
+    from bridge.agents.evaluate import policy_logits
+    from bridge.experiment import make_agent
+
+    cfg = tier_config("train", "layouts", "+experiment=general", "+debug=train")
+    settings = task_settings(cfg.sim)
+    protocol = BeyondProtocol(gaps=[8, 9], gap_groups=[[8, 9]])
+    wider = protocol.judged_settings(settings)
+    assert (wider.grid_size, wider.gaps, wider.heldout_fraction) == (21, (8, 9), 0.0)
+    assert BeyondProtocol().judged_settings(settings).gaps == (3, 4, 5)  # the three past the widest trained (+debug's 2)
+    torch_actor = make_agent(cfg, device="cpu").actor
+    results = protocol.run(policy_logits(torch_actor), settings, seed=0)[""]
+    layouts = task_distribution(wider)
+    for gap in (8, 9):  # every layout the search bridges, each once, on the grid of 21
+        assert results[gap].independent == len(layouts.all_layouts(gap)) and results[gap].example.grid_size == 21
+        assert results[gap].fewest_blocks > 0  # the certified baseline of the wider task
+    assert "final/beyond/success_gaps8-9" in protocol_metrics("beyond", {"": results}, protocol.gap_groups)
+
+
+def test_beyond_a_grid_needs_a_network_that_does_not_read_the_whole_grid(tier_config):
+    with pytest.raises(ConfigError, match=r"^final_eval\.beyond\.grid_size=21: allowed: the training grid"):
+        check_before_work(tier_config("train", "layouts", "+eval@final_eval.beyond=beyond", "agent=fast"), "train")
+    check_before_work(tier_config("train", "layouts", "+eval@final_eval.beyond=beyond", "agent=egocentric"), "train")
+    with pytest.raises(ConfigError, match=r"^final_eval\.beyond=BeyondProtocol: gaps \[8, 9, 10\] do not all fit"):
+        check_before_work(tier_config("train", "layouts", "+eval@final_eval.beyond=beyond", "agent=egocentric",
+                                      "final_eval.beyond.grid_size=10"), "train")  # gaps 9 and 10 do not fit

@@ -44,16 +44,22 @@ class Protocol:
     gap_groups: tuple[tuple[int, ...], ...] | None = None  # gaps pooled in the figures (a suite tier's groups)
 
     def tasks(self, distribution: TaskDistribution, rng: np.random.Generator) -> dict[str, list[TaskDraw]]:
-        """The tasks to play, per condition."""
+        """The tasks to play, per condition (``distribution``: the training task's)."""
         raise NotImplementedError
+
+    def judged_settings(self, settings: TaskSettings) -> TaskSettings:
+        """The task the episodes are played in: the training task's (``beyond`` widens it)."""
+        return settings
 
     def run(self, logits_fn: LogitsFn, settings: TaskSettings, seed: int, gamma: float = 0.9,
             cache: StabilityCache | None = None) -> Results:
         """Play every task once and summarise each condition per gap."""
         rng = np.random.default_rng(stream_seed(seed, f"protocol:{type(self).__name__}"))
         results = {}
+        tasks_of = self.tasks(task_distribution(settings), rng)
+        settings = self.judged_settings(settings)
         distribution = task_distribution(settings)
-        for condition, tasks in self.tasks(distribution, rng).items():
+        for condition, tasks in tasks_of.items():
             sims = play_episodes(logits_fn, tasks, self.greedy, int(rng.integers(2**31)), settings, cache)
             results[condition] = summarize(sims, self.greedy, gamma)
             for gap, result in results[condition].items():
@@ -172,6 +178,42 @@ class FrictionProtocol(Protocol):
     def tasks(self, distribution, rng):
         return {f"mu{m:g}": [TaskDraw(g, x, m) for g in distribution.settings.gaps
                              for x in distribution.all_layouts(g)] for m in self.frictions}
+
+
+class BeyondProtocol(_Grouped):
+    """Greedy past what training saw: every layout the search bridges of wider gaps on a larger grid.
+
+    Args:
+        grid_size: the grid the episodes are played on (``None``: the training grid + 6).
+        gaps: the gaps (``None``: the three past the training's widest; each must fit the grid).
+        friction: μ of every episode (``None``: the training task's fixed μ, or its range's top).
+
+    Only a network that does not depend on the grid (the egocentric agent, ``agent.network.view_radius``) can
+    be judged on another grid; the checks refuse the others before any run.
+    """
+
+    def __init__(self, grid_size: int | None = None, gaps: Sequence[int] | None = None,
+                 friction: float | None = None, gap_groups: Sequence[Sequence[int]] | None = None):
+        super().__init__(gap_groups)
+        self.grid_size = None if grid_size is None else int(grid_size)
+        self.gaps = None if gaps is None else tuple(int(g) for g in gaps)
+        self.friction = None if friction is None else float(friction)
+
+    def judged_settings(self, settings):
+        grid = settings.grid_size + 6 if self.grid_size is None else self.grid_size
+        gaps = self.gaps or tuple(range(max(settings.gaps) + 1, max(settings.gaps) + 4))
+        mu = settings.highest_friction if self.friction is None else self.friction
+        if any(not 1 <= g <= grid - 2 for g in gaps):
+            raise ValueError(f"gaps {list(gaps)} do not all fit a grid of {grid}: each in 1..{grid - 2} "
+                             f"(set grid_size or gaps)")
+        return settings.replace(grid_size=grid, gaps=gaps, friction=mu, friction_range=None,
+                                gap_position="random", heldout_fraction=0.0)
+
+    def tasks(self, distribution, rng):
+        wider = task_distribution(self.judged_settings(distribution.settings))
+        check_gap_groups(self.gap_groups, wider.settings.gaps)
+        return {"": [TaskDraw(g, x, wider.settings.friction) for g in wider.settings.gaps
+                     for x in wider.all_layouts(g)]}
 
 
 def _centre(band: tuple[float, float]) -> float:
