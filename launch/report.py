@@ -5,6 +5,7 @@ label-efficiency figure where the runs hold such a study.
     python launch/report.py --parent outputs/rlhf-sweeps/2026-01-31_10-00-00 --parent <run id>
     python launch/report.py --experiment bridge-rlhf --out docs/replication
     python launch/report.py --parent <sweep of 50 labels> --points <an earlier report>/label_efficiency.csv
+    python launch/report.py --leaderboard --parent <forward RL sweep> --parent <RLHF sweep> --out docs/leaderboard
 
 Writes ``report.md``, ``figure8.png`` and ``figure9.png`` into ``--out`` and, for each ``--parent`` (a sweep
 folder or a parent run id), as artifacts of that parent run (``report/``). Runs that differ only in their
@@ -14,7 +15,9 @@ strategy at several numbers of labels (``+experiment=label_efficiency``), are a 
 ``label_efficiency.png``, its table and ``label_efficiency.csv`` (``bridge.study.label_efficiency``,
 docs/results/label-efficiency.md); ``--points`` draws an earlier study's CSV beside them. Runs of
 launch/reward_only.py are the reward study: ``reward_study.png``, its table and its paired tests per budget
-(``bridge.study.reward_study``).
+(``bridge.study.reward_study``). ``--leaderboard`` writes the benchmark suite's leaderboard instead
+(``leaderboard.md``, ``leaderboard.png``: methods × tiers of runs made with ``+suite=…``, ``bridge.study.leaderboard``,
+docs/suite.md).
 Argparse, not Hydra: the report reads runs and has no configuration of its own to compose or sweep.
 """
 
@@ -39,6 +42,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--points", action="append", default=[], type=Path, metavar="CSV",
                         help="an earlier label-efficiency study's points (the label_efficiency.csv a report wrote), "
                              "drawn beside the runs' own; the runs' point wins where both have one (repeatable)")
+    parser.add_argument("--leaderboard", action="store_true",
+                        help="the benchmark suite's leaderboard (methods × tiers of runs made with +suite=...) instead")
     parser.add_argument("--round-metric", default="policy/sampled_return",
                         help="Figure 8's metric per round (e.g. policy/sampled_discounted_return)")
     return parser.parse_args(argv)
@@ -56,13 +61,18 @@ def main(argv: list[str] | None = None) -> int:
         client = open_client(resolve_tracking_uri(args.tracking_uri))
         selection = select_runs(client, experiments=list(DEFAULT_EXPERIMENTS) if default else args.experiment,
                                 parents=args.parent, strict=not default, include_unfinished=args.include_unfinished)
-        report = write_report(client, selection, args.out, round_metric=args.round_metric, points=args.points)
+        if args.leaderboard:
+            from bridge.study.report import write_leaderboard
+
+            report = write_leaderboard(client, selection, args.out)
+        else:
+            report = write_report(client, selection, args.out, round_metric=args.round_metric, points=args.points)
     except ReportError as error:
         print(f"report.py: error: {error}", file=sys.stderr)
         return 2
     for note in report.notes:
         print(f"note: {note}", file=sys.stderr)
-    print((args.out / "report.md").read_text())
+    print(report.files[0].read_text())
     print(f"wrote {', '.join(str(p) for p in report.files)}"
           + (f"; logged to parent run(s) {', '.join(selection.parents)}" if selection.parents else ""))
     return 0

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from bridge.rlhf.judge import judge_tree, node_rewards, preference_accuracy, summarise, wilson_interval
+from bridge.agents.evaluate import wilson_interval
+from bridge.rlhf.judge import judge_tree, node_rewards, preference_accuracy, summarise
 from bridge.rlhf.preferences import EpisodeBatch
 from bridge.rlhf.reward_models import CNNRewardModel, LinearRewardModel, RewardEnsemble
 from bridge.sim import THETA_STAR, BridgeSim, Feature, TaskSettings

@@ -534,3 +534,61 @@ def test_two_runs_are_compared_value_for_value_timings_aside(tmp_path):
     assert parted.first == (3, "train/loss_qvalue", 0.25, 0.2500001) and parted.differing == 1
     assert parted.sentence().startswith("the runs part at step 3, train/loss_qvalue: 0.25 against 0.2500001")
     assert compare_runs(client, first, client, longer).first == (5, "final/success_mean", None, 1.0)
+
+
+def _tier_run(i, tier, method, seed, groups, minutes=10.0, queries=None):
+    """A run of a suite tier: ``groups`` maps a gap group to (success, independent episodes)."""
+    from bridge.tracking.runs import RunRecord
+
+    prefix = "final/" if tier == "report" else "final/heldout/"
+    metrics = {f"{prefix}success_groups_mean": sum(s for s, _ in groups.values()) / len(groups),
+               f"{prefix}return_mean": 4.0, f"{prefix}optimum_mean": 5.0}
+    for label, (success, independent) in groups.items():
+        metrics[f"{prefix}success_gaps{label}"] = success
+        metrics[f"{prefix}independent_gaps{label}"] = independent
+    if queries is not None:
+        metrics["final/queries"] = queries
+    tags = {"choice.suite": tier, "seed": str(seed), "entry_point": method[0], "choice.experiment": method[1],
+            f"choice.final_eval.{'report' if tier == 'report' else 'heldout'}": "x"}
+    return RunRecord(f"r{i}", f"run{i}", "FINISHED", i * 1000, tags, metrics, end_time=i * 1000 + int(minutes * 60_000))
+
+
+def test_the_leaderboard_puts_methods_against_tiers_and_says_which_pairs_differ():
+    from bridge.study.leaderboard import leaderboard, markdown_leaderboard, tier_differences
+
+    runs, i = [], 0
+    for seed in range(3):
+        for tier, good, bad in (("wide", 0.9, 0.2), ("layouts", 0.95, 0.9)):
+            i += 1
+            runs.append(_tier_run(i, tier, ("train", "general"), seed, {"1-4": (good, 30), "5-10": (good, 30)}))
+            i += 1
+            runs.append(_tier_run(i, tier, ("rlhf", "general_cnn"), seed,
+                                  {"1-4": (bad + 0.01 * seed, 30), "5-10": (bad, 30)}, queries=400))
+    from bridge.tracking.runs import RunRecord
+
+    runs.append(RunRecord("x", "untiered", "FINISHED", 0, {"seed": "0"}, {}))
+    notes = []
+    board = leaderboard(runs, notes)
+    assert list(board.cells) == ["train general", "rlhf general_cnn"] and board.tiers == ["layouts", "wide"]
+    assert any("without a suite tier" in n for n in notes)
+    cell = board.cells["rlhf general_cnn"]["wide"]
+    assert cell.seeds == 3 and cell.episodes == 180 and cell.success.mean == pytest.approx(0.205)
+    low, high = cell.pooled
+    assert low < 0.205 < high and cell.labels.mean == 400 and cell.return_share.mean == pytest.approx(0.8)
+    assert cell.minutes.mean == pytest.approx(10.0)
+    verdicts = {d.tier: d.shown for d in tier_differences(board)}
+    assert verdicts == {"wide": True, "layouts": True}
+    text = markdown_leaderboard(board)
+    assert "| train general | 0.95 ± 0.00" in text and "| rlhf general_cnn | wide | 3 | 180 |" in text
+    with pytest.raises(ValueError, match=r"\+suite=<tier>"):
+        leaderboard(runs[-1:], [])
+
+
+def test_pairs_whose_intervals_overlap_show_no_difference():
+    from bridge.study.leaderboard import leaderboard, markdown_differences, tier_differences
+
+    runs = [_tier_run(10 * s + k, "friction", method, s, {"1-2": (v, 40)})
+            for s in range(3) for k, (method, v) in enumerate(((("train", "a"), 0.5 + 0.2 * s),
+                                                              (("train", "b"), 0.6 - 0.1 * s)))]
+    (difference,) = tier_differences(leaderboard(runs, []))
+    assert not difference.shown and "no difference shown" in markdown_differences([difference])

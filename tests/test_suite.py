@@ -212,6 +212,17 @@ def test_a_tiny_run_of_every_tier_finishes_and_logs_its_gap_groups(tmp_path):
         assert pooled in run.data.metrics, (tier, sorted(run.data.metrics)[:20])
     assert runs["wide"].data.params["sim.grid_size"] == "21"
     assert "final/heldout/independent_gaps1-4" in runs["wide"].data.metrics
+    board = subprocess.run([sys.executable, str(ROOT / "launch" / "report.py"), "--leaderboard", "--parent",
+                            str(tmp_path / "sweep"), "--out", str(tmp_path / "board")],
+                           env=env, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert board.returncode == 0, board.stderr[-2000:]
+    text = (tmp_path / "board" / "leaderboard.md").read_text()
+    assert "| method | report | layouts | friction | wide |" in text and (tmp_path / "board" / "leaderboard.png").exists()
+    assert text.count("(n = 1)") == len(TIERS)  # one method (forward RL), one seed, every tier
+    unknown = subprocess.run([sys.executable, str(ROOT / "launch" / "train.py"), "+suite=nope"],
+                             env=env, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert unknown.returncode != 0 and "suite/nope" in unknown.stderr and "wide" in unknown.stderr
+    assert "Traceback" not in unknown.stderr
 
 
 def test_beyond_plays_an_egocentric_policy_on_wider_gaps_of_a_larger_grid(tier_config):

@@ -24,6 +24,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
+from bridge.agents.evaluate import wilson_interval
 from bridge.sim import THETA_STAR, TaskSettings
 from bridge.sim.distribution import HELDOUT, TRAIN, task_distribution
 from bridge.sim.episode_tree import EpisodeTree, cached_episode_tree
@@ -190,16 +191,6 @@ def summarise(judgements: Sequence[CellJudgement]) -> list[GapSummary]:
             regret_interval=mean_interval(regrets), tau=float(np.nanmean([j.tau for j in cells])),
             accuracy=float(np.nanmean([j.accuracy for j in cells]))))
     return out
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """The 95 % Wilson score interval of a share ``successes / n``."""
-    if n == 0:
-        return float("nan"), float("nan")
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def mean_interval(values: np.ndarray) -> tuple[float, float]:

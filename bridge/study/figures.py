@@ -142,3 +142,33 @@ def plot_reward_study(studies: dict[str, Sequence], path: Path) -> None:
     fig.suptitle("The reward alone, judged exactly: mean ± SE over seeds, per query strategy\n"
                  + "\n".join(textwrap.wrap("; ".join(names), 110)), fontsize=10)
     fig.savefig(path, dpi=110)
+
+
+def plot_leaderboard(board, path: Path) -> None:
+    """The suite's leaderboard (:mod:`bridge.study.leaderboard`): held-out success per tier, a bar per method with
+    ±SE over seeds and the seeds under each bar."""
+    from bridge.study.leaderboard import success_matrix
+
+    means, ses = success_matrix(board)
+    methods, tiers = list(board.cells), board.tiers
+    fig = Figure(figsize=(max(6.0, 1.6 * len(tiers) * max(1, len(methods)) / 2 + 2), 4.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    width = 0.8 / max(1, len(methods))
+    colours = colormaps["tab10"]
+    for i, method in enumerate(methods):
+        x = np.arange(len(tiers)) + (i - (len(methods) - 1) / 2) * width
+        ax.bar(x, np.nan_to_num(means[i]), width, yerr=np.nan_to_num(ses[i]), capsize=3, color=colours(i % 10),
+               label=method)
+        for xi, tier in zip(x, tiers):
+            if tier in board.cells[method]:
+                ax.text(xi, 0.01, f"n={board.cells[method][tier].seeds}", ha="center", va="bottom", fontsize=7,
+                        rotation=90)
+    ax.set_xticks(np.arange(len(tiers)), tiers)
+    ax.set_ylim(0, 1.05)
+    ax.set(ylabel="held-out success (mean over gap groups)")
+    ax.set_title("The suite's leaderboard: held-out success, mean ± SE over seeds\n"
+                 "(the report's tier holds nothing out: its training task)", fontsize=10)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.savefig(path, dpi=110)

@@ -11,7 +11,9 @@ from pathlib import Path
 from typing import Sequence
 
 from bridge.study.curves import ROUND_METRIC, TRAINING_SUCCESS, Curve, logged_gaps, round_curves, training_curves
-from bridge.study.figures import plot_figure8, plot_figure9, plot_label_efficiency, plot_reward_study
+from bridge.study.figures import plot_figure8, plot_figure9, plot_label_efficiency, plot_leaderboard, plot_reward_study
+from bridge.study.leaderboard import leaderboard, markdown_differences as markdown_tier_differences
+from bridge.study.leaderboard import markdown_leaderboard, tier_differences
 from bridge.study.label_efficiency import (
     LABELS_KEY, POINTS_FILE, Line, label_efficiency, markdown_label_efficiency, merge_points, read_all_points,
     split_studies, write_points,
@@ -27,6 +29,7 @@ from bridge.study.tables import (
 from bridge.tracking.runs import ReportError, Selection, publishable_uri
 
 LABEL_EFFICIENCY_FIGURE = "label_efficiency.png"
+LEADERBOARD_FIGURE = "leaderboard.png"
 REWARD_STUDY_FIGURE = "reward_study.png"
 
 
@@ -200,3 +203,54 @@ def _label_efficiency_sections(lines: list[Line], out_dir: Path, files: list[Pat
             f"![Label efficiency]({LABEL_EFFICIENCY_FIGURE})", markdown_label_efficiency(lines),
             f"The points, with their runs' ids, are in [{POINTS_FILE}]({POINTS_FILE}): "
             "`launch/report.py --points` draws them beside a later sweep's."]
+
+
+@dataclasses.dataclass
+class LeaderboardReport:
+    """What :func:`write_leaderboard` made."""
+
+    board: object
+    files: list[Path]
+    notes: list[str]
+
+
+def write_leaderboard(client, selection: Selection, out_dir: Path) -> LeaderboardReport:
+    """The benchmark suite's leaderboard (:mod:`bridge.study.leaderboard`) as ``leaderboard.md`` and
+    ``leaderboard.png`` in ``out_dir``, and as artifacts (``report/``) of every sweep parent run in the selection.
+
+    Raises:
+        ReportError: when no run of the selection was made on a tier of the suite.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    notes = list(selection.notes)
+    try:
+        board = leaderboard(selection.runs, notes)
+    except ValueError as error:
+        raise ReportError(f"{error} (none of the {len(selection.runs)} runs has a choice.suite tag)") from error
+    plot_leaderboard(board, out_dir / LEADERBOARD_FIGURE)
+    store = publishable_uri(selection.tracking_uri, PROJECT_ROOT)
+    seeds = sorted({c.seeds for by_tier in board.cells.values() for c in by_tier.values()})
+    sections = [
+        "# The benchmark suite's leaderboard",
+        f"Runs: {sum(c.seeds for by_tier in board.cells.values() for c in by_tier.values())} from {selection.source} at "
+        f"{store}; written {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}; {', '.join(map(str, seeds))} "
+        "seed(s) a cell. Held-out success: each run's mean over its tier's gap groups, mean ± SE over seeds; in "
+        "brackets the 95 % Wilson interval of every seed's held-out episodes pooled (independent episodes: distinct "
+        "tasks); the report's tier holds nothing out and shows its training task (docs/suite.md).",
+        f"![The leaderboard]({LEADERBOARD_FIGURE})",
+        "## Held-out success", markdown_leaderboard(board),
+        "## Which methods differ, tier by tier",
+        "A difference is shown where it exceeds 1.96 × √(SE₁² + SE₂²) of the two methods' seeds.",
+        markdown_tier_differences(tier_differences(board)),
+        "## Methods", "\n".join(f"- **{label}**: " + ", ".join(f"`{k}={v}`" for k, v in sorted(tags.items()))
+                                for label, tags in board.methods.items()),
+    ]
+    if notes:
+        sections += ["## Notes", "\n".join(f"- {n}" for n in notes)]
+    (out_dir / "leaderboard.md").write_text("\n\n".join(sections) + "\n")
+    files = [out_dir / "leaderboard.md", out_dir / LEADERBOARD_FIGURE]
+    for parent in selection.parents:
+        for path in files:
+            client.log_artifact(parent, str(path), "report")
+    return LeaderboardReport(board, files, notes)

@@ -35,6 +35,7 @@ class RunRecord:
     start_time: int
     tags: Mapping[str, str]
     metrics: Mapping[str, float]
+    end_time: int = 0  # milliseconds, as start_time; 0 while the run has not ended
 
     @property
     def seed(self) -> str:
@@ -116,7 +117,7 @@ def _relative_path(path: str, root: Path) -> str:
 
 def _record(run) -> RunRecord:
     return RunRecord(run.info.run_id, run.info.run_name or run.info.run_id, run.info.status, run.info.start_time or 0,
-                     dict(run.data.tags), dict(run.data.metrics))
+                     dict(run.data.tags), dict(run.data.metrics), run.info.end_time or 0)
 
 
 def _search(client, experiment_ids: Sequence[str], filter_string: str = "") -> list:
