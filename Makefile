@@ -22,11 +22,14 @@ $(VENV)/.installed: pyproject.toml
 run: setup
 	$(PY) launch/rlhf.py $(ARGS)
 
+# A process per core, each test file in one of them (--dist loadfile: a file's Slurm or server starts once).
+XDIST ?= -n auto --dist loadfile
+
 test: setup
-	$(PY) -m pytest -q $(ARGS)
+	$(PY) -m pytest -q $(XDIST) $(ARGS)
 
 test-fast: setup
-	$(PY) -m pytest -q -m "not slow" $(ARGS)
+	$(PY) -m pytest -q -m "not slow" $(XDIST) $(ARGS)
 
 bench: setup
 	$(PY) benchmarks/bench_sim.py $(ARGS)
