@@ -33,6 +33,8 @@ def store(tmp_path_factory):
         for seed, budgets in seeds.items():
             tags = {**TAGS, "choice.strategy": strategy, "seed": str(seed), "mlflow.parentRunId": parent,
                     "sweep": parent, "sweep.role": "job"}
+            if (strategy, seed) == ("random", 1):  # stopped once, then continued to its end: the same study
+                tags["error"] = "stopped by Ctrl-C (KeyboardInterrupt)"
             run = client.create_run(experiment, run_name=f"reward_study-{strategy}-seed{seed}", tags=tags,
                                     start_time=10 + seed).info.run_id
             metrics = []
@@ -54,6 +56,16 @@ def test_the_study_reads_every_budget_of_every_seed_from_the_runs_histories(stor
     assert idrl.budgets == [10, 25] and idrl.seeds == ["0", "1", "2", "3"]
     assert idrl.estimate("success", 10).mean == pytest.approx(0.775)
     assert idrl.estimate("regret", 25).mean == pytest.approx(0.1)
+
+
+def test_two_studies_that_read_alike_are_both_kept(store):
+    import dataclasses
+
+    client = open_client(store["uri"])
+    runs = select_runs(client, parents=[store["parent"]]).runs
+    other = [dataclasses.replace(r, tags={**r.tags, "choice.feedback": "person"}) for r in runs]  # not in the name
+    studies = reward_studies(client, [*runs, *other], {}, [])
+    assert len(studies) == 2 and all(len(curves) == 3 for curves in studies.values())
 
 
 def test_pairs_are_tested_seed_by_seed_and_only_a_consistent_difference_is_shown(store):

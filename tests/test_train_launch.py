@@ -156,6 +156,21 @@ def test_an_exception_closes_the_mlflow_run_as_failed_or_killed(tmp_path, mlflow
     assert run.client.get_run(run.run_id).info.status == status
 
 
+def test_a_continued_run_drops_what_stopped_it_before_and_still_groups_with_its_configuration(tmp_path, mlflow_env):
+    from bridge.tracking import MlflowRun
+    from bridge.tracking.runs import configuration_tags
+
+    run = MlflowRun("bridge-tests", tmp_path / "run", mlflow_env["MLFLOW_TRACKING_URI"], run_name="stopped")
+    with pytest.raises(KeyboardInterrupt):
+        with run.marking_failures():
+            raise KeyboardInterrupt("stopped by Ctrl-C")
+    tags = run.client.get_run(run.run_id).data.tags
+    assert "KeyboardInterrupt" in tags["error"] and "error" not in configuration_tags(tags)
+    again = MlflowRun("bridge-tests", tmp_path / "run", mlflow_env["MLFLOW_TRACKING_URI"])
+    assert again.run_id == run.run_id and "error" not in again.client.get_run(run.run_id).data.tags
+    again.finish()
+
+
 def test_jobs_started_together_on_a_new_database_all_open_their_runs(tmp_path):
     """Without the store's lock, one of two jobs opening a new sqlite store at once failed while MLflow created
     its tables (reproduced in three tries of three)."""

@@ -117,7 +117,10 @@ def reward_studies(client, runs: Sequence[RunRecord], params: Mapping[str, Mappi
                 for m in client.get_metric_history(run.run_id, metric):
                     curve.values.setdefault(measure, {}).setdefault(int(m.step), {})[run.seed] = float(m.value)
         rank = {s: i for i, s in enumerate(STRATEGY_ORDER)}
-        out[study_name(family)] = sorted(curves.values(), key=lambda c: (rank.get(c.strategy, len(rank)), c.strategy))
+        name = study_name(family)
+        while name in out:  # two families that read alike (they differ in a tag the name leaves out) stay apart
+            name += " (another)"
+        out[name] = sorted(curves.values(), key=lambda c: (rank.get(c.strategy, len(rank)), c.strategy))
         if empty := [c.strategy for c in curves.values() if not c.values]:
             notes.append(f"reward study {study_name(family)}: no reward_exact/* logged by {', '.join(empty)}")
     return out

@@ -151,8 +151,11 @@ class MlflowRun:
         self.previous_status: str | None = None  # a continued run's status before this process opened it
         if self.resumed:
             self.run_id = id_file.read_text().strip()
-            self.previous_status = self.client.get_run(self.run_id).info.status
+            previous = self.client.get_run(self.run_id)
+            self.previous_status = previous.info.status
             self.client.update_run(self.run_id, status="RUNNING")
+            if "error" in previous.data.tags:  # what stopped it before: not what the continued run is
+                self.client.delete_tag(self.run_id, "error")
             log.info("continuing MLflow run %s", self.run_id)
         else:
             all_tags = dict(tags or {})

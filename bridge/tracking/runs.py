@@ -236,10 +236,10 @@ def select_runs(client, experiments: Sequence[str] = (), parents: Sequence[str] 
 
 
 def configuration_tags(tags: Mapping[str, str]) -> dict[str, str]:
-    """The tags that define a configuration: all but the seed, the bookkeeping ones (a requeued job's ``preempted``
-    among them) and the machine's."""
+    """The tags that define a configuration: all but the seed, the bookkeeping ones (a requeued job's ``preempted``,
+    what stopped a run before it was continued, ``error``) and the machine's."""
     return {k: v for k, v in tags.items()
-            if k not in ("seed", "preempted") and not k.startswith(("mlflow.", "sweep", MACHINE_TAGS))}
+            if k not in ("seed", "preempted", "error") and not k.startswith(("mlflow.", "sweep", MACHINE_TAGS))}
 
 
 def group_by_configuration(runs: Sequence[RunRecord], notes: list[str] | None = None) -> list[Configuration]:
