@@ -16,6 +16,7 @@ into the shipped files.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from pathlib import Path
@@ -115,8 +116,18 @@ def task_solution(settings, gap: int, right_support_x: int, friction: float) -> 
 
 
 def _read(path: Path) -> dict:
+    """The file's answers (``{}`` if it is missing or unreadable), parsed once per version of the file."""
     try:
-        known = json.loads(path.read_text())
+        stamp = path.stat()
+    except OSError:
+        return {}
+    return _parsed(str(path), stamp.st_mtime_ns, stamp.st_size)
+
+
+@functools.lru_cache(maxsize=16)
+def _parsed(path: str, mtime_ns: int, size: int) -> dict:
+    try:
+        known = json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return {}
     return known if isinstance(known, dict) else {}
@@ -124,7 +135,7 @@ def _read(path: Path) -> dict:
 
 def _merge(path: Path, entries: Mapping[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    known = {**_read(path), **entries}
+    known = {**_read(path), **entries}  # a copy: the parsed answers are shared
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(known, indent=1, sort_keys=True) + "\n")
     tmp.replace(path)
