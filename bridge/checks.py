@@ -20,6 +20,7 @@ import fnmatch
 import functools
 import re
 import sys
+from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
 
 from omegaconf import DictConfig, OmegaConf
@@ -167,6 +168,41 @@ def check_preset(cfg: DictConfig, entry_point: str) -> None:
         raise ConfigError("+experiment", preset, f"a preset for launch/{expected}.py, not launch/{entry_point}.py")
 
 
+SUITE_FOLDER = Path(__file__).resolve().parents[1] / "conf" / "suite"
+# What makes a suite tier's task family (its gaps may be narrowed: +debug=…, sim.gaps=…, and its gap groups pool
+# the gaps played) and how its held-out part is judged.
+TIER_KEYS = ("sim.grid_size", "sim.friction", "sim.friction_range", "sim.max_blocks", "sim.gap_position",
+             "sim.heldout_fraction", "sim.split_seed", "final_eval.heldout.heldout_mu", "final_eval.heldout.gap_groups")
+
+
+def check_suite(cfg: DictConfig) -> None:
+    """Refuse a tier of the benchmark suite (``+suite=<tier>``) whose task a preset composed after it changed
+    (``+suite=wide +experiment=general`` would train on ``general``'s split and call it ``wide``); a key set on the
+    command line is the user's own change and is not refused."""
+    name = OmegaConf.select(cfg, "suite.name")
+    path = SUITE_FOLDER / f"{name}.yaml"
+    if not name or not path.exists():  # no tier, or one of another search path
+        return
+    from hydra.core.hydra_config import HydraConfig
+
+    tier = OmegaConf.load(path)
+    given = ({o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task}
+             if HydraConfig.initialized() else set())
+    for key in TIER_KEYS:
+        wanted = OmegaConf.select(tier, key, default="absent", throw_on_resolution_failure=False)
+        if wanted == "absent" or key in given:
+            continue
+        if key.endswith("gap_groups"):  # the tier's groups, as the command line may have changed them
+            wanted = OmegaConf.select(cfg, "suite.gap_groups")
+        wanted = OmegaConf.to_object(wanted) if OmegaConf.is_config(wanted) else wanted
+        found = OmegaConf.select(cfg, key, default=None)
+        found = OmegaConf.to_object(found) if OmegaConf.is_config(found) else found
+        if found != wanted:
+            raise ConfigError(key, found, f"allowed: {shown(wanted)}, as +suite={name} sets it; a preset after "
+                                          f"+suite on the command line changed it (put +suite={name} after "
+                                          f"+experiment=…, before +debug=…)")
+
+
 def check_before_work(cfg: DictConfig, entry_point: str):
     """Every check of this module on a composed config of ``entry_point`` (``rlhf``, ``train``, ``solve``, …).
 
@@ -177,6 +213,7 @@ def check_before_work(cfg: DictConfig, entry_point: str):
         ConfigError: the first refused setting.
     """
     check_preset(cfg, entry_point)
+    check_suite(cfg)
     check_values(cfg, {**RULES, **ENTRY_RULES.get(entry_point, {})})
     if isinstance(cfg.get("device"), str):
         from bridge.devices import resolve_device

@@ -215,10 +215,11 @@ def log_pictures(results: dict, tracker: MlflowRun | None, folder: Path, prefix:
 
 
 def make_protocols(cfg: DictConfig) -> dict:
-    """The evaluation protocols of ``cfg.final_eval`` (name → protocol), in the order configured."""
+    """The evaluation protocols of ``cfg.final_eval`` (name → protocol), in the order configured; one set to null
+    (``final_eval.heldout=null``, as the report's tier sets a preset's held-out protocols) is off."""
     from hydra.utils import instantiate
 
-    return {name: instantiate(spec) for name, spec in (cfg.get("final_eval") or {}).items()}
+    return {name: instantiate(spec) for name, spec in (cfg.get("final_eval") or {}).items() if spec is not None}
 
 
 def final_evaluation(actor, protocols: Mapping, settings, seed: int, gamma: float, tracker: MlflowRun,

@@ -82,7 +82,7 @@ def _protocols(cfg: DictConfig) -> dict:
 
     fixed = cfg.sim.gap_position == "right" and cfg.sim.get("friction_range") is None
     chosen = {name: instantiate(spec) for name, spec in (cfg.get("final_eval") or {}).items()
-              if name in CERTIFIED_PROTOCOLS or (name == "report" and fixed)}
+              if spec is not None and (name in CERTIFIED_PROTOCOLS or (name == "report" and fixed))}
     heldout = chosen.get("heldout")
     if heldout is not None and heldout.heldout_mu != "centres" and OmegaConf.select(cfg, "sim.friction_range"):
         raise ConfigError("final_eval.heldout.heldout_mu", heldout.heldout_mu,

@@ -25,8 +25,14 @@ HELD_OUT_TIERS = [t for t in TIERS if t != "report"]
 
 @pytest.fixture
 def tier_config(compose):
-    """``tier_config(entry_point, tier, *overrides)``: the job config with ``+suite=<tier>``, as inside the job."""
-    return lambda entry, tier, *overrides: job(compose(entry, f"+suite={tier}", *overrides, hydra=True))
+    """``tier_config(entry_point, tier, *overrides)``: the job config with ``+suite=<tier>`` after any
+    ``+experiment=…`` of ``overrides`` (as the docs say to write it) and before the others, as inside the job."""
+    def composed(entry, tier, *overrides):
+        presets = [o for o in overrides if o.startswith("+experiment=")]
+        others = [o for o in overrides if o not in presets]
+        return job(compose(entry, *presets, f"+suite={tier}", *others, hydra=True))
+
+    return composed
 
 
 def test_the_suite_has_the_tiers_the_docs_name():
@@ -114,6 +120,23 @@ def test_shipped_certificates_agree_with_the_search_on_a_sample(tier_config):
     for x in (listed[0], min(set(range(11, 21)) - set(listed))):
         found = solve_layout(10, settings, x, theta=None)
         assert found.solvable == (x in listed), x
+
+
+def test_the_report_tier_turns_off_the_held_out_protocols_a_preset_adds(tier_config):
+    from bridge.experiment import make_protocols
+
+    cfg = tier_config("rlhf", "report", "+experiment=general_cnn")
+    check_before_work(cfg, "rlhf")
+    assert set(make_protocols(cfg)) == {"report", "sampled"} and cfg.sim.gap_position == "right"
+
+
+def test_a_preset_composed_after_the_tier_that_changes_its_task_is_refused(compose):
+    with pytest.raises(ConfigError, match=r"^sim\.heldout_fraction=0\.25: allowed: 0\.5, as \+suite=wide sets it; "
+                                          r"a preset after \+suite"):
+        check_before_work(job(compose("train", "+suite=wide", "+experiment=general", hydra=True)), "train")
+    with pytest.raises(ConfigError, match=r"^final_eval\.heldout\.heldout_mu=drawn: allowed: centres"):
+        check_before_work(job(compose("rlhf", "+suite=friction", "+experiment=general_cnn", hydra=True)), "rlhf")
+    check_before_work(job(compose("train", "+suite=wide", "sim.heldout_fraction=0.25", hydra=True)), "train")
 
 
 def test_a_tier_with_nothing_held_out_is_refused_in_one_line(tier_config):

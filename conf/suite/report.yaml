@@ -1,9 +1,8 @@
 # @package _global_
 # Tier "report" of the benchmark suite (docs/suite.md): the report's task, kept as the saturated reference. One
 # layout a gap (the right support in the last column), μ 0.7, gaps 1–7: nothing is held out, so its figure is the
-# report protocol's (Table 2) and a held-out protocol does not apply (combine it with presets that judge the
-# training task: the default rlhf/train configs, +experiment=report, ...):
-#   python launch/rlhf.py +suite=report        python launch/train.py +suite=report
+# report protocol's (Table 2), and the held-out protocols a preset adds (+experiment=general, ...) are off here:
+#   python launch/rlhf.py +suite=report        python launch/train.py +experiment=general +suite=report
 defaults:
   - /suite_schema@suite
   - _self_
@@ -22,6 +21,8 @@ sim:
 final_eval:
   report:
     gap_groups: ${suite.gap_groups}
+  heldout: null          # a preset's held-out protocols (+experiment=general, ...) have nothing to judge here
+  layouts: null
 hydra:
   run:
     dir: outputs/${hydra:job.name}/${suite.name}/${name}   # a tier's run in its own folder: the same command on
