@@ -3,11 +3,12 @@
 # make test-fast — the fast tier, before every commit: no end-to-end jobs, servers or clusters (-m "not slow")
 # make bench — the simulator benchmark (benchmarks/bench_sim.py); the others are benchmarks/bench_*.py
 # make table2 — the report's Table 2 replicated over seeds, then its tables and figures (launch/report.py)
+# make leaderboard — the benchmark suite's methods on its tiers over seeds, then the leaderboard (docs/suite.md)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 ARGS ?=
 
-.PHONY: run test test-fast bench setup table2
+.PHONY: run test test-fast bench setup table2 leaderboard
 
 setup: $(VENV)/.installed
 
@@ -46,3 +47,22 @@ table2: setup
 	$(PY) launch/train.py -m +experiment=forward_rl seed=$(SEEDS) hydra/launcher=$(LAUNCHER) hydra.sweep.dir=$(TABLE2_DIR)/forward_rl $(ARGS) $(TRAIN_ARGS)
 	$(PY) launch/rlhf.py -m +experiment=table2 seed=$(SEEDS) hydra/launcher=$(LAUNCHER) hydra.sweep.dir=$(TABLE2_DIR)/rlhf $(ARGS) $(RLHF_ARGS)
 	$(PY) launch/report.py --parent $(TABLE2_DIR)/forward_rl --parent $(TABLE2_DIR)/rlhf --out $(TABLE2_DIR)/report
+
+# make leaderboard SEEDS=0,1,2,3,4 WIDE_SEEDS=0,1,2 LAUNCHER=workstation ARGS="threads=1 hydra.launcher.n_jobs=2"
+# The benchmark suite's methods on its tiers (docs/suite.md): forward RL on θ* (launch/train.py), RLHF with the
+# linear reward (random queries, and QUERY: the reward study shows no strategy beating random queries with it,
+# docs/results/label-efficiency.md), the CNN reward taught by θ* and by the person-like teacher; TIERS with SEEDS,
+# the wide tier with WIDE_SEEDS; then the leaderboard of all six sweeps (launch/report.py --leaderboard).
+TIERS ?= report,layouts,friction
+WIDE_SEEDS ?= 0,1,2
+QUERY ?= disagreement
+LEADERBOARD_DIR := $(or $(LEADERBOARD),outputs/leaderboard/$(shell date +%Y-%m-%d_%H-%M-%S))
+
+leaderboard: setup
+	$(PY) launch/train.py -m +experiment=general +suite=$(TIERS) seed=$(SEEDS) hydra/launcher=$(LAUNCHER) hydra.sweep.dir=$(LEADERBOARD_DIR)/forward_rl $(ARGS)
+	$(PY) launch/rlhf.py -m +experiment=general query=random,$(QUERY) +suite=$(TIERS) seed=$(SEEDS) hydra/launcher=$(LAUNCHER) hydra.sweep.dir=$(LEADERBOARD_DIR)/linear $(ARGS)
+	$(PY) launch/rlhf.py -m +experiment=general_cnn,person_cnn +suite=$(TIERS) seed=$(SEEDS) hydra/launcher=$(LAUNCHER) hydra.sweep.dir=$(LEADERBOARD_DIR)/cnn $(ARGS)
+	$(PY) launch/train.py -m +experiment=general +suite=wide seed=$(WIDE_SEEDS) hydra/launcher=$(LAUNCHER) hydra.sweep.dir=$(LEADERBOARD_DIR)/forward_rl_wide $(ARGS)
+	$(PY) launch/rlhf.py -m +experiment=general query=random,$(QUERY) +suite=wide seed=$(WIDE_SEEDS) hydra/launcher=$(LAUNCHER) hydra.sweep.dir=$(LEADERBOARD_DIR)/linear_wide $(ARGS)
+	$(PY) launch/rlhf.py -m +experiment=general_cnn,person_cnn +suite=wide seed=$(WIDE_SEEDS) hydra/launcher=$(LAUNCHER) hydra.sweep.dir=$(LEADERBOARD_DIR)/cnn_wide $(ARGS)
+	$(PY) launch/report.py --leaderboard $(foreach s,forward_rl linear cnn forward_rl_wide linear_wide cnn_wide,--parent $(LEADERBOARD_DIR)/$(s)) --out $(LEADERBOARD_DIR)/report

@@ -275,3 +275,15 @@ def test_beyond_a_grid_needs_a_network_that_does_not_read_the_whole_grid(tier_co
     with pytest.raises(ConfigError, match=r"^final_eval\.beyond=BeyondProtocol: gaps \[8, 9, 10\] do not all fit"):
         check_before_work(tier_config("train", "layouts", "+eval@final_eval.beyond=beyond", "agent=egocentric",
                                       "final_eval.beyond.grid_size=10"), "train")  # gaps 9 and 10 do not fit
+
+
+@pytest.mark.parametrize("entry, method", [("train", ["+experiment=general"]),
+                                           ("rlhf", ["+experiment=general", "query=random"]),
+                                           ("rlhf", ["+experiment=general", "query=disagreement"]),
+                                           ("rlhf", ["+experiment=general_cnn"]), ("rlhf", ["+experiment=person_cnn"])])
+def test_every_method_of_the_leaderboard_passes_the_checks_on_every_tier(tier_config, entry, method):
+    """The methods `make leaderboard` runs (Makefile), on each tier."""
+    for tier in TIERS:
+        cfg = tier_config(entry, tier, *method)
+        settings = check_before_work(cfg, entry)
+        assert cfg.suite.name == tier and settings.grid_size == (21 if tier == "wide" else 15)
