@@ -38,7 +38,8 @@ CERTIFIED_PROTOCOLS = ("heldout", "layouts")  # the protocols whose tasks are th
 def main(cfg: DictConfig) -> None:
     """Certify the tier's layouts and tasks; print, write and (with ship) ship the answers."""
     if OmegaConf.select(cfg, "suite.name") is None:
-        raise ConfigError("+suite", None, "allowed: a tier of conf/suite/ (+suite=report|layouts|friction|wide)")
+        tiers = "|".join(sorted(p.stem for p in (Path(__file__).parents[1] / "conf" / "suite").glob("*.yaml")))
+        raise ConfigError("+suite", None, "", message=f"+suite is missing: name the tier to certify, +suite={tiers}")
     check_values(cfg)  # the cheap checks first; the protocols' check below draws on the layouts certified here
     with building("sim", None):
         settings = task_settings(cfg.sim)
