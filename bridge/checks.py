@@ -145,6 +145,9 @@ def check_contradictions(cfg: DictConfig, entry_point: str, settings=None) -> No
         try:
             protocol.tasks(distribution, np.random.default_rng(0))
         except ValueError as error:
+            if str(error).startswith("gap_groups "):  # groups that do not split the task's gaps
+                raise ConfigError(f"final_eval.{name}.gap_groups", OmegaConf.to_object(spec.gap_groups),
+                                  str(error).removeprefix("gap_groups ")) from error
             if "held-out" not in str(error):
                 raise ConfigError(f"final_eval.{name}", type(protocol).__name__, str(error)) from error
             raise ConfigError(f"final_eval.{name}", "heldout",

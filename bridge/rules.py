@@ -174,6 +174,11 @@ RULES: dict[str, Rule] = {
     "feedback.wait_seconds": number(0, optional=True), "feedback.port": PORT,
     # episodes_per_gap: the checks draw every protocol's tasks (a million a gap takes minutes).
     "final_eval.*.episodes_per_gap": EPISODES, "final_eval.*.frictions": list_of(FRICTION),
+    # a suite tier's gap groups ([[1, 2, 3], [4, 5]]); that they split the task's gaps is checked with its tasks
+    "final_eval.*.gap_groups": either(list_of(list_of(COUNT)), NULL), "suite.gap_groups": list_of(list_of(COUNT)),
+    "final_eval.*.heldout_mu": choice("drawn", "centres"),
+    "final_eval.*.grid_size": whole(5, 100, optional=True), "final_eval.*.gaps": either(list_of(COUNT), NULL),
+    "final_eval.*.friction": number(0, 10, optional=True),
     # A grid under 5, or sim.max_blocks=2 (one hexagon): every episode is the same, nothing to prefer (the loop
     # waits forever for a strict preference) or to learn.
     "sim.grid_size": whole(5, 100), "sim.max_blocks": whole(3, 1000), "sim.friction": number(0, 10),

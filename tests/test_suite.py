@@ -146,7 +146,7 @@ def test_a_tier_with_nothing_held_out_is_refused_in_one_line(tier_config):
 
 
 def test_gap_groups_that_do_not_split_the_gaps_are_refused(tier_config):
-    with pytest.raises(ConfigError, match=r"^final_eval\.heldout=HeldoutProtocol: gap_groups must put each of"):
+    with pytest.raises(ConfigError, match=r"^final_eval\.heldout\.gap_groups=\[\[1, 2\], \[4, 5, 6, 7\]\]: must put each"):
         check_before_work(tier_config("train", "layouts", "suite.gap_groups=[[1,2],[4,5,6,7]]"), "train")
     for bad in ([[1, 2], [2, 3]], [[2, 1], [3]], [[1], []]):
         with pytest.raises(ValueError, match="gap_groups"):
