@@ -186,8 +186,10 @@ RULES: dict[str, Rule] = {
     "node_budget": COUNT, "gamma": SHARE, "layouts": choice("all", "report"),
     "block_caps": list_of(whole(2, 999)), "frictions": list_of(FRICTION), "gaps": list_of(COUNT),  # max_blocks: cap + 1
 }
-# Where an entry point reads a key otherwise: launch/evaluate.py's ``seed: null`` is the run's own seed.
-ENTRY_RULES: dict[str, dict[str, Rule]] = {"evaluate": {"seed": whole(0, 2**32 - 1, optional=True)}}
+# Where an entry point reads a key otherwise: launch/evaluate.py's ``seed: null`` is the run's own seed;
+# launch/certify.py's ``workers``, its processes.
+ENTRY_RULES: dict[str, dict[str, Rule]] = {"evaluate": {"seed": whole(0, 2**32 - 1, optional=True)},
+                                           "certify": {"workers": whole(1, 1024, optional=True)}}
 # Settings renamed since runs were started: the old key → the new one (a started run's config and its logged
 # parameters are read in the new names: bridge.tracking.run_folders.run_config, the report's comparison).
 RENAMED_SETTINGS = {

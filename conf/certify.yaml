@@ -10,6 +10,7 @@ defaults:
 
 name: ${now:%Y-%m-%d_%H-%M-%S}   # the run folder's: outputs/certify/<tier>/<name>
 ship: false            # copy the answers into bridge/sim/solvable_layouts.json and task_solutions.json
+workers: 1             # processes searching at once (null: one per core; each imports the search first)
 progress: true
 
 hydra:

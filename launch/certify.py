@@ -14,7 +14,10 @@ evaluation read them instead of searching; ``ship=true`` copies them into the pa
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
+import multiprocessing
+import os
 import time
 from pathlib import Path
 
@@ -26,7 +29,8 @@ from tqdm import tqdm
 
 from bridge.checks import ConfigError, building, check_before_work, check_values, refusing_bad_settings
 from bridge.configs import task_settings  # first: registers the schemas that conf/ checks against
-from bridge.sim.certificates import LAYOUTS, SOLUTIONS, layouts_key, solution_key, task_solution
+from bridge.sim.certificates import (LAYOUTS, SOLUTIONS, layouts_key, search_layouts, search_task, solution_key,
+                                     task_solution)
 from bridge.sim.distribution import HELDOUT, TRAIN, task_distribution
 
 CERTIFIED_PROTOCOLS = ("heldout", "layouts")  # the protocols whose tasks are the same in every run (and the report
@@ -44,11 +48,12 @@ def main(cfg: DictConfig) -> None:
     with building("sim", None):
         settings = task_settings(cfg.sim)
     start = time.perf_counter()
+    workers = cfg.workers or os.cpu_count() or 1
+    layout_jobs = {layouts_key(settings.grid_size, settings.lowest_friction, settings.max_blocks, g):
+                   (settings.grid_size, settings.lowest_friction, settings.max_blocks, g)
+                   for g in settings.gaps if settings.gap_position == "random"}
+    search_all(search_layouts, layout_jobs, LAYOUTS, workers, "layouts", "gap", cfg.progress)
     distribution = task_distribution(settings)
-    with tqdm(settings.gaps, desc="layouts", unit="gap", disable=not cfg.progress) as bar:
-        for gap in bar:
-            bar.set_postfix_str(f"gap {gap}")
-            distribution.all_layouts(gap)
     check_before_work(cfg, "certify")
     protocols = _protocols(cfg)
     out = Path(HydraConfig.get().runtime.output_dir)
@@ -57,11 +62,10 @@ def main(cfg: DictConfig) -> None:
                    key=lambda t: (t.gap, t.right_support_x, t.friction))
     heldout = {t for t in protocols["heldout"].tasks(distribution, np.random.default_rng(0))[""]} \
         if "heldout" in protocols else set()
-    answers = {}
-    with tqdm(tasks, desc="tasks", unit="task", disable=not cfg.progress) as bar:
-        for t in bar:
-            bar.set_postfix_str(f"gap {t.gap}, x = {t.right_support_x}, μ = {t.friction:.3g}")
-            answers[t] = task_solution(settings, t.gap, t.right_support_x, t.friction)
+    search_all(search_task, {solution_key(settings, t.gap, t.right_support_x, t.friction):
+                             (settings, t.gap, t.right_support_x, t.friction) for t in tasks},
+               SOLUTIONS, workers, "tasks", "task", cfg.progress)
+    answers = {t: task_solution(settings, t.gap, t.right_support_x, t.friction) for t in tasks}
     seconds = time.perf_counter() - start
     text = format_certificate(cfg, settings, distribution, answers, heldout, seconds)
     print(f"\n{text}")
@@ -75,6 +79,30 @@ def main(cfg: DictConfig) -> None:
         shipped_tasks = SOLUTIONS.ship(solution_key(settings, t.gap, t.right_support_x, t.friction) for t in answers)
         print(f"shipped: {shipped} gaps' layouts into {LAYOUTS.shipped}, {shipped_tasks} tasks into {SOLUTIONS.shipped}")
     print(f"Table and every task's answer in {out}")
+
+
+def search_all(function, jobs: dict, store, workers: int, desc: str, unit: str, progress: bool) -> None:
+    """``function(*args)`` for every ``key → args`` of ``jobs`` that ``store`` does not hold yet, in ``workers``
+    processes, each answer kept in ``store`` (every 50, and at the end: an interrupted run loses little)."""
+    todo = {key: args for key, args in jobs.items() if store.get(key) is None}
+    if not todo:
+        return
+    found = {}
+    with tqdm(total=len(todo), desc=desc, unit=unit, disable=not progress) as bar:
+        if workers == 1 or len(todo) == 1:
+            for key, args in todo.items():
+                found[key] = function(*args)
+                bar.update()
+        else:
+            context = multiprocessing.get_context("spawn")  # the children import the search only, not torch
+            with concurrent.futures.ProcessPoolExecutor(min(workers, len(todo)), mp_context=context) as pool:
+                futures = {pool.submit(function, *args): key for key, args in todo.items()}
+                for future in concurrent.futures.as_completed(futures):
+                    found[futures[future]] = future.result()
+                    bar.update()
+                    if len(found) % 50 == 0:
+                        store.put_many(found)
+        store.put_many(found)
 
 
 def _protocols(cfg: DictConfig) -> dict:

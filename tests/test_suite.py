@@ -208,6 +208,17 @@ def test_certify_prints_each_gap_and_what_each_group_rests_on(tmp_path):
     assert "gaps 1–2: 40 (only gap 1 asked for)" in out.stdout and "gaps 3–5: 24 (only gap 3 asked for)" in out.stdout
     tasks = json.loads((tmp_path / "run" / "tasks.json").read_text())
     assert {t["part"] for t in tasks} == {"train", "heldout"} and all(t["fewest_blocks"] for t in tasks)
+    # a task family nothing ships (another μ range), searched in two processes and in one: the same answers
+    for workers in (2, 1):
+        out = subprocess.run([sys.executable, str(ROOT / "launch" / "certify.py"), "+suite=friction", "sim.gaps=[1]",
+                              "sim.friction_range=[0.45,0.7]", f"workers={workers}", "progress=false",
+                              f"hydra.run.dir={tmp_path / f'w{workers}'}"],
+                             env=dict(env, BRIDGE_CACHE_DIR=str(tmp_path / f"cache{workers}")), capture_output=True,
+                             text=True, timeout=600, cwd=ROOT)
+        assert out.returncode == 0, out.stderr[-2000:]
+    assert (tmp_path / "w2" / "tasks.json").read_text() == (tmp_path / "w1" / "tasks.json").read_text()
+    searched = json.loads((tmp_path / "cache2" / "task_solutions.json").read_text())
+    assert 11 * 7 <= len(searched) <= 11 * 8  # 11 layouts × 8 band centres, less any the package ships
     refused = subprocess.run([sys.executable, str(ROOT / "launch" / "certify.py"), f"hydra.run.dir={tmp_path / 'r2'}"],
                              env=env, capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert refused.returncode == 2 and refused.stderr.strip().splitlines()[-1].startswith("error: +suite")

@@ -63,8 +63,12 @@ class Certificates:
 
     def put(self, key: str, value: Any) -> None:
         """Keep ``value`` in this machine's file (best effort: a read-only home only costs the search again)."""
+        self.put_many({key: value})
+
+    def put_many(self, entries: Mapping[str, Any]) -> None:
+        """Keep every answer of ``entries`` in this machine's file, in one write."""
         try:
-            _merge(self.machine, {key: value})
+            _merge(self.machine, entries)
         except OSError:
             pass
 
@@ -93,26 +97,41 @@ def solution_key(settings, gap: int, right_support_x: int, friction: float) -> s
 
 
 def task_solution(settings, gap: int, right_support_x: int, friction: float) -> Mapping[str, Any]:
-    """The exact search's answer for one task: ``{"status", "fewest_blocks", "optimum", "construction"}``
-    (``fewest_blocks`` ``None`` where no construction bridges; ``optimum`` the best undiscounted return under θ*),
-    shipped, cached, or searched now and kept.
+    """The exact search's answer for one task (:func:`search_task`), shipped, cached, or searched now and kept.
 
     Raises:
         RuntimeError: if the search cannot decide the task within its node budget (nothing is kept).
     """
-    def search() -> dict[str, Any]:
-        from bridge.sim.layout_solution import UNDECIDED
-        from bridge.sim.search import solve_layout  # the search imports the simulator: only when needed
+    return SOLUTIONS.answer(solution_key(settings, gap, right_support_x, friction),
+                            lambda: search_task(settings, gap, right_support_x, friction))
 
-        solution = solve_layout(gap, settings, right_support_x, friction=friction)
-        if solution.status == UNDECIDED:
-            raise RuntimeError(f"gap {gap} at x = {right_support_x}, μ = {friction} is undecided within the "
-                               f"search's node budget: it cannot be certified")
-        return {"status": solution.status, "fewest_blocks": solution.fewest_blocks,
-                "optimum": None if solution.optimum is None else float(solution.optimum),
-                "construction": list(solution.construction)}
 
-    return SOLUTIONS.answer(solution_key(settings, gap, right_support_x, friction), search)
+def search_task(settings, gap: int, right_support_x: int, friction: float) -> dict[str, Any]:
+    """The search's answer for one task, searched now: ``{"status", "fewest_blocks", "optimum", "construction"}``
+    (``fewest_blocks`` ``None`` where no construction bridges; ``optimum`` the best undiscounted return under θ*).
+
+    Raises:
+        RuntimeError: if the search cannot decide the task within its node budget.
+    """
+    from bridge.sim.layout_solution import UNDECIDED
+    from bridge.sim.search import solve_layout  # the search imports the simulator: only when needed
+
+    solution = solve_layout(gap, settings, right_support_x, friction=friction)
+    if solution.status == UNDECIDED:
+        raise RuntimeError(f"gap {gap} at x = {right_support_x}, μ = {friction} is undecided within the "
+                           f"search's node budget: it cannot be certified")
+    return {"status": solution.status, "fewest_blocks": solution.fewest_blocks,
+            "optimum": None if solution.optimum is None else float(solution.optimum),
+            "construction": list(solution.construction)}
+
+
+def search_layouts(grid_size: int, friction: float, max_blocks: int, gap: int) -> list[int]:
+    """The layouts of ``gap`` that some construction bridges, searched now (:mod:`bridge.sim.solvable_layouts`)."""
+    from bridge.sim.settings import TaskSettings
+    from bridge.sim.solvable_layouts import solvable_layouts  # the search imports the simulator: only when needed
+
+    task = TaskSettings(grid_size=grid_size, friction=friction, max_blocks=max_blocks, gaps=(gap,))
+    return list(solvable_layouts(task)[gap])
 
 
 def _read(path: Path) -> dict:

@@ -24,7 +24,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from bridge.sim.certificates import LAYOUTS, layouts_key
+from bridge.sim.certificates import LAYOUTS, layouts_key, search_layouts
 from bridge.sim.settings import TaskSettings
 
 TRAIN, HELDOUT = "train", "heldout"
@@ -192,13 +192,8 @@ def _solvable_layouts(grid_size: int, friction: float, max_blocks: int, gap: int
     Certifying a layout without a bridge walks its whole tree (seconds), so answers are kept on disk, keyed
     by the settings (:mod:`bridge.sim.certificates`), and computed once per machine rather than once per process.
     """
-    def search() -> list[int]:
-        from bridge.sim.solvable_layouts import solvable_layouts  # the search imports the simulator: only when needed
-
-        task = TaskSettings(grid_size=grid_size, friction=friction, max_blocks=max_blocks, gaps=(gap,))
-        return list(solvable_layouts(task)[gap])
-
-    return tuple(int(x) for x in LAYOUTS.answer(layouts_key(grid_size, friction, max_blocks, gap), search))
+    return tuple(int(x) for x in LAYOUTS.answer(layouts_key(grid_size, friction, max_blocks, gap),
+                                                lambda: search_layouts(grid_size, friction, max_blocks, gap)))
 
 
 def _held_out(layouts: tuple[int, ...], fraction: float, seed) -> tuple[int, ...]:
