@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -27,6 +28,7 @@ import numpy as np
 from bridge.sim.certificates import LAYOUTS, layouts_key, search_layouts
 from bridge.sim.settings import TaskSettings
 
+log = logging.getLogger(__name__)
 TRAIN, HELDOUT = "train", "heldout"
 PARTS = (TRAIN, HELDOUT)
 FRICTION_BANDS = 8
@@ -192,8 +194,12 @@ def _solvable_layouts(grid_size: int, friction: float, max_blocks: int, gap: int
     Certifying a layout without a bridge walks its whole tree (seconds), so answers are kept on disk, keyed
     by the settings (:mod:`bridge.sim.certificates`), and computed once per machine rather than once per process.
     """
-    return tuple(int(x) for x in LAYOUTS.answer(layouts_key(grid_size, friction, max_blocks, gap),
-                                                lambda: search_layouts(grid_size, friction, max_blocks, gap)))
+    def search() -> list[int]:
+        log.info("certifying the layouts of gap %d on a grid of %d at μ %g with the exact search (once per machine: "
+                 "a layout without a bridge walks its whole tree)", gap, grid_size, friction)
+        return search_layouts(grid_size, friction, max_blocks, gap)
+
+    return tuple(int(x) for x in LAYOUTS.answer(layouts_key(grid_size, friction, max_blocks, gap), search))
 
 
 def _held_out(layouts: tuple[int, ...], fraction: float, seed) -> tuple[int, ...]:
