@@ -27,7 +27,8 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from bridge.checks import ConfigError, building, check_before_work, check_values, refusing_bad_settings
+from bridge.checks import (SUITE_FOLDER, ConfigError, building, check_before_work, check_values,
+                           refusing_bad_settings)
 from bridge.configs import task_settings  # first: registers the schemas that conf/ checks against
 from bridge.sim.certificates import (LAYOUTS, SOLUTIONS, layouts_key, search_layouts, search_task, solution_key,
                                      task_solution)
@@ -42,7 +43,7 @@ CERTIFIED_PROTOCOLS = ("heldout", "layouts")  # the protocols whose tasks are th
 def main(cfg: DictConfig) -> None:
     """Certify the tier's layouts and tasks; print, write and (with ship) ship the answers."""
     if OmegaConf.select(cfg, "suite.name") is None:
-        tiers = "|".join(sorted(p.stem for p in (Path(__file__).parents[1] / "conf" / "suite").glob("*.yaml")))
+        tiers = "|".join(sorted(p.stem for p in SUITE_FOLDER.glob("*.yaml")))
         raise ConfigError("+suite", None, "", message=f"+suite is missing: name the tier to certify, +suite={tiers}")
     check_values(cfg)  # the cheap checks first; the protocols' check below draws on the layouts certified here
     with building("sim", None):
@@ -57,11 +58,10 @@ def main(cfg: DictConfig) -> None:
     check_before_work(cfg, "certify")
     protocols = _protocols(cfg)
     out = Path(HydraConfig.get().runtime.output_dir)
-    tasks = sorted({t for protocol in protocols.values()
-                    for t in protocol.tasks(distribution, np.random.default_rng(0))[""]},
-                   key=lambda t: (t.gap, t.right_support_x, t.friction))
-    heldout = {t for t in protocols["heldout"].tasks(distribution, np.random.default_rng(0))[""]} \
-        if "heldout" in protocols else set()
+    played = {name: set(protocol.tasks(distribution, np.random.default_rng(0))[""])
+              for name, protocol in protocols.items()}
+    tasks = sorted(set().union(*played.values()), key=lambda t: (t.gap, t.right_support_x, t.friction))
+    heldout = played.get("heldout", set())
     search_all(search_task, {solution_key(settings, t.gap, t.right_support_x, t.friction):
                              (settings, t.gap, t.right_support_x, t.friction) for t in tasks},
                SOLUTIONS, workers, "tasks", "task", cfg.progress)
@@ -120,8 +120,8 @@ def _protocols(cfg: DictConfig) -> dict:
 
 
 def format_certificate(cfg, settings, distribution, answers, heldout, seconds) -> str:
-    """Per gap: layouts drawn (those the search bridges; the report's one) of all, training / held-out layouts, held-out tasks, fewest blocks; per gap
-    group: the held-out tasks its success rests on."""
+    """Per gap: layouts drawn (those the search bridges; the report's one) of all, training / held-out layouts,
+    held-out tasks, fewest blocks; per gap group: the held-out tasks its success rests on."""
     mu = f"μ {settings.friction}" if settings.friction_range is None else \
         f"μ drawn from [{settings.friction_range[0]}, {settings.friction_range[1]}]"
     lines = [f"Tier {cfg.suite.name}: grid {settings.grid_size}, {mu}, at most {settings.max_blocks - 1} blocks",
